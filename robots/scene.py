@@ -36,7 +36,7 @@ SPLITS = tuple(GRID_N)
 # of the 64x64 image (a cube is ~5 px) with the arm in view.
 CAMERA_NAME = "front"
 CAMERA_POS = np.array([1.15, 0.0, 0.80])
-CAMERA_TARGET = np.array([0.38, 0.0, 0.20])
+CAMERA_TARGET = np.array([0.40, 0.0, 0.16])
 CAMERA_FOVY = 42.0  # degrees
 IMAGE_SIZE = 64
 

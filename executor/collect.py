@@ -1,0 +1,204 @@
+"""Dataset collection: run the scripted expert on sampled scenes and write the HDF5 split.
+
+Layout (DESIGN.md section 3; read by ``vpc``):
+  root attrs  version, split, seed, grid_n, T, dt, image_size, joint_names, joint_ranges,
+              combos, camera (JSON), control_dt, failed_attempts, code_fingerprint
+  episodes/<i>/images uint8 (T, 64, 64, 3), joints float32 (T, 8), blocks float32 (T, 3, 7)
+  episodes/<i> attrs  goal, cells (3, 2), success, attempt, seed
+
+Determinism: episode ``i`` gets goal ``combos[i % len(combos)]`` and, on attempt ``a``, its
+scene from ``numpy.random.default_rng([seed, i, a])``. Workers therefore give the same file as
+a serial run. Failed expert attempts are resampled and counted.
+
+Atomicity: each finished episode is written as ``<out>.parts/<i>.npz`` (temp file + rename);
+the HDF5 file is assembled into ``<out>.tmp`` and renamed onto ``<out>`` at the end. An
+interrupted run leaves only the parts directory, which ``resume=True`` continues from.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from robots import panda
+from robots.scene import (CAMERA_FOVY, CAMERA_POS, CAMERA_TARGET, COMBOS, GRID_N, IMAGE_SIZE,
+                          Scene, check_split)
+
+DATASET_VERSION = 1
+MAX_ATTEMPTS = 20
+
+
+class CollectError(ValueError):
+    """Bad collection arguments or an output that cannot be written."""
+
+
+def code_fingerprint() -> str:
+    """Hash of the sources that determine the data (scene, env, expert, IK)."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parents[1]
+    for rel in ("robots/scene.py", "robots/panda.py", "executor/env.py", "executor/expert.py",
+                "kinematics/ik.py"):
+        h.update((root / rel).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def episode_seed_scene(split: str, seed: int, index: int, attempt: int) -> Scene:
+    return Scene.sample(split, np.random.default_rng([seed, index, attempt]))
+
+
+_EXPERT = None
+
+
+def _collect_one(job: tuple) -> dict:
+    """Worker: one episode (with resampling on failure), written to its part file."""
+    global _EXPERT
+    split, seed, index, T, parts_dir = job
+    from executor.expert import Expert
+
+    if _EXPERT is None:
+        _EXPERT = Expert()
+    combos = COMBOS[split]
+    goal = combos[index % len(combos)]
+    failures = []
+    for attempt in range(MAX_ATTEMPTS):
+        scene = episode_seed_scene(split, seed, index, attempt)
+        demo = _EXPERT.run(scene, goal, T=T)
+        if demo.outcome.success:
+            ep = demo.downsample(T)
+            path = Path(parts_dir) / f"{index}.npz"
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **ep, goal=goal, cells=scene.cells, attempt=attempt,
+                     failures=json.dumps(failures))
+            os.replace(tmp, path)
+            return {"index": index, "attempt": attempt, "failures": failures}
+        failures.append(demo.outcome.reason)
+    raise RuntimeError(f"episode {index}: expert failed {MAX_ATTEMPTS} times: {failures[-3:]}")
+
+
+def root_attrs(split: str, seed: int, T: int) -> dict:
+    from executor.expert import stored_dt
+    from executor.env import CONTROL_DT
+
+    return {
+        "version": DATASET_VERSION, "split": split, "seed": int(seed), "grid_n": GRID_N[split],
+        "T": int(T), "dt": float(stored_dt(T)), "image_size": IMAGE_SIZE,
+        "joint_names": list(panda.JOINT_NAMES), "joint_ranges": np.asarray(panda.joint_ranges()),
+        "combos": list(COMBOS[split]), "control_dt": CONTROL_DT,
+        "camera": json.dumps({"pos": CAMERA_POS.tolist(), "target": CAMERA_TARGET.tolist(),
+                              "fovy": CAMERA_FOVY, "name": "front"}),
+        "code_fingerprint": code_fingerprint(),
+    }
+
+
+def check_output(out: Path, resume: bool, overwrite: bool) -> None:
+    if resume and overwrite:
+        raise CollectError("--resume and --overwrite exclude each other: pick one")
+    parts = Path(str(out) + ".parts")
+    if out.exists() and not (resume or overwrite):
+        raise CollectError(f"{out} exists: pass --resume to extend it or --overwrite to replace it")
+    if parts.exists() and not (resume or overwrite):
+        raise CollectError(f"{parts} holds an interrupted collection: pass --resume to continue "
+                           "it or --overwrite to start again")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise CollectError(f"cannot write {out}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise CollectError(f"cannot write {out}: directory {parent} is not writable")
+
+
+def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 50,
+            workers: int | None = None, resume: bool = False, overwrite: bool = False,
+            progress: bool = True) -> dict:
+    """Collect ``episodes`` successful expert demonstrations into ``out`` (HDF5). Returns stats."""
+    import h5py
+    from tqdm import tqdm
+
+    check_split(split)
+    if int(episodes) < 1:
+        raise CollectError(f"--episodes must be at least 1, got {episodes}")
+    if int(T) < 10:
+        raise CollectError(f"T must be at least 10 stored steps, got {T}")
+    out = Path(out)
+    check_output(out, resume, overwrite)
+    parts = Path(str(out) + ".parts")
+    attrs = root_attrs(split, seed, T)
+    manifest = {k: attrs[k] for k in ("split", "seed", "T", "code_fingerprint")}
+    if overwrite:
+        shutil.rmtree(parts, ignore_errors=True)
+    parts.mkdir(exist_ok=True)
+    mpath = parts / "manifest.json"
+    if mpath.exists():
+        old = json.loads(mpath.read_text())
+        diff = {k: (old.get(k), v) for k, v in manifest.items() if old.get(k) != v}
+        if diff:
+            raise CollectError(f"cannot resume {parts}: it was collected with other settings "
+                               f"{ {k: d[0] for k, d in diff.items()} }; use --overwrite")
+    else:
+        mpath.write_text(json.dumps(manifest))
+    if resume and out.exists():  # extend a finished file: its episodes become parts
+        with h5py.File(out, "r") as f:
+            for k, v in manifest.items():
+                if k != "code_fingerprint" and f.attrs[k] != v:
+                    raise CollectError(f"cannot resume {out}: its {k} is {f.attrs[k]!r}, not {v!r}")
+            for key, g in f["episodes"].items():
+                p = parts / f"{int(key)}.npz"
+                if not p.exists():
+                    np.savez(p, images=g["images"][()], joints=g["joints"][()],
+                             blocks=g["blocks"][()], goal=g.attrs["goal"], cells=g.attrs["cells"],
+                             attempt=g.attrs.get("attempt", 0), failures="[]")
+    done = {int(p.name.split(".")[0]) for p in parts.glob("*.npz") if not p.name.endswith(".tmp.npz")}
+    todo = [i for i in range(int(episodes)) if i not in done]
+    workers = max(1, min(int(workers or os.cpu_count() or 1), max(len(todo), 1)))
+    jobs = [(split, int(seed), i, int(T), str(parts)) for i in todo]
+    failures: list[str] = []
+    t0 = time.time()
+    bar = tqdm(total=int(episodes), initial=int(episodes) - len(todo), disable=not progress,
+               desc=f"collect {split}", unit="ep")
+    def _account(r):
+        failures.extend(r["failures"])
+        bar.update(1)
+        rate = bar.n - bar.initial
+        bar.set_postfix(ep_per_min=f"{60 * rate / max(time.time() - t0, 1e-9):.0f}",
+                        failed=len(failures))
+    if workers == 1:
+        for j in jobs:
+            _account(_collect_one(j))
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for r in pool.imap_unordered(_collect_one, jobs):
+                _account(r)
+    bar.close()
+    wall = time.time() - t0
+    # assemble the HDF5 file atomically
+    tmp = Path(str(out) + ".tmp")
+    n_fail_total = 0
+    with h5py.File(tmp, "w") as f:
+        for k, v in attrs.items():
+            f.attrs[k] = v
+        eps = f.create_group("episodes")
+        for i in range(int(episodes)):
+            with np.load(parts / f"{i}.npz") as z:
+                g = eps.create_group(str(i))
+                g.create_dataset("images", data=z["images"], compression="gzip", compression_opts=1)
+                g.create_dataset("joints", data=z["joints"])
+                g.create_dataset("blocks", data=z["blocks"])
+                g.attrs["goal"] = str(z["goal"])
+                g.attrs["cells"] = z["cells"]
+                g.attrs["success"] = True
+                g.attrs["attempt"] = int(z["attempt"])
+                n_fail_total += int(z["attempt"])
+        f.attrs["failed_attempts"] = n_fail_total
+        f.attrs["episodes"] = int(episodes)
+    os.replace(tmp, out)
+    shutil.rmtree(parts, ignore_errors=True)
+    stats = {"episodes": int(episodes), "collected_now": len(todo), "wall_s": wall,
+             "episodes_per_min": 60 * len(todo) / wall if todo else None,
+             "failed_attempts": n_fail_total, "failure_reasons": failures, "out": str(out)}
+    return stats
