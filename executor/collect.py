@@ -161,11 +161,13 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
     t0 = time.time()
     bar = tqdm(total=int(episodes), initial=int(episodes) - len(todo), disable=not progress,
                desc=f"collect {split}", unit="ep")
+    finished = [0]
+
     def _account(r):
         failures.extend(r["failures"])
+        finished[0] += 1
         bar.update(1)
-        rate = bar.n - bar.initial
-        bar.set_postfix(ep_per_min=f"{60 * rate / max(time.time() - t0, 1e-9):.0f}",
+        bar.set_postfix(ep_per_min=f"{60 * finished[0] / max(time.time() - t0, 1e-9):.0f}",
                         failed=len(failures))
     if workers == 1:
         for j in jobs:

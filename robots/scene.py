@@ -70,7 +70,7 @@ def grid_centers(n: int) -> np.ndarray:
     return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scene:
     """Where the three blocks start.
 
@@ -101,6 +101,13 @@ class Scene:
         blocks.setflags(write=False)
         object.__setattr__(self, "cells", cells)
         object.__setattr__(self, "blocks", blocks)
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, Scene) and self.split == other.split
+                and np.array_equal(self.cells, other.cells) and self.table_top == other.table_top)
+
+    def __hash__(self) -> int:
+        return hash((self.split, self.cells.tobytes(), self.table_top))
 
     @property
     def grid_n(self) -> int:
