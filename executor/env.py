@@ -41,8 +41,9 @@ class Env:
         self.scene: Scene | None = None
 
     # ------------------------------------------------------------------ state
-    def reset(self, scene: Scene, q: np.ndarray | None = None) -> None:
-        """Put the blocks at the scene's positions and the robot at ``q`` (default: home), at rest."""
+    def reset(self, scene: Scene, q: np.ndarray | None = None, settle: float = 0.3) -> None:
+        """Put the blocks at the scene's positions and the robot at ``q`` (default: home), then
+        let the contacts settle for ``settle`` seconds (the clock restarts at 0 afterwards)."""
         self.scene = scene
         d = self.data
         mujoco.mj_resetData(self.model, d)
@@ -53,6 +54,11 @@ class Env:
             d.qpos[a + 3:a + 7] = (1, 0, 0, 0)
         self.set_target(q)
         mujoco.mj_forward(self.model, d)
+        if settle > 0:
+            mujoco.mj_step(self.model, d, nstep=int(round(settle / self.model.opt.timestep)))
+            self.set_robot(q)
+            d.time = 0.0
+            mujoco.mj_forward(self.model, d)
 
     def set_robot(self, q8: np.ndarray) -> None:
         q9 = panda.to_finger_q(q8)

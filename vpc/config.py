@@ -1,0 +1,291 @@
+"""The model/training config and its presets.
+
+One frozen dataclass holds everything that defines a trained model: the layer sizes (set by a
+*preset*), the behaviour flags of the paper's ablations and of our intention variants, the
+training hyper-parameters and the data-derived fields (motor encoding ranges, number of
+training sequences, sequence length) that :func:`vpc.train.train` fills in from the dataset.
+The checkpoint stores it (``config.json`` beside it), and :func:`vpc.load` rebuilds the same
+network from it.
+
+Presets differ only in sizes:
+
+======  =========================  ===================  ===========  ==========
+preset  visual maps (ConvLSTM)     motor units (LSTM)   integration  head hidden
+======  =========================  ===================  ===========  ==========
+paper   16 / 32 / 64               512 / 256 / 128      512          256
+cpu     8 / 16 / 16                64 / 32 / 32         64           64
+tiny    4 / 4 / 8                  16 / 16 / 16         16           16
+======  =========================  ===================  ===========  ==========
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import ConfigError
+
+#: Size fields a preset sets (everything else is shared by all presets).
+SIZE_FIELDS = (
+    "visual_channels",
+    "motor_units",
+    "integration_units",
+    "head_hidden",
+    "encoder_channels",
+    "encoder_hidden",
+)
+
+#: Fields filled from the training data by :meth:`VPCConfig.with_data`.
+DATA_FIELDS = ("n_sequences", "seq_len", "motor_range", "motor_sigma")
+
+
+@dataclass(frozen=True)
+class VPCConfig:
+    """Everything that defines a VPC network and its training.
+
+    Sizes (per preset):
+        visual_channels: feature maps of the 3 ConvLSTM layers of each stream's visual pathway.
+        motor_units: units of the 3 LSTM layers of each stream's motor pathway.
+        integration_units: units of the integration LSTM over both streams' top layers.
+        head_hidden: hidden width of the attention and motor MLP heads.
+        encoder_channels, encoder_hidden: the amortised intention encoder (unused if ``intention="free"``).
+
+    Fixed geometry:
+        image_size: side of the input/predicted frames (64 in the paper and the datasets).
+        view_size: side of the peripheral (dorsal) and central (ventral) views (half: 32).
+        n_joints, n_refs: motor dimensions (7 arm joints + gripper) and reference points per joint (K=10).
+        min_zoom: smallest attention scale s; the window's side is ``s * image_size``.
+
+    Intention (initial state s0 = mu + eps * sigma):
+        intention: ``"free"`` (paper: one learned posterior per training sequence) or
+            ``"amortised"`` (an encoder from the observed prefix and the last frame to the posterior).
+        s0_dim: dimension of s0 (an information bottleneck when small).
+        stochastic: False = the paper's deterministic ablation (s0 = mu, KL with sigma fixed to 1).
+        sigma_floor: lower bound on every sigma (sigma = floor + exp(raw)).
+        posterior_sigma_init: initial sigma of the prior and of the free posteriors (paper: 1).
+        learn_prior: learn the shared prior's mu and sigma (paper) or keep N(0, I).
+        beta: KL weight of the loss L = L_v + L_m + beta * KL.
+
+    Behaviour:
+        background_memory: False = the paper's ablation (no memory, no read-memory input).
+        observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
+            input (blending starts at t = prefix_len); False = paper-exact (prefix only in the loss).
+        prefix_len: Tg, the number of observed steps (5).
+        teacher_weight: weight of the target in the closed-loop input blend (0.1: 0.9 own + 0.1 target).
+
+    Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
+    (network weights only), grad_clip (global gradient-norm clip).
+
+    Data-derived (filled by :meth:`with_data`): n_sequences (training sequences, one free
+    posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the training data),
+    motor_margin (fraction of the range the reference points extend beyond it on each side),
+    motor_sigma (per-joint sigma of the sparse encoding).
+    """
+
+    preset: str = "cpu"
+    # sizes
+    visual_channels: tuple[int, ...] = (8, 16, 16)
+    motor_units: tuple[int, ...] = (64, 32, 32)
+    integration_units: int = 64
+    head_hidden: int = 64
+    encoder_channels: tuple[int, ...] = (8, 16)
+    encoder_hidden: int = 64
+    # geometry
+    image_size: int = 64
+    view_size: int = 32
+    n_joints: int = 8
+    n_refs: int = 10
+    min_zoom: float = 0.25
+    # intention
+    intention: str = "free"
+    s0_dim: int = 16
+    stochastic: bool = True
+    sigma_floor: float = 0.0
+    posterior_sigma_init: float = 1.0
+    learn_prior: bool = True
+    beta: float = 1e-5
+    # behaviour
+    background_memory: bool = True
+    observe_prefix: bool = True
+    prefix_len: int = 5
+    teacher_weight: float = 0.1
+    # training
+    batch_size: int = 10
+    lr: float = 5e-4
+    lr_posterior: float = 0.015
+    weight_decay: float = 1e-4
+    grad_clip: float = 0.2
+    # data-derived
+    n_sequences: int = 0
+    seq_len: int = 50
+    motor_range: tuple[tuple[float, float], ...] = field(default=())
+    motor_margin: float = 0.2
+    motor_sigma: tuple[float, ...] = field(default=())
+
+    # ------------------------------------------------------------------ construction
+    def __post_init__(self) -> None:
+        problems = []
+        if self.intention not in ("free", "amortised"):
+            problems.append(f"intention must be 'free' or 'amortised', not {self.intention!r}")
+        if len(self.visual_channels) != 3 or len(self.motor_units) != 3:
+            problems.append("visual_channels and motor_units need 3 layers each")
+        if self.view_size % 8 != 0 or self.image_size % self.view_size != 0:
+            problems.append("view_size must be a multiple of 8 that divides image_size")
+        if self.s0_dim < 1:
+            problems.append("s0_dim must be >= 1")
+        if not 0.0 <= self.sigma_floor < self.posterior_sigma_init:
+            problems.append("need 0 <= sigma_floor < posterior_sigma_init")
+        if not 0.0 < self.min_zoom <= 1.0:
+            problems.append("min_zoom must be in (0, 1]")
+        if not 0.0 <= self.teacher_weight <= 1.0:
+            problems.append("teacher_weight must be in [0, 1]")
+        if self.prefix_len < 1:
+            problems.append("prefix_len must be >= 1")
+        if self.motor_range and len(self.motor_range) != self.n_joints:
+            problems.append(f"motor_range needs {self.n_joints} [lo, hi] pairs")
+        if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
+            problems.append(f"motor_sigma needs {self.n_joints} values")
+        if problems:
+            raise ConfigError("invalid config: " + "; ".join(problems))
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides: Any) -> VPCConfig:
+        """The preset's sizes plus ``overrides`` (any field; unknown names are an error)."""
+        if name not in PRESETS:
+            raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        values = {**PRESETS[name], "preset": name}
+        return cls.from_dict({**dataclasses.asdict(cls()), **values, **overrides})
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> VPCConfig:
+        """Rebuild a config from :meth:`to_dict` output (lists become tuples)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
+        return cls(**{k: _coerce(k, v) for k, v in d.items()})
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-friendly dict of every field."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def replace(self, **changes: Any) -> VPCConfig:
+        """A copy with some fields changed (validated, lists coerced)."""
+        return self.from_dict({**dataclasses.asdict(self), **changes})
+
+    def with_data(
+        self,
+        n_sequences: int,
+        seq_len: int,
+        motor_range: Any,
+        motor_sigma: Any,
+    ) -> VPCConfig:
+        """Fill in the fields that come from the training data."""
+        return self.replace(
+            n_sequences=int(n_sequences),
+            seq_len=int(seq_len),
+            motor_range=[[float(lo), float(hi)] for lo, hi in motor_range],
+            motor_sigma=[float(s) for s in motor_sigma],
+        )
+
+    # ------------------------------------------------------------------ comparison
+    def diff(self, other: VPCConfig, ignore: tuple[str, ...] = ()) -> list[str]:
+        """Human-readable ``"field: mine -> theirs"`` lines for every differing field."""
+        a, b = self.to_dict(), other.to_dict()
+        return [
+            f"{k}: {_short(a[k])} vs {_short(b[k])}"
+            for k in a
+            if k not in ignore and a[k] != b[k]
+        ]
+
+    @property
+    def has_data(self) -> bool:
+        """True once :meth:`with_data` has filled in the data-derived fields."""
+        return bool(self.motor_range) and bool(self.motor_sigma) and self.n_sequences > 0
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+_TUPLE_FIELDS = {"visual_channels", "motor_units", "encoder_channels", "motor_sigma"}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    if name == "motor_range":
+        return tuple(tuple(float(x) for x in pair) for pair in value)
+    if name in _TUPLE_FIELDS:
+        if isinstance(value, str):
+            value = [x for x in value.replace("(", "").replace(")", "").split(",") if x.strip()]
+        cast = float if name == "motor_sigma" else int
+        return tuple(cast(x) for x in value)
+    default = {f.name: f.default for f in dataclasses.fields(VPCConfig)}[name]
+    if isinstance(default, bool):
+        if isinstance(value, str):
+            if value.lower() in ("1", "true", "yes", "on"):
+                return True
+            if value.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ConfigError(f"config field {name} needs true/false, not {value!r}")
+        return bool(value)
+    if isinstance(default, (int, float, str)):
+        try:
+            return type(default)(value)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"config field {name} needs a {type(default).__name__}, not {value!r}") from e
+    return value
+
+
+#: Size presets. ``paper`` = the exact sizes of Jung, Matsumoto & Tani (2019).
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": dict(
+        visual_channels=(16, 32, 64),
+        motor_units=(512, 256, 128),
+        integration_units=512,
+        head_hidden=256,
+        encoder_channels=(32, 64),
+        encoder_hidden=256,
+    ),
+    "cpu": dict(
+        visual_channels=(8, 16, 16),
+        motor_units=(64, 32, 32),
+        integration_units=64,
+        head_hidden=64,
+        encoder_channels=(8, 16),
+        encoder_hidden=64,
+    ),
+    "tiny": dict(
+        visual_channels=(4, 4, 8),
+        motor_units=(16, 16, 16),
+        integration_units=16,
+        head_hidden=16,
+        encoder_channels=(4, 4),
+        encoder_hidden=16,
+    ),
+}
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """Parse ``KEY=VALUE`` strings (the CLI's ``--set``) into config overrides.
+
+    VALUE is read as JSON when it parses (``0.1``, ``true``, ``[8, 16, 16]``), else as a string.
+    """
+    out: dict[str, Any] = {}
+    names = {f.name for f in dataclasses.fields(VPCConfig)}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--set needs KEY=VALUE, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip().replace("-", "_")
+        if key not in names:
+            raise ConfigError(f"unknown config field {key!r} in --set {item!r}")
+        if key in DATA_FIELDS or key == "preset":
+            raise ConfigError(f"{key} is set from the data or --preset, not with --set")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out

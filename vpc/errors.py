@@ -1,0 +1,31 @@
+"""Errors raised by the vpc package.
+
+Every error is a :class:`VPCError`, itself a :class:`ValueError`, so a command line can turn
+any of them into one clear line (``error: ...``) and exit code 2.
+"""
+
+from __future__ import annotations
+
+
+class VPCError(ValueError):
+    """Base class of every error the vpc package raises on bad input."""
+
+
+class ConfigError(VPCError):
+    """An unknown preset, an unknown or ill-typed config field, or inconsistent values."""
+
+
+class DatasetError(VPCError):
+    """A dataset file that is missing, corrupt, or does not match the expected layout."""
+
+
+class CheckpointError(VPCError):
+    """A checkpoint that is missing, corrupt, or does not fit the config or data it is used with."""
+
+
+class RunDirError(VPCError):
+    """A run directory that cannot be used as asked (e.g. it exists and ``--resume`` was not given)."""
+
+
+class NonFiniteLossError(VPCError):
+    """Training produced a NaN or infinite loss; the last good checkpoint is kept."""
