@@ -32,6 +32,7 @@ SEGMENTS = (  # (name, seconds) of one pick-and-place
     ("hover", 1.6), ("descend", 0.8), ("settle", 0.2), ("close", 0.4), ("lift", 0.6),
     ("carry", 1.4), ("lower", 0.8), ("settle", 0.2), ("open", 0.3), ("retreat", 0.5),
 )
+CORRECT_S = 0.2  # s, final xy correction before the release
 HOLD_START = 1.6  # s still at home (covers the first Tg = 5 stored steps)
 RETURN_HOME = 1.6
 HOLD_END = 0.4
@@ -41,7 +42,8 @@ GRIPPER_OPEN, GRIPPER_CLOSED = panda.GRIPPER_MAX, 0.0
 
 def episode_ticks() -> int:
     """Control ticks of one demonstration (the same for every scene)."""
-    secs = HOLD_START + 2 * sum(s for _, s in SEGMENTS) + RETURN_HOME + HOLD_END
+    secs = HOLD_START + 2 * (sum(s for _, s in SEGMENTS) + dict(SEGMENTS)["settle"] + CORRECT_S) \
+        + RETURN_HOME + HOLD_END
     return int(round(secs / CONTROL_DT))
 
 
@@ -172,14 +174,20 @@ class Expert:
             hold(dur["settle"])
             gripper(dur["close"], GRIPPER_CLOSED)
             move(dur["lift"], grasp + [0, 0, CARRY_Z - grasp[2] + top], R)
-            # where the cube sits in the hand, measured after the lift
-            tcp = env.tcp_pose()[0]
-            in_hand = env.blocks()[mover, :3] - tcp
-            sup = env.blocks()[support, :3]
-            place_centre = sup + [0, 0, BLOCK_SIZE + RELEASE_GAP]
-            place_tcp = place_centre - in_hand
+            # where the cube sits in the hand (it can swing about the finger axis while
+            # carried): measured after the lift and again above the tower, before lowering
+            def place_target():
+                in_hand = env.blocks()[mover, :3] - env.tcp_pose()[0]
+                centre = env.blocks()[support, :3] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
+                return centre - in_hand
+            place_tcp = place_target()
             move(dur["carry"], [place_tcp[0], place_tcp[1], top + CARRY_Z], R)
+            hold(dur["settle"])
+            place_tcp = place_target()
             move(dur["lower"], place_tcp, R)
+            # last correction of the residual xy error before letting go
+            place_tcp = place_target()
+            move(CORRECT_S, place_tcp, R)
             hold(dur["settle"])
             gripper(dur["open"], GRIPPER_OPEN)
             move(dur["retreat"], place_tcp + [0, 0, 0.08], R)

@@ -1,0 +1,68 @@
+"""Read-out heads on the motor pathways' first layers: attention and motor prediction.
+
+Both are MLPs with one hidden layer, LayerNorm and ReLU over [m^1_d, m^1_v] (the first motor
+layer of the dorsal and of the ventral stream):
+
+    alpha_{t+1} = MLP_alpha([m^1_d, m^1_v])     attention (s, tx, ty) of the next step
+    m_{t+1}     = softmax_K(MLP_m([m^1_d, m^1_v]))  per-joint sparse motor prediction
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+
+class MLPHead(nn.Module):
+    """Linear -> LayerNorm -> ReLU -> Linear."""
+
+    def __init__(self, in_features: int, hidden: int, out_features: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(in_features, hidden),
+            nn.LayerNorm(hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, out_features),
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+class AttentionHead(MLPHead):
+    """MLP -> attention parameters, constrained so that the window stays inside the image:
+
+        s  = s_min + (1 - s_min) sigmoid(a_0)
+        tx = (1 - s) tanh(a_1),   ty = (1 - s) tanh(a_2)
+
+    The output bias starts at s = 0.5 (the central view at native resolution), centred.
+    """
+
+    def __init__(self, in_features: int, hidden: int, min_zoom: float) -> None:
+        super().__init__(in_features, hidden, 3)
+        self.min_zoom = min_zoom
+        start = min(max((0.5 - min_zoom) / (1 - min_zoom + 1e-9), 1e-3), 1 - 1e-3)
+        with torch.no_grad():
+            self.net[-1].bias.copy_(torch.tensor([math.log(start / (1 - start)), 0.0, 0.0]))
+
+    def constrain(self, a: Tensor) -> Tensor:
+        """Raw outputs ``(B, 3)`` -> alpha = (s, tx, ty)."""
+        s = self.min_zoom + (1 - self.min_zoom) * torch.sigmoid(a[:, 0])
+        return torch.stack([s, (1 - s) * torch.tanh(a[:, 1]), (1 - s) * torch.tanh(a[:, 2])], -1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.constrain(self.net(x))
+
+
+class MotorHead(MLPHead):
+    """MLP -> per-joint log-probabilities over the K reference points, ``(B, J, K)``."""
+
+    def __init__(self, in_features: int, hidden: int, n_joints: int, n_refs: int) -> None:
+        super().__init__(in_features, hidden, n_joints * n_refs)
+        self.n_joints, self.n_refs = n_joints, n_refs
+
+    def forward(self, x: Tensor) -> Tensor:
+        logits = self.net(x).view(-1, self.n_joints, self.n_refs)
+        return torch.log_softmax(logits, dim=-1)

@@ -1,0 +1,338 @@
+"""The VPC network of Jung, Matsumoto & Tani (2019): one time step and whole rollouts.
+
+State and prediction, per step t (see the modules for each equation):
+
+    x_d = downsample([v_t, r_t])        x_v = read([v_t, r_t], alpha_t)        (stream inputs)
+    dorsal_t  = DorsalStream(x_d, m_t, dorsal_{t-1}, a_{t-1})
+    ventral_t = VentralStream(x_v, m_t, ventral_{t-1}, a_{t-1})
+    a_t = IntegrationLSTM(top layers of dorsal_t and ventral_t, a_{t-1})
+    alpha_{t+1} = MLP(m^1_d, m^1_v),    m_{t+1} = softmax_K(MLP(m^1_d, m^1_v))
+    pv, g_f, g_b <- dorsal visual layer 1;   cv, g_w <- ventral visual layer 1
+    v_{t+1}, r_{t+1}, bg_{t+1} = VisualPredictionModule(pv, cv, g_w, alpha_{t+1}, g_f, g_b, bg_t)
+
+Initial state: s0 initialises *every* recurrent cell state through one linear map,
+c_0 = W_0 s0 + b_0 and h_0 = tanh(c_0), for all ConvLSTM and LSTM layers of both streams and
+the integration LSTM (with only the integration LSTM, s0 would need three steps to reach the
+heads). bg_0 = 0 (grey) and the heads applied to the initial state give the model's own
+prediction of the first step (v_0, m_0, alpha_0).
+
+Inputs (``rollout``): for t < len(prefix) the observed frame/joints; otherwise, when teacher
+targets are given (training), the closed-loop blend ``(1 - w) * own + w * target`` with w = 0.1;
+otherwise (planning / free generation) the model's own prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .config import VPCConfig
+from .errors import ConfigError
+from .heads import AttentionHead, MotorHead
+from .integration import IntegrationLSTM
+from .intention import Gaussian, Intention
+from .memory import VisualPredictionModule
+from .motor import SparseMotorEncoding, encoding_from_data
+from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
+
+
+@dataclass
+class NetworkState:
+    """All recurrent states at one step."""
+
+    dorsal: StreamState
+    ventral: StreamState
+    a: Tensor  # integration LSTM output a_t
+    c: Tensor  # integration LSTM cell
+
+
+@dataclass
+class StepPrediction:
+    """The model's prediction for one step (``(B, ...)``)."""
+
+    frame: Tensor  # v, (B, 3, H, W)
+    peripheral: Tensor  # up(pv), (B, 3, H, W)
+    central: Tensor  # cv, (B, 3, V, V)
+    write_mask: Tensor  # f_w(g_w), (B, 1, H, W)
+    background: Tensor | None  # bg, (B, 3, H, W)
+    read_memory: Tensor | None  # r, (B, 3, H, W)
+    foreground: Tensor | None  # up(g_f), (B, 1, H, W)
+    attention: Tensor  # alpha = (s, tx, ty), (B, 3)
+    motor_logp: Tensor  # log m, (B, J, K)
+
+
+@dataclass
+class Rollout:
+    """A whole predicted sequence, every field stacked over time: ``(B, T, ...)``.
+
+    ``inputs``/``input_motor`` are what the network was fed at steps 0..T-2 (``(B, T-1, ...)``).
+    """
+
+    frame: Tensor
+    peripheral: Tensor
+    central: Tensor
+    write_mask: Tensor
+    background: Tensor | None
+    read_memory: Tensor | None
+    foreground: Tensor | None
+    attention: Tensor
+    motor_logp: Tensor
+    inputs: Tensor
+    input_motor: Tensor
+
+    @property
+    def motor_probs(self) -> Tensor:
+        """Per-joint motor probabilities, ``(B, T, J, K)``."""
+        return self.motor_logp.exp()
+
+    def __getitem__(self, index) -> Rollout:
+        """Select along the batch dimension (e.g. the best of many samples)."""
+        return Rollout(**{f.name: (None if (v := getattr(self, f.name)) is None else v[index]) for f in fields(self)})
+
+
+class Losses(NamedTuple):
+    """Batch-mean training terms (per sequence: summed over steps and pixels/joints)."""
+
+    loss: Tensor  # L_v + L_m + beta * KL
+    vision: Tensor  # L_v
+    motor: Tensor  # L_m
+    kl: Tensor  # KL(q || p)
+
+
+class InitialState(nn.Module):
+    """s0 -> every recurrent cell state: c_0 = W_0 s0 + b_0, h_0 = tanh(c_0)."""
+
+    def __init__(self, s0_dim: int, sizes: list[int]) -> None:
+        super().__init__()
+        self.sizes = sizes
+        self.linear = nn.Linear(s0_dim, sum(sizes))
+
+    def forward(self, s0: Tensor) -> list[Tensor]:
+        return list(self.linear(s0).split(self.sizes, -1))
+
+
+class VPCNetwork(nn.Module):
+    """The dual-stream visuomotor predictive-coding network with its intention.
+
+    Build it from a config whose data-derived fields are filled (:meth:`VPCConfig.with_data`);
+    :meth:`VPCNetwork.for_data` does that from joint trajectories.
+    """
+
+    def __init__(self, config: VPCConfig) -> None:
+        super().__init__()
+        if not config.motor_range or not config.motor_sigma:
+            raise ConfigError(
+                "the config has no motor encoding ranges; fill them from the data "
+                "(VPCConfig.with_data or VPCNetwork.for_data)"
+            )
+        self.config = config
+        self.motor_encoding = SparseMotorEncoding(
+            config.motor_range, config.motor_sigma, config.n_refs, config.motor_margin
+        )
+        self.dorsal = DorsalStream(config)
+        self.ventral = VentralStream(config)
+        sizes = layer_sizes(config)
+        self.integration = IntegrationLSTM(
+            config.visual_channels[2] * sizes[2] ** 2, config.motor_units[2], config.integration_units
+        )
+        m1 = 2 * config.motor_units[0]
+        self.attention_head = AttentionHead(m1, config.head_hidden, config.min_zoom)
+        self.motor_head = MotorHead(m1, config.head_hidden, config.n_joints, config.n_refs)
+        self.prediction = VisualPredictionModule(config.image_size, config.background_memory)
+        self.initial_state = InitialState(
+            config.s0_dim,
+            self.dorsal.state_numel() + self.ventral.state_numel() + [config.integration_units],
+        )
+        self.intention = Intention(config)
+
+    @classmethod
+    def for_data(cls, config: VPCConfig, joints: np.ndarray) -> VPCNetwork:
+        """Build for training on joint trajectories ``(N, T, J)``: fills the data-derived fields."""
+        ranges, sigma = encoding_from_data(joints, config.n_refs, config.motor_margin)
+        return cls(config.with_data(joints.shape[0], joints.shape[1], ranges, sigma))
+
+    # ------------------------------------------------------------------ one step
+    def initial(self, s0: Tensor) -> NetworkState:
+        """The recurrent state at t = 0 from s0 ``(B, S)``."""
+        cells = self.initial_state(s0)
+        d, v = cells[:6], cells[6:12]
+        c = cells[12]
+        return NetworkState(self.dorsal.state_from(d), self.ventral.state_from(v), torch.tanh(c), c)
+
+    def predict(self, state: NetworkState, background: Tensor | None) -> StepPrediction:
+        """Heads + visual prediction module: the prediction for the next step."""
+        d = self.dorsal.predict(state.dorsal)
+        v = self.ventral.predict(state.ventral)
+        m1 = torch.cat([state.dorsal.mh[0], state.ventral.mh[0]], -1)
+        alpha = self.attention_head(m1)
+        vp = self.prediction(d["pv"], v["cv"], v["g_w"], alpha, d["g_f"], d["g_b"], background)
+        return StepPrediction(
+            frame=vp.frame,
+            peripheral=vp.peripheral,
+            central=v["cv"],
+            write_mask=vp.write_mask,
+            background=vp.background,
+            read_memory=vp.read,
+            foreground=vp.foreground,
+            attention=alpha,
+            motor_logp=self.motor_head(m1),
+        )
+
+    def step(
+        self,
+        state: NetworkState,
+        frame: Tensor,
+        read_memory: Tensor | None,
+        motor: Tensor,
+        attention: Tensor,
+    ) -> NetworkState:
+        """Advance the recurrent state by one step on the input (v_t, r_t, m_t) and alpha_t."""
+        if not self.config.background_memory:
+            read_memory = None
+        m = motor.flatten(1)
+        dorsal = self.dorsal(self.dorsal.view(frame, read_memory), m, state.dorsal, state.a)
+        ventral = self.ventral(self.ventral.view(frame, read_memory, attention), m, state.ventral, state.a)
+        a, c = self.integration(
+            (dorsal.vh[2], dorsal.mh[2]), (ventral.vh[2], ventral.mh[2]), (state.a, state.c)
+        )
+        return NetworkState(dorsal, ventral, a, c)
+
+    # ------------------------------------------------------------------ sequences
+    def rollout(
+        self,
+        s0: Tensor,
+        steps: int,
+        prefix_frames: Tensor | None = None,
+        prefix_motor: Tensor | None = None,
+        teacher_frames: Tensor | None = None,
+        teacher_motor: Tensor | None = None,
+        teacher_weight: float | None = None,
+    ) -> Rollout:
+        """Generate ``steps`` predicted steps from a batch of intentions ``s0`` ``(B, S)``.
+
+        Args:
+            s0: initial states, one per rollout (e.g. restarts x samples in planning).
+            steps: T, the number of predicted steps (t = 0..T-1).
+            prefix_frames, prefix_motor: observed ``(B or 1, P, 3, H, W)`` frames in [-1, 1] and
+                ``(B or 1, P, J, K)`` motor codes fed as the input for t < P.
+            teacher_frames, teacher_motor: targets ``(B or 1, T, ...)``; for t >= P the input is
+                ``(1 - w) * own + w * target`` (training). Without them: closed loop, own predictions.
+            teacher_weight: w (default: ``config.teacher_weight`` = 0.1).
+        """
+        B = s0.shape[0]
+        w = self.config.teacher_weight if teacher_weight is None else teacher_weight
+        P = 0 if prefix_frames is None else prefix_frames.shape[1]
+        if (prefix_frames is None) != (prefix_motor is None):
+            raise ValueError("give both prefix_frames and prefix_motor, or neither")
+        if (teacher_frames is None) != (teacher_motor is None):
+            raise ValueError("give both teacher_frames and teacher_motor, or neither")
+        if P > steps:
+            raise ValueError(f"the prefix ({P} steps) is longer than the rollout ({steps} steps)")
+        state = self.initial(s0)
+        bg = None
+        if self.config.background_memory:
+            size = self.config.image_size
+            bg = s0.new_zeros(B, 3, size, size)
+        pred = self.predict(state, bg)
+        preds, inputs, input_motor = [pred], [], []
+        for t in range(steps - 1):
+            if t < P:
+                v_in = prefix_frames[:, t].expand(B, -1, -1, -1)
+                m_in = prefix_motor[:, t].expand(B, -1, -1)
+            elif teacher_frames is not None:
+                v_in = (1 - w) * pred.frame + w * teacher_frames[:, t]
+                m_in = (1 - w) * pred.motor_logp.exp() + w * teacher_motor[:, t]
+            else:
+                v_in, m_in = pred.frame, pred.motor_logp.exp()
+            inputs.append(v_in)
+            input_motor.append(m_in)
+            state = self.step(state, v_in, pred.read_memory, m_in, pred.attention)
+            pred = self.predict(state, pred.background)
+            preds.append(pred)
+        stack = lambda xs: None if xs[0] is None else torch.stack(xs, 1)  # noqa: E731
+        out = {f.name: stack([getattr(p, f.name) for p in preds]) for f in fields(StepPrediction)}
+        if steps > 1:
+            out["inputs"], out["input_motor"] = torch.stack(inputs, 1), torch.stack(input_motor, 1)
+        else:
+            out["inputs"] = pred.frame.new_zeros(B, 0, *pred.frame.shape[1:])
+            out["input_motor"] = pred.motor_logp.new_zeros(B, 0, *pred.motor_logp.shape[1:])
+        return Rollout(**out)
+
+    def generate(
+        self,
+        s0: Tensor,
+        steps: int,
+        observed_frames: Tensor | None = None,
+        observed_motor: Tensor | None = None,
+    ) -> Rollout:
+        """A closed-loop rollout as in planning: the observed prefix (``(B or 1, Tg, ...)``) is the
+        input for t < Tg if the model was trained with ``observe_prefix``, and ignored otherwise
+        (paper-exact: the whole sequence comes from s0)."""
+        if self.config.observe_prefix and observed_frames is not None:
+            return self.rollout(s0, steps, observed_frames, observed_motor)
+        return self.rollout(s0, steps)
+
+    def training_rollout(self, s0: Tensor, frames: Tensor, motor: Tensor) -> Rollout:
+        """The training rollout: observed prefix as input (if ``observe_prefix``), then the
+        0.9/0.1 closed-loop blend with the targets."""
+        P = self.config.prefix_len if self.config.observe_prefix else 0
+        prefix = (frames[:, :P], motor[:, :P]) if P else (None, None)
+        return self.rollout(s0, frames.shape[1], *prefix, teacher_frames=frames, teacher_motor=motor)
+
+    # ------------------------------------------------------------------ losses
+    @staticmethod
+    def step_losses(rollout: Rollout, frames: Tensor, motor: Tensor) -> tuple[Tensor, Tensor]:
+        """Per-step loss terms ``(B, T)`` each (targets may have batch 1):
+
+            L_v,t = sum_px (v_t - v~_t)^2 + (up(pv_t) - v~_t)^2
+            L_m,t = sum_joints KL(m~_t || m_t) = sum p~ (log p~ - log p)
+        """
+        vision = ((rollout.frame - frames) ** 2).sum((2, 3, 4)) + ((rollout.peripheral - frames) ** 2).sum(
+            (2, 3, 4)
+        )
+        motor_kl = (torch.special.xlogy(motor, motor) - motor * rollout.motor_logp).sum((2, 3))
+        return vision, motor_kl.expand_as(vision)
+
+    @property
+    def loss_start(self) -> int:
+        """First step in the training loss: 0 (paper: v_0 is generated from s0) or 1 with
+        ``observe_prefix`` (the first frame is an input, not a prediction)."""
+        return 1 if self.config.observe_prefix else 0
+
+    def posterior(self, frames: Tensor, motor: Tensor, index: Tensor | None = None) -> Gaussian:
+        """q(s0) of training sequences: free posteriors by ``index`` or the amortised encoder."""
+        Tg = self.config.prefix_len
+        return self.intention.posterior(index, frames[:, Tg - 1], frames[:, -1], motor[:, :Tg])
+
+    def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None) -> Losses:
+        """Training objective L = L_v + L_m + beta * KL(q || p) for a batch of sequences.
+
+        Args:
+            frames: ``(B, T, 3, H, W)`` in [-1, 1]; motor: ``(B, T, J, K)`` target codes;
+            index: ``(B,)`` training-sequence indices (free posteriors).
+        """
+        q = self.posterior(frames, motor, index)
+        s0 = self.intention.sample(q)
+        ro = self.training_rollout(s0, frames, motor)
+        vision, motor_kl = self.step_losses(ro, frames, motor)
+        k = self.loss_start
+        lv = vision[:, k:].sum(1).mean()
+        lm = motor_kl[:, k:].sum(1).mean()
+        kl = self.intention.kl(q).mean()
+        return Losses(lv + lm + self.config.beta * kl, lv, lm, kl)
+
+    # ------------------------------------------------------------------ conversions
+    def encode_joints(self, joints: Tensor) -> Tensor:
+        """Joints ``(..., J)`` -> sparse motor codes ``(..., J, K)``."""
+        return self.motor_encoding.encode(joints)
+
+    def decode_motor(self, probs: Tensor) -> Tensor:
+        """Motor probabilities ``(..., J, K)`` -> joints ``(..., J)``."""
+        return self.motor_encoding.decode(probs)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

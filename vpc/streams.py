@@ -1,0 +1,157 @@
+"""The dorsal (peripheral) and ventral (central) streams.
+
+Both streams have the same structure: a visual pathway of L = 3 ConvLSTM layers and a motor
+pathway of L = 3 LSTM layers. At step t, layer l of each pathway receives
+
+- bottom-up: the layer below at the same step (the stream's view / the motor input on l = 1),
+- lateral: the other pathway's layer l at the previous step (dense maps: motor state ->
+  full feature map for the visual layer, flattened feature map -> motor gates),
+- top-down: the layer above at the previous step; on the top layer the integration LSTM's
+  a_{t-1} (dense to a full feature map on the visual side).
+
+They differ in what they see and what they predict:
+
+- Dorsal: x_d = downsample([v_t, r_t]) (whole image and read memory, half resolution);
+  predicts the peripheral image pv, the foreground gate g_f and the memory-write gate g_b.
+- Ventral: x_v = read([v_t, r_t], alpha_t) (the attention window); predicts the central
+  image cv and the write gate g_w.
+
+The image heads are deconvolutions (6x6, stride 2, pad 2) of visual layer 1, tanh for the
+images and sigmoid for the gates, at the view resolution (32 x 32).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .config import VPCConfig
+from .convlstm import ConvLSTMCell
+from .stn import stn_read
+
+
+@dataclass
+class StreamState:
+    """Recurrent state of one stream: visual (h, c) maps and motor (h, c) vectors per layer."""
+
+    vh: list[Tensor]
+    vc: list[Tensor]
+    mh: list[Tensor]
+    mc: list[Tensor]
+
+
+def layer_sizes(config: VPCConfig) -> list[int]:
+    """Resolution of the visual layers: view/2, view/4, view/8 (paper: 16, 8, 4)."""
+    return [config.view_size // 2 ** (l + 1) for l in range(3)]
+
+
+class Stream(nn.Module):
+    """Visual (ConvLSTM) and motor (LSTM) pathways of one stream; see the module docstring."""
+
+    def __init__(self, config: VPCConfig) -> None:
+        super().__init__()
+        C, U, sizes = config.visual_channels, config.motor_units, layer_sizes(config)
+        in_channels = 6 if config.background_memory else 3
+        motor_in = config.n_joints * config.n_refs
+        self.channels, self.units, self.sizes = C, U, sizes
+        self.visual = nn.ModuleList()
+        self.motor = nn.ModuleList()
+        for l in range(3):
+            top = l == 2
+            dense = U[l] + (config.integration_units if top else 0)
+            self.visual.append(
+                ConvLSTMCell(
+                    in_channels if l == 0 else C[l - 1],
+                    C[l],
+                    sizes[l],
+                    dense_inputs=dense,
+                    topdown_channels=None if top else C[l + 1],
+                )
+            )
+            bottom_up = motor_in if l == 0 else U[l - 1]
+            lateral = C[l] * sizes[l] ** 2
+            top_down = config.integration_units if top else U[l + 1]
+            self.motor.append(nn.LSTMCell(bottom_up + lateral + top_down, U[l]))
+            with torch.no_grad():
+                self.motor[l].bias_ih[U[l] : 2 * U[l]] = 1.0  # forget gate
+
+    def state_numel(self) -> list[int]:
+        """Sizes of the cell states in order [visual c^1..c^3, motor c^1..c^3] (for s0)."""
+        return [c * s * s for c, s in zip(self.channels, self.sizes)] + list(self.units)
+
+    def state_from(self, cells: list[Tensor]) -> StreamState:
+        """Build a state from flat cell states (``state_numel`` order); h = tanh(c)."""
+        vc = [c.view(-1, ch, s, s) for c, ch, s in zip(cells[:3], self.channels, self.sizes)]
+        mc = list(cells[3:])
+        return StreamState([torch.tanh(c) for c in vc], vc, [torch.tanh(c) for c in mc], mc)
+
+    def forward(self, view: Tensor, motor: Tensor, state: StreamState, a: Tensor) -> StreamState:
+        """One step: ``view`` (B, Cin, V, V), ``motor`` (B, J*K), ``a`` = integration a_{t-1}."""
+        vh, vc, mh, mc = [], [], [], []
+        x_v, x_m = view, motor
+        for l in range(3):
+            top = l == 2
+            lateral_to_visual = torch.cat([state.mh[l], a], -1) if top else state.mh[l]
+            h, c = self.visual[l](
+                x_v, state.vh[l], state.vc[l], lateral_to_visual, None if top else state.vh[l + 1]
+            )
+            top_down = a if top else state.mh[l + 1]
+            m_in = torch.cat([x_m, state.vh[l].flatten(1), top_down], -1)
+            hm, cm = self.motor[l](m_in, (state.mh[l], state.mc[l]))
+            vh.append(h), vc.append(c), mh.append(hm), mc.append(cm)
+            x_v, x_m = h, hm
+        return StreamState(vh, vc, mh, mc)
+
+
+def _image_head(channels: int, out: int) -> nn.ConvTranspose2d:
+    return nn.ConvTranspose2d(channels, out, 6, stride=2, padding=2)
+
+
+class DorsalStream(Stream):
+    """Peripheral stream: sees the whole frame at half resolution, predicts pv, g_f, g_b."""
+
+    def __init__(self, config: VPCConfig) -> None:
+        super().__init__(config)
+        self.view_size = config.view_size
+        c1 = config.visual_channels[0]
+        self.pv = _image_head(c1, 3)
+        self.g_f = _image_head(c1, 1) if config.background_memory else None
+        self.g_b = _image_head(c1, 1) if config.background_memory else None
+
+    def view(self, frame: Tensor, read_memory: Tensor | None) -> Tensor:
+        """x_d = downsample([v_t, r_t]) -> (B, 6, V, V) (3 channels without memory)."""
+        x = frame if read_memory is None else torch.cat([frame, read_memory], 1)
+        return F.adaptive_avg_pool2d(x, self.view_size)
+
+    def predict(self, state: StreamState) -> dict[str, Tensor | None]:
+        """pv = tanh(deconv(h^1)), g_f = sigmoid(deconv(h^1)), g_b = sigmoid(deconv(h^1))."""
+        h1 = state.vh[0]
+        return {
+            "pv": torch.tanh(self.pv(h1)),
+            "g_f": torch.sigmoid(self.g_f(h1)) if self.g_f is not None else None,
+            "g_b": torch.sigmoid(self.g_b(h1)) if self.g_b is not None else None,
+        }
+
+
+class VentralStream(Stream):
+    """Central stream: sees the attention window, predicts cv and g_w."""
+
+    def __init__(self, config: VPCConfig) -> None:
+        super().__init__(config)
+        self.view_size = config.view_size
+        c1 = config.visual_channels[0]
+        self.cv = _image_head(c1, 3)
+        self.g_w = _image_head(c1, 1)
+
+    def view(self, frame: Tensor, read_memory: Tensor | None, alpha: Tensor) -> Tensor:
+        """x_v = read([v_t, r_t], alpha_t) -> (B, 6, V, V) (3 channels without memory)."""
+        x = frame if read_memory is None else torch.cat([frame, read_memory], 1)
+        return stn_read(x, alpha, self.view_size)
+
+    def predict(self, state: StreamState) -> dict[str, Tensor]:
+        """cv = tanh(deconv(h^1)), g_w = sigmoid(deconv(h^1))."""
+        h1 = state.vh[0]
+        return {"cv": torch.tanh(self.cv(h1)), "g_w": torch.sigmoid(self.g_w(h1))}
