@@ -1,0 +1,134 @@
+"""meshcat viewer: the Panda (visual meshes), the table and the cubes; animated rollouts, an
+optional ghost of the planned motion, standalone HTML export and a live server.
+
+The meshcat wheel bundles its viewer JavaScript, so both the live server (127.0.0.1) and the
+exported page work offline. ``static_html()`` inlines everything into one file.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from robots import panda
+from robots.scene import (BLOCK_COLORS, BLOCK_NAMES, BLOCK_SIZE, TABLE_CENTER, TABLE_HALF_SIZE)
+
+
+def _quat_pos_to_matrix(pose7: np.ndarray) -> np.ndarray:
+    import meshcat.transformations as tf
+
+    M = tf.quaternion_matrix(pose7[3:7])  # meshcat: (w, x, y, z), like MuJoCo
+    M[:3, 3] = pose7[:3]
+    return M
+
+
+def _rgb_int(rgba) -> int:
+    r, g, b = (int(255 * c) for c in rgba[:3])
+    return (r << 16) + (g << 8) + b
+
+
+class Viewer:
+    """A meshcat scene of the stacking world.
+
+    Args:
+        zmq_url: connect to a running meshcat server instead of starting one.
+        ghost: also load a translucent second robot for the planned motion.
+    """
+
+    def __init__(self, zmq_url: str | None = None, ghost: bool = False):
+        import meshcat
+        import meshcat.geometry as g
+        from pinocchio.visualize import MeshcatVisualizer
+
+        self.vis = meshcat.Visualizer(zmq_url=zmq_url) if zmq_url else meshcat.Visualizer()
+        self.robot = panda.build_pinocchio()
+        self._viz = MeshcatVisualizer(self.robot.model, self.robot.collision_model,
+                                      self.robot.visual_model)
+        self._viz.initViewer(viewer=self.vis, open=False)
+        self._viz.loadViewerModel(rootNodeName="panda")
+        self._ghost = None
+        if ghost:
+            self._ghost = MeshcatVisualizer(self.robot.model, self.robot.collision_model,
+                                            self.robot.visual_model)
+            self._ghost.initViewer(viewer=self.vis, open=False)
+            self._ghost.loadViewerModel(rootNodeName="plan_ghost", visual_color=[0.3, 0.6, 1.0, 0.3])
+        self.vis["table"].set_object(
+            g.Box([2 * s for s in TABLE_HALF_SIZE]),
+            g.MeshLambertMaterial(color=0xC8B89E))
+        self.vis["table"].set_transform(_quat_pos_to_matrix(np.r_[TABLE_CENTER, 1, 0, 0, 0]))
+        for name in BLOCK_NAMES:
+            self.vis[f"blocks/{name}"].set_object(
+                g.Box([BLOCK_SIZE] * 3), g.MeshLambertMaterial(color=_rgb_int(BLOCK_COLORS[name])))
+        self.display(panda.home())
+
+    @property
+    def url(self) -> str:
+        return self.vis.url()
+
+    def _node_transforms(self, viz, q8: np.ndarray) -> dict[str, np.ndarray]:
+        import pinocchio as pin
+
+        q = panda.to_finger_q(q8)
+        pin.forwardKinematics(viz.model, viz.data, q)
+        pin.updateGeometryPlacements(viz.model, viz.data, viz.visual_model, viz.visual_data)
+        out = {}
+        for i, obj in enumerate(viz.visual_model.geometryObjects):
+            node = viz.getViewerNodeName(obj, pin.GeometryType.VISUAL)
+            out[node] = viz.visual_data.oMg[i].homogeneous
+        return out
+
+    def display(self, q8: np.ndarray, blocks: np.ndarray | None = None,
+                ghost_q8: np.ndarray | None = None) -> None:
+        """Show one configuration (8,) and block poses (3, 7)."""
+        for node, M in self._node_transforms(self._viz, q8).items():
+            self.vis[node].set_transform(M)
+        if self._ghost is not None and ghost_q8 is not None:
+            for node, M in self._node_transforms(self._ghost, ghost_q8).items():
+                self.vis[node].set_transform(M)
+        if blocks is not None:
+            for i, name in enumerate(BLOCK_NAMES):
+                self.vis[f"blocks/{name}"].set_transform(_quat_pos_to_matrix(blocks[i]))
+
+    def animate(self, times: np.ndarray, joints: np.ndarray, blocks: np.ndarray | None = None,
+                ghost_joints: np.ndarray | None = None, fps: int = 25, play: bool = True) -> int:
+        """Animate a rollout: ``joints`` (N, 8) and ``blocks`` (N, 3, 7) at ``times`` (N,) s,
+        resampled to ``fps``. ``ghost_joints`` (N, 8) animates the translucent plan robot.
+        Returns the number of animation frames."""
+        from meshcat.animation import Animation
+
+        times = np.asarray(times, float)
+        frames = np.arange(0.0, times[-1] + 1e-9, 1.0 / fps)
+        idx = np.clip(np.searchsorted(times, frames), 0, len(times) - 1)
+        anim = Animation(default_framerate=fps)
+        for k, i in enumerate(idx):
+            with anim.at_frame(self.vis, k) as f:
+                for node, M in self._node_transforms(self._viz, joints[i]).items():
+                    f[node].set_transform(M)
+                if self._ghost is not None and ghost_joints is not None:
+                    for node, M in self._node_transforms(self._ghost, ghost_joints[i]).items():
+                        f[node].set_transform(M)
+                if blocks is not None:
+                    for b, name in enumerate(BLOCK_NAMES):
+                        f[f"blocks/{name}"].set_transform(_quat_pos_to_matrix(blocks[i, b]))
+        self.vis.set_animation(anim, play=play, repetitions=0)
+        return len(frames)
+
+    def static_html(self) -> str:
+        return self.vis.static_html()
+
+    def save_html(self, path: str | Path) -> Path:
+        """Write the standalone page atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(self.static_html())
+        os.replace(tmp, path)
+        return path
+
+    def close(self) -> None:
+        proc = getattr(self.vis.window, "server_proc", None)
+        if proc is not None:
+            proc.kill()
+            proc.wait()
