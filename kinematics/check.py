@@ -1,0 +1,277 @@
+"""Feasibility check of a joint trajectory: limits, self-collision, collision with the scene.
+
+For waypoints :math:`i` with time stamps :math:`t_i`:
+
+* ``joint_limit``: :math:`q_{i,j} \\notin [q^-_j, q^+_j]` (URDF ranges; the gripper opening
+  0..0.08 m).
+* ``velocity``: :math:`|v_{i,j}| > \\dot q^{max}_j` with the backward difference
+  :math:`v_i = (q_i - q_{i-1})/(t_i - t_{i-1})`, reported at waypoint :math:`i \\ge 1`
+  (URDF velocity limits).
+* ``acceleration``: :math:`|a_{i,j}| > \\ddot q^{max}_j` with
+  :math:`a_i = (v_{i+1} - v_i)/((t_{i+1} - t_{i-1})/2)`, reported at :math:`1 \\le i \\le N-2`.
+  The URDF has no acceleration limits; :data:`robots.panda.ACCELERATION_LIMITS` are Franka's
+  published joint limits (Franka Control Interface docs, "Limits for Panda") plus our
+  gripper value.
+* ``self_collision``: signed distance < ``min_distance`` between robot links (SRDF-disabled
+  pairs removed).
+* ``collision``: signed distance < ``min_distance`` between a robot link and the table or a
+  block at its tracked position (:mod:`kinematics.carry`: the carried block is exempt).
+
+Distances come from :mod:`kinematics.collision_model` (Pinocchio + coal, convex hulls),
+in metres; one violation is reported per waypoint and link pair (the closest geometries).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from kinematics.carry import BlockTrack, track_blocks
+from kinematics.collision_model import OBSTACLES, SELF, CollisionWorld, build_collision_world
+from kinematics.errors import SceneMismatchError
+from kinematics.trajectory import JointTrajectory, Keyframe
+from robots import panda
+from robots.scene import Scene
+
+Kind = Literal["joint_limit", "velocity", "acceleration", "self_collision", "collision"]
+KINDS: tuple[str, ...] = ("joint_limit", "velocity", "acceleration", "self_collision", "collision")
+POSE_KINDS: frozenset[str] = frozenset({"joint_limit", "self_collision", "collision"})
+_UNITS = ("rad",) * 7 + ("m",)
+_REL_TOL = 1e-6  # relative slack on velocity / acceleration limits (finite-difference noise)
+_POS_TOL = 1e-9  # rad (m): slack on joint position limits
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One infeasibility.
+
+    Attributes:
+        kind: "joint_limit", "velocity", "acceleration", "self_collision" or "collision".
+        index: waypoint index (for velocity: the later waypoint of the offending step).
+        time: t of that waypoint (s).
+        detail: human-readable description, e.g. "panda_link6 vs table: -1.2 cm at t=3.40 s".
+        value: offending value: joint position (rad / m), |velocity| (rad/s), |acceleration|
+            (rad/s^2) or signed distance (m).
+        limit: the bound it crosses (same unit).
+        joint: joint name for limit kinds, else None.
+        pair: (robot link, other link or obstacle) for collision kinds, else None.
+    """
+
+    kind: str
+    index: int
+    time: float
+    detail: str
+    value: float
+    limit: float
+    joint: str | None = None
+    pair: tuple[str, str] | None = None
+
+    def __str__(self) -> str:
+        return f"[{self.kind} @ {self.index}] {self.detail}"
+
+
+@dataclass(frozen=True)
+class Report:
+    """Verdict of :func:`check`.
+
+    Attributes:
+        ok: True when there is no violation.
+        violations: all violations, sorted by waypoint index.
+        times: (N,) time stamps of the checked trajectory (s).
+        min_self_distance: (N,) smallest self-collision distance per waypoint (m).
+        min_env_distance: (N,) smallest robot-vs-table/blocks distance per waypoint (m).
+        closest_self, closest_env: the link pairs of the overall minima.
+        keyframes: gripper keyframes of the trajectory.
+        carried: (N,) index (0 R, 1 G, 2 B) of the carried block per waypoint, -1 none.
+        notes: free-form lines added by the pipeline (stages, solver status...).
+    """
+
+    ok: bool
+    violations: tuple[Violation, ...]
+    times: np.ndarray
+    min_self_distance: np.ndarray
+    min_env_distance: np.ndarray
+    closest_self: tuple[str, str]
+    closest_env: tuple[str, str]
+    keyframes: tuple[Keyframe, ...]
+    carried: np.ndarray
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def n_waypoints(self) -> int:
+        return len(self.times)
+
+    def of_kind(self, kind: str) -> list[Violation]:
+        if kind not in KINDS:
+            raise ValueError(f"unknown violation kind {kind!r}; use one of {', '.join(KINDS)}")
+        return [v for v in self.violations if v.kind == kind]
+
+    def indices(self, kind: str | None = None) -> list[int]:
+        """Sorted distinct waypoint indices with a violation (of ``kind`` if given)."""
+        vs = self.violations if kind is None else self.of_kind(kind)
+        return sorted({v.index for v in vs})
+
+    def infeasible_poses(self) -> list[int]:
+        """Waypoints whose configuration itself is infeasible (limits or collisions): the
+        ones :func:`kinematics.refine` repairs."""
+        return sorted({v.index for v in self.violations if v.kind in POSE_KINDS})
+
+    def counts(self) -> dict[str, int]:
+        return {k: n for k in KINDS if (n := sum(v.kind == k for v in self.violations))}
+
+    @property
+    def min_distance(self) -> float:
+        return float(min(self.min_self_distance.min(), self.min_env_distance.min()))
+
+    def with_notes(self, *notes: str) -> "Report":
+        return Report(self.ok, self.violations, self.times, self.min_self_distance,
+                      self.min_env_distance, self.closest_self, self.closest_env,
+                      self.keyframes, self.carried, self.notes + tuple(notes))
+
+    def summary(self, max_items: int = 3) -> str:
+        head = (f"{'ok' if self.ok else 'NOT FEASIBLE'}: {self.n_waypoints} waypoints over "
+                f"{self.times[-1] - self.times[0]:.2f} s; min self distance "
+                f"{100 * self.min_self_distance.min():.1f} cm ({' vs '.join(self.closest_self)}), "
+                f"min scene distance {100 * self.min_env_distance.min():.1f} cm "
+                f"({' vs '.join(self.closest_env)})")
+        lines = [head]
+        if not self.ok:
+            c = ", ".join(f"{n} {k}" for k, n in self.counts().items())
+            lines.append(f"  {len(self.violations)} violations ({c}) at "
+                         f"{len(self.indices())} waypoints")
+            shown = []
+            for k in KINDS:  # the worst of each kind
+                vs = self.of_kind(k)
+                if vs:
+                    worst = min(vs, key=lambda v: v.value) if k.endswith("collision") else \
+                        max(vs, key=lambda v: abs(v.value) - abs(v.limit))
+                    shown.append(worst)
+            for v in shown[:max_items + 2]:
+                lines.append(f"  worst {v.kind} (waypoint {v.index}): {v.detail}")
+        lines.extend(f"  {n}" for n in self.notes)
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.summary()
+
+
+# --------------------------------------------------------------------------- limits
+
+
+def _limit_violations(traj: JointTrajectory) -> list[Violation]:
+    out = []
+    t, q = traj.times, traj.q
+    lo, hi = panda.joint_ranges().T
+    names = panda.JOINT_NAMES
+    rows, cols = np.nonzero((q < lo - _POS_TOL) | (q > hi + _POS_TOL))
+    for i, j in zip(rows, cols):
+        x = q[i, j]
+        side, lim = ("below lower", lo[j]) if x < lo[j] else ("above upper", hi[j])
+        out.append(Violation("joint_limit", int(i), float(t[i]),
+                             f"{names[j]} = {x:.4f} {_UNITS[j]} {side} limit {lim:.4f} "
+                             f"{_UNITS[j]} at t={t[i]:.2f} s", float(x), float(lim), names[j]))
+    vmax = panda.velocity_limits()
+    v = traj.velocities()
+    rows, cols = np.nonzero(np.abs(v) > vmax * (1 + _REL_TOL))
+    for r, j in zip(rows, cols):
+        i = r + 1
+        out.append(Violation("velocity", int(i), float(t[i]),
+                             f"{names[j]}: |v| = {abs(v[r, j]):.3f} {_UNITS[j]}/s > "
+                             f"{vmax[j]:.3f} between t={t[i - 1]:.2f} s and t={t[i]:.2f} s",
+                             float(abs(v[r, j])), float(vmax[j]), names[j]))
+    if len(traj) >= 3:
+        amax = panda.ACCELERATION_LIMITS
+        a = traj.accelerations()
+        rows, cols = np.nonzero(np.abs(a) > amax * (1 + _REL_TOL))
+        for r, j in zip(rows, cols):
+            i = r + 1
+            out.append(Violation("acceleration", int(i), float(t[i]),
+                                 f"{names[j]}: |a| = {abs(a[r, j]):.2f} {_UNITS[j]}/s^2 > "
+                                 f"{amax[j]:.2f} at t={t[i]:.2f} s",
+                                 float(abs(a[r, j])), float(amax[j]), names[j]))
+    return out
+
+
+# --------------------------------------------------------------------------- collisions
+
+
+def _scene_blocks(scene: Scene) -> np.ndarray:
+    b = np.asarray(getattr(scene, "blocks", None), dtype=float)
+    if b.shape != (3, 3) or not np.all(np.isfinite(b)):
+        raise SceneMismatchError(
+            f"scene.blocks must be a finite (3, 3) array of R, G, B centres in metres, got "
+            f"shape {b.shape}; build the scene with robots.scene.Scene"
+        )
+    return b
+
+
+def _collision_pass(traj: JointTrajectory, world: CollisionWorld, track: BlockTrack,
+                    min_distance: float):
+    n = len(traj)
+    P = len(world.pair_obstacle)
+    dist = np.empty((n, P))
+    q9 = panda.to_finger_q(traj.q)
+    for seg in track.segments:
+        world.set_block_poses(seg.block_poses)
+        world.set_exempt_block(seg.carried)
+        for i in range(seg.start, seg.stop):
+            dist[i] = world.distances(q9[i])
+    is_self = world.pair_obstacle == SELF
+    d_self = np.where(is_self, dist, np.inf)
+    d_env = np.where(~is_self, dist, np.inf)
+    min_self, min_env = d_self.min(axis=1), d_env.min(axis=1)
+    arg_self = np.unravel_index(np.argmin(d_self), d_self.shape)[1]
+    arg_env = np.unravel_index(np.argmin(d_env), d_env.shape)[1]
+    out = []
+    t = traj.times
+    rows = np.flatnonzero(dist.min(axis=1) < min_distance - 1e-9)
+    for i in rows:
+        best: dict[tuple[str, str], tuple[float, int]] = {}
+        for k in np.flatnonzero(dist[i] < min_distance - 1e-9):
+            key = world.pair_links[k]
+            if key not in best or dist[i, k] < best[key][0]:
+                best[key] = (float(dist[i, k]), int(k))
+        for (a, b), (d, k) in sorted(best.items(), key=lambda kv: kv[1][0]):
+            kind = "self_collision" if world.pair_obstacle[k] == SELF else "collision"
+            out.append(Violation(kind, int(i), float(t[i]),
+                                 f"{a} vs {b}: {100 * d:+.1f} cm at t={t[i]:.2f} s",
+                                 d, float(min_distance), pair=(a, b)))
+    return out, min_self, min_env, world.pair_links[arg_self], world.pair_links[arg_env]
+
+
+def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
+          world: CollisionWorld | None = None) -> Report:
+    """Check every waypoint of ``traj`` in ``scene``.
+
+    Args:
+        traj: the trajectory (its own waypoints are checked; resample it first to check the
+            motion at the control rate).
+        scene: block positions and table height.
+        min_distance: clearance (m) below which a pair counts as colliding (0: touching is ok).
+        world: a collision world to reuse (else a new one is built, ~5 ms).
+
+    Returns:
+        A :class:`Report`; ``report.ok`` is True when nothing is violated.
+    """
+    if not isinstance(traj, JointTrajectory):
+        raise TypeError(f"check() needs a JointTrajectory, got {type(traj).__name__}; wrap "
+                        "arrays with JointTrajectory(times, q)")
+    blocks = _scene_blocks(scene)
+    world = world or build_collision_world()
+    tcp = world.tcp_positions(panda.to_finger_q(traj.q))
+    track = track_blocks(traj, blocks, tcp)
+    viol = _limit_violations(traj)
+    coll, min_self, min_env, cs, ce = _collision_pass(traj, world, track, min_distance)
+    viol = sorted(viol + coll, key=lambda v: (v.index, KINDS.index(v.kind)))
+    notes = []
+    for kf, b in track.events:
+        if kf.kind == "grasp" and b is None:
+            notes.append(f"grasp keyframe at waypoint {kf.index} (t={kf.time:.2f} s) holds no "
+                         f"block (none within reach of the TCP)")
+    return Report(not viol, tuple(viol), traj.times, min_self, min_env, cs, ce,
+                  tuple(traj.keyframes()), track.carried, tuple(notes))
+
+
+__all__ = ["Violation", "Report", "check", "KINDS", "POSE_KINDS", "OBSTACLES"]

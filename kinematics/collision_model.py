@@ -1,0 +1,149 @@
+"""Pinocchio + coal collision model of the Panda with the table and the three blocks.
+
+Robot geometry: the example-robot-data collision meshes (STL) replaced by their **convex
+hulls**, as MuJoCo (and therefore mink's ``CollisionAvoidanceLimit``) collides them; hull
+distances are conservative with respect to the raw meshes and ~100x faster to compute
+(coal's GJK/EPA on convex shapes, ~0.02 ms for all 44 self pairs). The finger pads are the
+URDF's boxes. Self-collision pairs: all pairs minus the SRDF's disabled ones (44 pairs).
+
+Environment: the table box (``robots.scene.TABLE_CENTER`` / ``TABLE_HALF_SIZE``) and three
+5 cm cube blocks attached to the universe; their placements are set per trajectory segment
+(:meth:`CollisionWorld.set_block_poses`) because blocks move when they are carried. Pairs:
+every robot geom against every block, every robot geom except ``panda_link0`` (bolted onto
+the table) against the table.
+
+Distances are signed, in metres: negative = penetration depth (EPA).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from robots import panda
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE, TABLE_CENTER, TABLE_HALF_SIZE
+
+TABLE = "table"
+BLOCK_GEOMS: tuple[str, ...] = tuple(f"block_{b}" for b in BLOCK_NAMES)
+OBSTACLES: tuple[str, ...] = (TABLE,) + BLOCK_GEOMS  # obstacle index 0 = table, 1..3 = R, G, B
+SELF = -1  # obstacle index of a self-collision pair
+
+
+def link_name(geom_name: str) -> str:
+    """'panda_leftfinger_2' -> 'panda_leftfinger' (Pinocchio appends the geometry number)."""
+    head, _, tail = geom_name.rpartition("_")
+    return head if tail.isdigit() and head else geom_name
+
+
+@dataclass
+class CollisionWorld:
+    """Models and per-pair bookkeeping for distance queries (one per thread; mutable).
+
+    Attributes:
+        model, data: Pinocchio kinematic model (nq = 9: 7 arm + 2 finger joints) and data.
+        geom_model, geom_data: geometry model (robot hulls + table + blocks) and its data.
+        pair_obstacle: (P,) obstacle index of each collision pair: -1 self, 0 table, 1..3 block.
+        pair_links: P tuples (robot link, other link or obstacle name).
+        block_geom_ids: geometry ids of the R, G, B blocks.
+    """
+
+    model: pin.Model
+    data: pin.Data
+    geom_model: pin.GeometryModel
+    geom_data: pin.GeometryData
+    pair_obstacle: np.ndarray
+    pair_links: tuple[tuple[str, str], ...]
+    block_geom_ids: tuple[int, ...]
+    tcp_frame: int
+
+    @property
+    def self_pairs(self) -> np.ndarray:
+        return np.flatnonzero(self.pair_obstacle == SELF)
+
+    @property
+    def env_pairs(self) -> np.ndarray:
+        return np.flatnonzero(self.pair_obstacle >= 0)
+
+    def set_block_poses(self, poses: np.ndarray) -> None:
+        """Place the blocks: ``poses`` (3, 4, 4) world poses of R, G, B (m)."""
+        for gid, T in zip(self.block_geom_ids, poses):
+            self.geom_model.geometryObjects[gid].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+
+    def set_exempt_block(self, block: int | None) -> None:
+        """Deactivate the pairs of ``block`` (0..2, the carried one) and activate all others."""
+        gd = self.geom_data
+        for k, ob in enumerate(self.pair_obstacle):
+            if ob >= 1 and ob - 1 == block:
+                gd.deactivateCollisionPair(k)
+            else:
+                gd.activateCollisionPair(k)
+
+    def distances(self, q9: np.ndarray) -> np.ndarray:
+        """(P,) signed distances (m) of all pairs at configuration ``q9`` (inactive pairs: +inf)."""
+        pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, q9)
+        d = np.fromiter((r.min_distance for r in self.geom_data.distanceResults), float,
+                        count=len(self.pair_obstacle))
+        active = np.fromiter(self.geom_data.activeCollisionPairs, bool, count=len(d))
+        d[~active] = np.inf
+        return d
+
+    def tcp_positions(self, q9s: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) TCP world poses for configurations (N, 9)."""
+        out = np.empty((len(q9s), 4, 4))
+        for i, q in enumerate(q9s):
+            pin.framesForwardKinematics(self.model, self.data, q)
+            out[i] = self.data.oMf[self.tcp_frame].homogeneous
+        return out
+
+
+@functools.cache
+def _panda() -> panda.PinocchioPanda:
+    return panda.build_pinocchio()
+
+
+def block_pose(center: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = center
+    if rotation is not None:
+        T[:3, :3] = rotation
+    return T
+
+
+def build_collision_world() -> CollisionWorld:
+    """A fresh :class:`CollisionWorld` (robot models are built once per process and copied)."""
+    P = _panda()
+    model = P.model
+    gm = P.collision_model.copy()
+    for g in gm.geometryObjects:
+        if isinstance(g.geometry, coal.BVHModelBase):
+            g.geometry.buildConvexRepresentation(False)
+            g.geometry = g.geometry.convex
+    n_robot = gm.ngeoms
+    names = [link_name(g.name) for g in gm.geometryObjects]
+    obstacle = [SELF] * len(gm.collisionPairs)
+    links = [(names[p.first], names[p.second]) for p in gm.collisionPairs]
+    table = pin.GeometryObject(TABLE, 0, 0, pin.SE3(np.eye(3), np.array(TABLE_CENTER, float)),
+                               coal.Box(*(2.0 * np.asarray(TABLE_HALF_SIZE, float))))
+    tid = gm.addGeometryObject(table)
+    for i in range(n_robot):
+        if names[i] != "panda_link0":
+            gm.addCollisionPair(pin.CollisionPair(i, tid))
+            obstacle.append(0)
+            links.append((names[i], TABLE))
+    block_ids = []
+    for b, name in enumerate(BLOCK_GEOMS):
+        obj = pin.GeometryObject(name, 0, 0, pin.SE3(np.eye(3), np.array([0.0, 0.0, -10.0 - b])),
+                                 coal.Box(BLOCK_SIZE, BLOCK_SIZE, BLOCK_SIZE))
+        gid = gm.addGeometryObject(obj)
+        block_ids.append(gid)
+        for i in range(n_robot):
+            gm.addCollisionPair(pin.CollisionPair(i, gid))
+            obstacle.append(1 + b)
+            links.append((names[i], name))
+    gd = pin.GeometryData(gm)
+    return CollisionWorld(model, model.createData(), gm, gd, np.array(obstacle), tuple(links),
+                          tuple(block_ids), P.tcp_frame)
