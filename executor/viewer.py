@@ -61,6 +61,10 @@ class Viewer:
         for name in BLOCK_NAMES:
             self.vis[f"blocks/{name}"].set_object(
                 g.Box([BLOCK_SIZE] * 3), g.MeshLambertMaterial(color=_rgb_int(BLOCK_COLORS[name])))
+        # look at the task area from the front-right, like the scene camera
+        self.vis["/Cameras/default"].set_transform(_quat_pos_to_matrix(np.r_[0.45, 0.0, 0.0, 1, 0, 0, 0]))
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.9, 0.6, 0.7])
+        self.vis["/Grid"].set_property("visible", False)
         self.display(panda.home())
 
     @property
