@@ -210,35 +210,33 @@ def _scene_blocks(scene: Scene) -> np.ndarray:
 def _collision_pass(traj: JointTrajectory, world: CollisionWorld, track: BlockTrack,
                     min_distance: float):
     n = len(traj)
-    P = len(world.pair_obstacle)
-    dist = np.empty((n, P))
     q9 = panda.to_finger_q(traj.q)
+    min_self, min_env = np.empty(n), np.empty(n)
+    arg_self, arg_env = np.empty(n, int), np.empty(n, int)
+    thresh = min_distance - 1e-9
+    out = []
+    t = traj.times
     for seg in track.segments:
         world.set_block_poses(seg.block_poses)
         world.set_exempt_block(seg.carried)
         for i in range(seg.start, seg.stop):
-            dist[i] = world.distances(q9[i])
-    is_self = world.pair_obstacle == SELF
-    d_self = np.where(is_self, dist, np.inf)
-    d_env = np.where(~is_self, dist, np.inf)
-    min_self, min_env = d_self.min(axis=1), d_env.min(axis=1)
-    arg_self = np.unravel_index(np.argmin(d_self), d_self.shape)[1]
-    arg_env = np.unravel_index(np.argmin(d_env), d_env.shape)[1]
-    out = []
-    t = traj.times
-    rows = np.flatnonzero(dist.min(axis=1) < min_distance - 1e-9)
-    for i in rows:
-        best: dict[tuple[str, str], tuple[float, int]] = {}
-        for k in np.flatnonzero(dist[i] < min_distance - 1e-9):
-            key = world.pair_links[k]
-            if key not in best or dist[i, k] < best[key][0]:
-                best[key] = (float(dist[i, k]), int(k))
-        for (a, b), (d, k) in sorted(best.items(), key=lambda kv: kv[1][0]):
-            kind = "self_collision" if world.pair_obstacle[k] == SELF else "collision"
-            out.append(Violation(kind, int(i), float(t[i]),
-                                 f"{a} vs {b}: {100 * d:+.1f} cm at t={t[i]:.2f} s",
-                                 d, float(min_distance), pair=(a, b)))
-    return out, min_self, min_env, world.pair_links[arg_self], world.pair_links[arg_env]
+            min_self[i], arg_self[i], min_env[i], arg_env[i] = world.min_distances(q9[i])
+            if min_self[i] >= thresh and min_env[i] >= thresh:
+                continue
+            dist = world.pair_distances()
+            best: dict[tuple[str, str], tuple[float, int]] = {}
+            for k in np.flatnonzero(dist < thresh):
+                key = world.pair_links[k]
+                if key not in best or dist[k] < best[key][0]:
+                    best[key] = (float(dist[k]), int(k))
+            for (a, b), (d, k) in sorted(best.items(), key=lambda kv: kv[1][0]):
+                kind = "self_collision" if world.pair_obstacle[k] == SELF else "collision"
+                out.append(Violation(kind, int(i), float(t[i]),
+                                     f"{a} vs {b}: {100 * d:+.1f} cm at t={t[i]:.2f} s",
+                                     d, float(min_distance), pair=(a, b)))
+    cs = world.pair_links[arg_self[np.argmin(min_self)]]
+    ce = world.pair_links[arg_env[np.argmin(min_env)]]
+    return out, min_self, min_env, cs, ce
 
 
 def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
@@ -260,7 +258,7 @@ def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
                         "arrays with JointTrajectory(times, q)")
     blocks = _scene_blocks(scene)
     world = world or build_collision_world()
-    tcp = world.tcp_positions(panda.to_finger_q(traj.q))
+    tcp = world.tcp_poses(panda.to_finger_q(traj.q))
     track = track_blocks(traj, blocks, tcp)
     viol = _limit_violations(traj)
     coll, min_self, min_env, cs, ce = _collision_pass(traj, world, track, min_distance)

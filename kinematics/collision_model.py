@@ -41,24 +41,36 @@ def link_name(geom_name: str) -> str:
 
 @dataclass
 class CollisionWorld:
-    """Models and per-pair bookkeeping for distance queries (one per thread; mutable).
+    """Models and per-pair bookkeeping for distance queries (mutable: one per thread).
+
+    Two :class:`pinocchio.GeometryData` share the geometry model: ``self_data`` has only the
+    self-collision pairs active, ``env_data`` only the robot-vs-table/blocks pairs, so that
+    one ``pin.computeDistances`` call each (C++, returns the index of the closest active pair)
+    gives the two minima without touching every pair from Python.
 
     Attributes:
         model, data: Pinocchio kinematic model (nq = 9: 7 arm + 2 finger joints) and data.
-        geom_model, geom_data: geometry model (robot hulls + table + blocks) and its data.
+        geom_model: geometry model (robot hulls + table + blocks).
+        self_data, env_data: geometry data for self / environment pairs.
         pair_obstacle: (P,) obstacle index of each collision pair: -1 self, 0 table, 1..3 block.
         pair_links: P tuples (robot link, other link or obstacle name).
         block_geom_ids: geometry ids of the R, G, B blocks.
+        tcp_frame: frame id of the TCP.
     """
 
     model: pin.Model
     data: pin.Data
     geom_model: pin.GeometryModel
-    geom_data: pin.GeometryData
+    self_data: pin.GeometryData
+    env_data: pin.GeometryData
     pair_obstacle: np.ndarray
     pair_links: tuple[tuple[str, str], ...]
     block_geom_ids: tuple[int, ...]
     tcp_frame: int
+
+    def __post_init__(self):
+        for k, ob in enumerate(self.pair_obstacle):
+            (self.env_data if ob == SELF else self.self_data).deactivateCollisionPair(k)
 
     @property
     def self_pairs(self) -> np.ndarray:
@@ -71,27 +83,39 @@ class CollisionWorld:
     def set_block_poses(self, poses: np.ndarray) -> None:
         """Place the blocks: ``poses`` (3, 4, 4) world poses of R, G, B (m)."""
         for gid, T in zip(self.block_geom_ids, poses):
-            self.geom_model.geometryObjects[gid].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+            self.geom_model.geometryObjects[gid].placement = pin.SE3(
+                np.array(T[:3, :3]), np.array(T[:3, 3]))
 
     def set_exempt_block(self, block: int | None) -> None:
-        """Deactivate the pairs of ``block`` (0..2, the carried one) and activate all others."""
-        gd = self.geom_data
+        """Deactivate the pairs of ``block`` (0..2: the carried one), activate the other
+        environment pairs."""
+        gd = self.env_data
         for k, ob in enumerate(self.pair_obstacle):
+            if ob == SELF:
+                continue
             if ob >= 1 and ob - 1 == block:
                 gd.deactivateCollisionPair(k)
             else:
                 gd.activateCollisionPair(k)
 
-    def distances(self, q9: np.ndarray) -> np.ndarray:
-        """(P,) signed distances (m) of all pairs at configuration ``q9`` (inactive pairs: +inf)."""
-        pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, q9)
-        d = np.fromiter((r.min_distance for r in self.geom_data.distanceResults), float,
-                        count=len(self.pair_obstacle))
-        active = np.fromiter(self.geom_data.activeCollisionPairs, bool, count=len(d))
-        d[~active] = np.inf
-        return d
+    def min_distances(self, q9: np.ndarray) -> tuple[float, int, float, int]:
+        """(self distance, its pair, environment distance, its pair) at ``q9`` (m)."""
+        ks = pin.computeDistances(self.model, self.data, self.geom_model, self.self_data, q9)
+        ke = pin.computeDistances(self.model, self.data, self.geom_model, self.env_data, q9)
+        return (self.self_data.distanceResults[ks].min_distance, ks,
+                self.env_data.distanceResults[ke].min_distance, ke)
 
-    def tcp_positions(self, q9s: np.ndarray) -> np.ndarray:
+    def pair_distances(self) -> np.ndarray:
+        """(P,) distances of the last :meth:`min_distances` call (inactive pairs: +inf)."""
+        out = np.full(len(self.pair_obstacle), np.inf)
+        for gd in (self.self_data, self.env_data):
+            act = np.fromiter(gd.activeCollisionPairs, bool, count=len(out))
+            res = gd.distanceResults
+            for k in np.flatnonzero(act):
+                out[k] = res[int(k)].min_distance
+        return out
+
+    def tcp_poses(self, q9s: np.ndarray) -> np.ndarray:
         """(N, 4, 4) TCP world poses for configurations (N, 9)."""
         out = np.empty((len(q9s), 4, 4))
         for i, q in enumerate(q9s):
@@ -144,6 +168,6 @@ def build_collision_world() -> CollisionWorld:
             gm.addCollisionPair(pin.CollisionPair(i, gid))
             obstacle.append(1 + b)
             links.append((names[i], name))
-    gd = pin.GeometryData(gm)
-    return CollisionWorld(model, model.createData(), gm, gd, np.array(obstacle), tuple(links),
+    return CollisionWorld(model, model.createData(), gm, pin.GeometryData(gm),
+                          pin.GeometryData(gm), np.array(obstacle), tuple(links),
                           tuple(block_ids), P.tcp_frame)

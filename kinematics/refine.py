@@ -1,0 +1,167 @@
+r"""Repair infeasible waypoints with differential IK (mink) on the MuJoCo model.
+
+For each waypoint :math:`i` whose configuration violates a joint limit or collides (the
+"pose" kinds of :func:`kinematics.check`), the configuration is re-solved *from its
+feasible neighbour* :math:`q_{i-1}` (or :math:`q_{i+1}` for a run at the very start), in
+``substeps`` QP steps of :math:`\Delta t = (t_i - t_{i-1}) / \text{substeps}` each:
+
+.. math::
+    \min_{v}\; \|e_{\text{TCP}}(q) + J v\|^2_{W} + c_p \|q + v\Delta t - q_i\|^2
+    \quad \text{s.t.} \quad q^- \le q + v \Delta t \le q^+,\; |v| \le \dot q^{max},\;
+    \dot d_k \ge -\gamma\, (d_k - d_{min}) / \Delta t
+
+with :math:`e_{\text{TCP}}` the error to the input waypoint's TCP pose (``FrameTask`` on the
+``tcp`` site), the ``PostureTask`` toward the input posture, ``ConfigurationLimit``,
+``VelocityLimit`` (URDF) and ``CollisionAvoidanceLimit`` (:math:`d_k`: distance of geom pair
+:math:`k`) for every robot geom (links, hand, finger pads) against the table and the
+blocks that are not being carried, and the SRDF self-collision pairs. The finger joints are
+frozen (``DofFreezingTask`` as an equality constraint) at the input gripper opening,
+clipped to its range. Starting from a collision-free neighbour, the collision limit keeps
+the repaired waypoints out of collision while the tasks pull them toward the intended TCP
+pose and posture; the velocity limit keeps them within one step's reach of the neighbour.
+Feasible waypoints are returned unchanged.
+"""
+
+from __future__ import annotations
+
+import mink
+import numpy as np
+
+from kinematics.carry import track_blocks
+from kinematics.check import Report, check
+from kinematics.collision_model import SELF, CollisionWorld, build_collision_world
+from kinematics.mujoco_model import IKWorld, ik_world
+from kinematics.trajectory import JointTrajectory
+from robots import panda
+from robots.scene import Scene
+
+SOLVER = "daqp"
+
+
+class _IK:
+    """mink tasks and limits on the IK world, with one collision limit per carried block."""
+
+    def __init__(self, world: IKWorld, self_pairs: list[tuple[int, int]], *,
+                 min_distance: float, detection_distance: float, posture_cost: float,
+                 orientation_cost: float, gain: float):
+        self.world = world
+        m = world.model
+        self.cfg = mink.Configuration(m)
+        self.frame = mink.FrameTask("tcp", "site", position_cost=1.0,
+                                    orientation_cost=orientation_cost, lm_damping=1e-2)
+        self.posture = mink.PostureTask(m, cost=posture_cost)
+        fingers = [int(m.jnt_dofadr[m.joint(n).id]) for n in panda.FINGER_JOINT_NAMES]
+        self.freeze = mink.DofFreezingTask(m, dof_indices=fingers)
+        vel = dict(zip(panda.ARM_JOINT_NAMES, panda.velocity_limits()[:7]))
+        self.base_limits = [mink.ConfigurationLimit(m), mink.VelocityLimit(m, vel)]
+        self.self_pairs = self_pairs
+        self.kw = dict(gain=gain, minimum_distance_from_collisions=min_distance,
+                       collision_detection_distance=detection_distance)
+        self._collision: dict[int | None, mink.CollisionAvoidanceLimit] = {}
+
+    def collision_limit(self, carried: int | None) -> mink.CollisionAvoidanceLimit:
+        if carried not in self._collision:
+            w = self.world
+            robot = list(w.robot_geoms)
+            blocks = [g for b, g in enumerate(w.block_geoms) if b != carried]
+            pairs = [(robot[1:], [w.table_geom])]  # panda_link0 stands on the table
+            if blocks:
+                pairs.append((robot, blocks))
+            pairs += [([a], [b]) for a, b in self.self_pairs]
+            self._collision[carried] = mink.CollisionAvoidanceLimit(
+                w.model, geom_pairs=pairs, **self.kw)
+        return self._collision[carried]
+
+    def solve(self, q_start9: np.ndarray, q_goal9: np.ndarray, tcp_goal: np.ndarray,
+              carried: int | None, dt: float, substeps: int) -> np.ndarray:
+        """Move from ``q_start9`` toward the goal's TCP pose / posture for ``dt`` seconds."""
+        lo, hi = self.world.model.jnt_range[:9].T
+        q = np.clip(q_start9, lo, hi).copy()
+        q[7:9] = np.clip(q_goal9[7:9], lo[7:9], hi[7:9])
+        self.cfg.update(q)
+        self.frame.set_target(mink.SE3.from_matrix(tcp_goal))
+        self.posture.set_target(np.clip(q_goal9, lo, hi))
+        limits = self.base_limits + [self.collision_limit(carried)]
+        h = dt / substeps
+        for _ in range(substeps):
+            try:
+                v = mink.solve_ik(self.cfg, [self.frame, self.posture], h, SOLVER,
+                                  damping=1e-3, limits=limits, constraints=[self.freeze])
+            except mink.NoSolutionFound:
+                break
+            self.cfg.integrate_inplace(v, h)
+        return self.cfg.q.copy()
+
+
+def _runs(indices: list[int]) -> list[tuple[int, int]]:
+    """[3, 4, 5, 9] -> [(3, 5), (9, 9)]"""
+    out: list[tuple[int, int]] = []
+    for i in indices:
+        if out and i == out[-1][1] + 1:
+            out[-1] = (out[-1][0], i)
+        else:
+            out.append((i, i))
+    return out
+
+
+def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
+           substeps: int = 4, min_distance: float = 0.005, detection_distance: float = 0.03,
+           posture_cost: float = 1e-2, orientation_cost: float = 0.5, gain: float = 0.85,
+           world: CollisionWorld | None = None) -> JointTrajectory:
+    """Repair the waypoints of ``traj`` whose configuration is infeasible.
+
+    Args:
+        traj: the trajectory (any time grid; at the control rate the velocity limit is
+            meaningful per step).
+        scene: block positions.
+        report: ``check(traj, scene)`` if already computed.
+        substeps: QP steps per waypoint.
+        min_distance: clearance (m) the collision limit keeps between geom pairs.
+        detection_distance: pairs closer than this (m) enter the QP.
+        posture_cost, orientation_cost: task weights (the TCP position cost is 1).
+        gain: collision-limit gain in (0, 1].
+        world: a collision world to reuse for ``check``.
+
+    Returns:
+        A trajectory with the same time stamps; only the repaired waypoints differ (the
+        gripper channel is clipped to its range there).
+    """
+    world = world or build_collision_world()
+    report = report if report is not None else check(traj, scene, world=world)
+    bad = report.infeasible_poses()
+    if not bad:
+        return traj
+    q9 = panda.to_finger_q(traj.q)
+    tcp = world.tcp_poses(q9)
+    track = track_blocks(traj, np.asarray(scene.blocks, float), tcp)
+    segment_of = np.empty(len(traj), dtype=int)
+    for s, seg in enumerate(track.segments):
+        segment_of[seg.start:seg.stop] = s
+    iw = ik_world()
+    self_pairs = [(p.first, p.second) for k, p in enumerate(world.geom_model.collisionPairs)
+                  if world.pair_obstacle[k] == SELF]
+    ik = _IK(iw, self_pairs, min_distance=min_distance, detection_distance=detection_distance,
+             posture_cost=posture_cost, orientation_cost=orientation_cost, gain=gain)
+    out = q9.copy()
+    n = len(traj)
+    t = traj.times
+    current_segment = -1
+    for a, b in _runs(bad):
+        if a > 0:
+            order, prev = range(a, b + 1), a - 1
+        elif b < n - 1:
+            order, prev = range(b, a - 1, -1), b + 1
+        else:
+            order, prev = range(a, b + 1), a
+        for i in order:
+            s = segment_of[i]
+            if s != current_segment:
+                iw.set_block_poses(track.segments[s].block_poses)
+                current_segment = s
+            out[i] = ik.solve(out[prev], q9[i], tcp[i], track.segments[s].carried,
+                              abs(t[i] - t[prev]) or 1e-2, substeps)
+            prev = i
+    q8 = panda.from_finger_q(out)
+    lo, hi = panda.joint_ranges().T
+    q8[bad, 7] = np.clip(q8[bad, 7], lo[7], hi[7])
+    return traj.with_q(q8)

@@ -1,0 +1,315 @@
+r"""Trajectory smoothing with casadi ``Opti`` + IPOPT.
+
+The smoothed trajectory is a uniform cubic B-spline :math:`q(t) = \sum_j c_j B_j(t)` with
+knots every :math:`h \approx` ``knot_dt`` over the trajectory's span, sampled back on the
+trajectory's own time grid (the control rate). Its control points :math:`c_j \in
+\mathbb{R}^8` solve
+
+.. math::
+    \min_c\; \lambda \sum_k w_k \,\|S (q(t_k) - r_k)\|^2 \Delta t
+          + \int \|S\, q^{(m)}(t)\|^2 dt
+
+    \text{s.t.}\; q^- \le c_j \le q^+,\quad |c_{j+1} - c_j| / h \le \dot q^{max},\quad
+    |c_{j-1} - 2 c_j + c_{j+1}| / h^2 \le \ddot q^{max},
+
+    q(t_0) = r_0,\; \dot q(t_0) = \dot q_0\ (\text{fixed start state}),\quad
+    q(t_k) = r_k \text{ at grasp/release keyframes},
+
+    z_{tcp}(q(t_k)) \ge \max(\min(z_{table} + h_{min},\, \underline z_k),\; \underline z_k - \delta),
+    \quad \underline z_k = \min_{|t_l - t_k| \le \tau} z_{tcp}(r_l),
+
+with :math:`r_k` the (refined) input waypoints, :math:`S` = diag(1 / joint range), :math:`m`
+= 2 (acceleration) or 3 (jerk) and :math:`\lambda = \omega_c^{2m}`: for the unconstrained
+problem this is a low-pass filter :math:`1 / (1 + (\omega/\omega_c)^{2m})` with cut-off
+:math:`\omega_c = 2\pi f_c` (``cutoff_hz``). :math:`w_k` is ``keyframe_weight`` within
+``keyframe_window`` seconds of a keyframe (the arm should be still while the gripper moves),
+else 1. The limit constraints hold for the continuous spline, not just at the samples
+(convex-hull property of B-splines: the velocity is a quadratic B-spline with control points
+:math:`(c_{j+1} - c_j)/h`; the acceleration is piecewise linear between its knot values), so
+finite differences of the samples satisfy them too. The TCP height :math:`z_{tcp}` uses the
+symbolic forward kinematics of :mod:`kinematics.symbolic_fk`: the TCP never gets lower than
+the input's lowest point within :math:`\pm\tau` (``tcp_window``; the smoothed motion may lag
+or lead the input that much) by more than :math:`\delta` (``tcp_drop``), nor closer than
+:math:`h_{min}` to the table where the input was higher.
+
+A solve that does not converge within ``max_iter`` iterations / ``max_wall_time`` seconds
+returns the input (resampled to ``dt``) unchanged and says so in :class:`SmoothInfo`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from kinematics.symbolic_fk import SymbolicFK
+from kinematics.trajectory import GRASP_HYSTERESIS, GRASP_THRESHOLD, JointTrajectory
+from robots import panda
+from robots.scene import TABLE_TOP, Scene
+
+_PRINT_LEVEL = 0  # IPOPT verbosity (5 to debug)
+_EXPAND = False  # expanding the MX graph to SX costs more in construction than it saves
+_LIMIT_SHRINK = 0.99  # plan to 99 % of the velocity / acceleration limits (solver tolerance)
+
+
+class SmoothInfo(NamedTuple):
+    """What the smoother did.
+
+    Attributes:
+        success: the solver converged; False means the returned trajectory is the input.
+        status: IPOPT's return status (e.g. "Solve_Succeeded", "Maximum_Iterations_Exceeded").
+        iterations: IPOPT iterations.
+        solve_time: wall time of the whole call (s), build included.
+        sum_sq_acc_before, sum_sq_acc_after: :math:`\\sum_k \\|a_k\\|^2` of the finite-difference
+            accelerations (arm joints, rad^2/s^4) of the input (on the ``dt`` grid) and output.
+        n_knots: number of spline intervals.
+    """
+
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    sum_sq_acc_before: float
+    sum_sq_acc_after: float
+    n_knots: int
+
+    def __str__(self) -> str:
+        ratio = self.sum_sq_acc_before / max(self.sum_sq_acc_after, 1e-300)
+        return (f"smoothing {'ok' if self.success else 'FAILED (input returned)'}: "
+                f"{self.status}, {self.iterations} iterations, {self.solve_time:.3f} s, "
+                f"{self.n_knots} knots; sum |a|^2 {self.sum_sq_acc_before:.3g} -> "
+                f"{self.sum_sq_acc_after:.3g} (x{ratio:.1f} lower)")
+
+
+def sum_sq_acc(traj: JointTrajectory) -> float:
+    """:math:`\\sum_k \\|a_k\\|^2` over the arm joints' finite-difference accelerations."""
+    if len(traj) < 3:
+        return 0.0
+    return float(np.sum(traj.accelerations()[:, :7] ** 2))
+
+
+@functools.cache
+def _tcp_z_function() -> ca.Function:
+    from kinematics.collision_model import _panda
+
+    fk = SymbolicFK.from_pinocchio(_panda().model, panda.TCP_FRAME)
+    q = ca.SX.sym("q", fk.nq)
+    return ca.Function("tcp_z", [q], [fk.position(q)[2]])
+
+
+def _tcp_lower_bounds(ref: JointTrajectory, top: float, clearance: float, drop: float,
+                      window: float) -> np.ndarray:
+    """(N,) lower bounds of the TCP height (m) per sample of ``ref`` (see module docstring)."""
+    from kinematics.collision_model import _panda
+    import pinocchio as pin
+
+    pm = _panda()
+    dat = pm.model.createData()
+    q9 = panda.to_finger_q(ref.q)
+    z_ref = np.empty(len(ref))
+    for k in range(len(ref)):
+        pin.framesForwardKinematics(pm.model, dat, q9[k])
+        z_ref[k] = dat.oMf[pm.tcp_frame].translation[2]
+    dt = float(np.median(np.diff(ref.times)))
+    wn = max(0, int(round(window / dt)))
+    pad = np.pad(z_ref, wn, mode="edge")
+    z_min = np.lib.stride_tricks.sliding_window_view(pad, 2 * wn + 1).min(axis=1)
+    return np.maximum(np.minimum(top + clearance, z_min), z_min - drop) - 1e-4
+
+
+def bspline_basis(times: np.ndarray, t0: float, h: float, K: int, derivative: int = 0
+                  ) -> np.ndarray:
+    """(len(times), K + 3) matrix B with q(times) = B @ c for a uniform cubic B-spline with
+    knots t0 + h * [0..K] and control points c_{-1}..c_{K+1} (column j + 1 is c_j)."""
+    u = (np.asarray(times, float) - t0) / h
+    i = np.clip(np.floor(u), 0, K - 1).astype(int)
+    s = u - i
+    if derivative == 0:
+        w = np.stack([(1 - s) ** 3, 3 * s**3 - 6 * s**2 + 4, -3 * s**3 + 3 * s**2 + 3 * s + 1,
+                      s**3], axis=1) / 6.0
+    elif derivative == 1:
+        w = np.stack([-3 * (1 - s) ** 2, 9 * s**2 - 12 * s, -9 * s**2 + 6 * s + 3, 3 * s**2],
+                     axis=1) / (6.0 * h)
+    else:
+        raise ValueError("derivative must be 0 or 1")
+    B = np.zeros((len(u), K + 3))
+    rows = np.arange(len(u))
+    for k in range(4):
+        B[rows, i + k] = w[:, k]
+    return B
+
+
+def _sparse_dm(A: np.ndarray) -> ca.DM:
+    r, c = np.nonzero(A)
+    return ca.DM.triplet(r.tolist(), c.tolist(), ca.DM(A[r, c]), A.shape[0], A.shape[1])
+
+
+class _Problem:
+    """The data of one smoothing problem (everything but the set of TCP-constrained samples)."""
+
+    def __init__(self, ref: JointTrajectory, knot_dt: float, cutoff_hz: float, m: int,
+                 v0: np.ndarray, keyframe_idx: list[int], w: np.ndarray):
+        self.ref = ref
+        t = ref.times
+        self.t0, T = float(t[0]), float(t[-1] - t[0])
+        self.T = T
+        self.K = max(1, math.ceil(T / knot_dt - 1e-9))
+        self.h = T / self.K
+        self.B = bspline_basis(t, self.t0, self.h, self.K)
+        self.lo, self.hi = panda.joint_ranges().T
+        self.Rc = np.clip(ref.q, self.lo, self.hi)  # pinned values must lie inside the bounds
+        self.m, self.lam = m, (2 * math.pi * cutoff_hz) ** (2 * m)
+        self.v0, self.keyframe_idx, self.w = v0, keyframe_idx, w
+
+    def solve(self, fk_samples: np.ndarray, z_lb: np.ndarray, c_init: np.ndarray,
+              ipopt: dict) -> tuple[np.ndarray | None, dict]:
+        """Build the Opti problem with the TCP constraint at ``fk_samples`` and solve it."""
+        K, h, N = self.K, self.h, len(self.ref)
+        lo, hi = self.lo, self.hi
+        vmax = panda.velocity_limits() * _LIMIT_SHRINK
+        amax = panda.ACCELERATION_LIMITS * _LIMIT_SHRINK
+        Sd = ca.DM(1.0 / (hi - lo))
+        dt = float(np.median(np.diff(self.ref.times)))
+        opti = ca.Opti()
+        C = opti.variable(8, K + 3)
+        Q = C @ _sparse_dm(self.B).T  # (8, N) samples
+        E = (Q - ca.DM(self.ref.q.T)) * ca.repmat(Sd, 1, N)
+        track = self.lam * dt * ca.sum2(ca.sum1(E**2) * ca.DM(self.w).T)
+        A = (C[:, :-2] - 2 * C[:, 1:-1] + C[:, 2:]) / h**2  # (8, K+1) acceleration at knots
+        As = A * ca.repmat(Sd, 1, K + 1)
+        if self.m == 2:  # exact integral of the piecewise-linear acceleration squared
+            effort = h / 3 * ca.sum1(ca.sum2(As[:, :-1] ** 2 + As[:, :-1] * As[:, 1:]
+                                             + As[:, 1:] ** 2))
+        else:  # piecewise-constant jerk
+            effort = ca.sumsqr((As[:, 1:] - As[:, :-1]) / h) * h
+        opti.minimize((track + effort) / self.T)
+        # limits (continuous time, convex hull of the control points)
+        opti.subject_to(opti.bounded(ca.repmat(ca.DM(lo), 1, K + 3), C,
+                                     ca.repmat(ca.DM(hi), 1, K + 3)))
+        V = (C[:, 1:] - C[:, :-1]) / h
+        opti.subject_to(opti.bounded(-ca.repmat(ca.DM(vmax), 1, K + 2), V,
+                                     ca.repmat(ca.DM(vmax), 1, K + 2)))
+        opti.subject_to(opti.bounded(-ca.repmat(ca.DM(amax), 1, K + 1), A,
+                                     ca.repmat(ca.DM(amax), 1, K + 1)))
+        # fixed start state
+        t0 = np.array([self.t0])
+        opti.subject_to(C @ ca.DM(bspline_basis(t0, self.t0, h, K)).T == ca.DM(self.Rc[0]))
+        opti.subject_to(C @ ca.DM(bspline_basis(t0, self.t0, h, K, 1)).T == ca.DM(self.v0))
+        # pinned keyframes
+        if self.keyframe_idx:
+            idx = self.keyframe_idx
+            Bk = bspline_basis(self.ref.times[idx], self.t0, h, K)
+            opti.subject_to(C @ _sparse_dm(Bk).T == ca.DM(self.Rc[idx].T))
+        # TCP height (symbolic FK) at the chosen samples
+        if len(fk_samples):
+            j = np.asarray(fk_samples)
+            Qj = C @ _sparse_dm(self.B[j]).T
+            opti.subject_to(_tcp_z_function().map(len(j))(Qj[:7, :]) >= ca.DM(z_lb[j]).T)
+        opti.set_initial(C, c_init)
+        opti.solver("ipopt", {"expand": _EXPAND, "print_time": False, "error_on_fail": False},
+                    dict({"print_level": _PRINT_LEVEL, "sb": "yes", "tol": 1e-6,
+                          "constr_viol_tol": 1e-7, "mu_strategy": "adaptive"}, **ipopt))
+        try:
+            Cv = np.asarray(opti.solve().value(C))
+        except RuntimeError:  # casadi raises when IPOPT does not succeed
+            Cv = None
+        return Cv, opti.stats()
+
+
+def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, *,
+           knot_dt: float = 0.1, cutoff_hz: float = 1.0, minimize: str = "acceleration",
+           start_velocity: np.ndarray | None = None, pin_keyframes: bool = True,
+           keyframe_window: float = 0.2, keyframe_weight: float = 10.0,
+           weights: np.ndarray | None = None, tcp_constraint: bool = True,
+           table_clearance: float = 0.015, tcp_drop: float = 0.005, tcp_window: float = 0.3,
+           max_iter: int = 100, max_wall_time: float = 2.0, max_rounds: int = 3,
+           threshold: float = GRASP_THRESHOLD, hysteresis: float = GRASP_HYSTERESIS,
+           ) -> tuple[JointTrajectory, SmoothInfo]:
+    """Smooth ``traj`` on the ``dt`` grid (see the module docstring for the problem).
+
+    The TCP-height constraint is generated lazily: a round solves with the constraint at the
+    samples where an earlier round violated it (+-2 samples; none at first), evaluates the
+    bound at every sample numerically, and stops when nothing is violated (``max_rounds``
+    rounds at most). The result satisfies the constraint at every sample, at the cost of one
+    solve when it is inactive, which is the common case.
+
+    Args:
+        traj: (refined) trajectory; resampled to ``dt`` first when it is not on that grid.
+        scene: gives the table height (default ``robots.scene.TABLE_TOP``).
+        dt: output sample period (s), the control rate.
+        knot_dt: spline knot spacing (s); shorter follows the input more closely but costs
+            more solver time.
+        cutoff_hz: cut-off frequency f_c of the equivalent low-pass filter (Hz).
+        minimize: "acceleration" or "jerk".
+        start_velocity: (8,) joint velocity at t_0 (default: at rest).
+        pin_keyframes: pin q at the grasp/release keyframes to the input's.
+        keyframe_window, keyframe_weight: extra tracking weight near keyframes (s, factor).
+        weights: optional (N,) per-sample tracking weights, multiplied in (the pipeline raises
+            them where a smoothed trajectory collided).
+        tcp_constraint: enforce the TCP-height constraint (symbolic FK).
+        table_clearance: h_min (m); tcp_drop: delta (m); tcp_window: tau (s).
+        max_iter, max_wall_time: IPOPT iteration and wall-time limits per round.
+        max_rounds: rounds of lazy TCP-constraint generation.
+
+    Returns:
+        (trajectory on the ``dt`` grid, :class:`SmoothInfo`). On failure the trajectory is the
+        resampled input and ``info.success`` is False.
+    """
+    t_start = time.perf_counter()
+    if minimize not in ("acceleration", "jerk"):
+        raise ValueError(f"minimize must be 'acceleration' or 'jerk', got {minimize!r}")
+    if not (np.isfinite(dt) and dt > 0 and np.isfinite(knot_dt) and knot_dt > 0):
+        raise ValueError(f"dt and knot_dt must be positive seconds, got {dt!r}, {knot_dt!r}")
+    ref = traj if traj.is_uniform(dt) else traj.resample(dt)
+    N = len(ref)
+    t = ref.times
+    before = sum_sq_acc(ref)
+    v0 = np.zeros(8) if start_velocity is None else np.asarray(start_velocity, float).reshape(8)
+    w = np.ones(N) if weights is None else np.asarray(weights, float).reshape(N).copy()
+    keyframes = ref.keyframes(threshold, hysteresis) if pin_keyframes else []
+    for kf in keyframes:
+        w[np.abs(t - kf.time) <= keyframe_window] *= keyframe_weight
+    P = _Problem(ref, knot_dt, cutoff_hz, 2 if minimize == "acceleration" else 3, v0,
+                 [kf.index for kf in keyframes], w)
+    K, h = P.K, P.h
+    if tcp_constraint:
+        top = TABLE_TOP if scene is None else float(scene.table_top)
+        zlb = _tcp_lower_bounds(ref, top, table_clearance, tcp_drop, tcp_window)
+    else:
+        zlb = np.full(N, -np.inf)
+    # initial guess: control points = the input at the knots (t0 - h .. t_end + h), clipped
+    c_init = np.clip(ref.at(P.t0 + h * np.arange(-1, K + 2)).T, P.lo[:, None], P.hi[:, None])
+    fk_samples = np.zeros(0, dtype=int)
+    ipopt = {"max_iter": int(max_iter), "max_wall_time": float(max_wall_time)}
+    status, iters, Cv = "not run", 0, None
+    for _ in range(max(1, max_rounds)):
+        Cv, stats = P.solve(fk_samples, zlb, c_init, ipopt)
+        status = str(stats.get("return_status", "unknown"))
+        iters += int(stats.get("iter_count", 0))
+        ok = Cv is not None and np.all(np.isfinite(Cv)) and (
+            bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level")
+        if not ok:
+            Cv = None
+            break
+        if not tcp_constraint:
+            break
+        z = np.asarray(_tcp_z_function().map(N)((P.B @ Cv.T)[:, :7].T)).ravel()
+        bad = np.flatnonzero(z < zlb - 1e-6)
+        if len(bad) == 0:
+            break
+        grown = np.unique(np.clip(np.concatenate([bad + d for d in range(-2, 3)]), 0, N - 1))
+        fk_samples = np.union1d(fk_samples, grown)
+        c_init = Cv
+    else:
+        status = f"TCP height still violated after {max_rounds} rounds"
+        Cv = None
+    elapsed = time.perf_counter() - t_start
+    if Cv is None:
+        return ref, SmoothInfo(False, status, iters, elapsed, before, before, K)
+    q = np.clip(P.B @ Cv.T, P.lo, P.hi)
+    out = ref.with_q(q)
+    return out, SmoothInfo(True, status, iters, elapsed, before, sum_sq_acc(out), K)
