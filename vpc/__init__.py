@@ -1,1 +1,58 @@
-"""vpc"""
+"""vpc: the variational predictive-coding network of Jung, Matsumoto & Tani (IROS 2019).
+
+Goal-directed visuomotor planning with a dual-stream (dorsal / ventral) network, visual
+attention through a spatial transformer, a background (working) memory and a latent
+intention inferred by error regression. This package knows tensors and the dataset format,
+nothing about MuJoCo or Pinocchio.
+
+Quick start::
+
+    import vpc
+    cfg = vpc.VPCConfig.from_preset("tiny")
+    vpc.train("data/train.h5", "runs/tiny", cfg, epochs=5)
+    model, config = vpc.load("runs/tiny")
+"""
+
+from .checkpoint import LoadedRun, load, save_checkpoint
+from .config import PRESETS, VPCConfig
+from .data import EpisodeSet, Fingerprint, frames_to_tensor, read_dataset, tensor_to_frames
+from .errors import (
+    CheckpointError,
+    ConfigError,
+    DatasetError,
+    NonFiniteLossError,
+    RunDirError,
+    VPCError,
+)
+from .intention import Gaussian, Intention, kl_normal
+from .motor import SparseMotorEncoding
+from .network import Losses, Rollout, VPCNetwork
+from .train import TrainResult, train
+
+__all__ = [
+    "PRESETS",
+    "CheckpointError",
+    "ConfigError",
+    "DatasetError",
+    "EpisodeSet",
+    "Fingerprint",
+    "Gaussian",
+    "Intention",
+    "LoadedRun",
+    "Losses",
+    "NonFiniteLossError",
+    "Rollout",
+    "RunDirError",
+    "SparseMotorEncoding",
+    "TrainResult",
+    "VPCConfig",
+    "VPCError",
+    "VPCNetwork",
+    "frames_to_tensor",
+    "kl_normal",
+    "load",
+    "read_dataset",
+    "save_checkpoint",
+    "tensor_to_frames",
+    "train",
+]

@@ -9,13 +9,19 @@ network from it.
 
 Presets differ only in sizes:
 
-======  =========================  ===================  ===========  ==========
-preset  visual maps (ConvLSTM)     motor units (LSTM)   integration  head hidden
-======  =========================  ===================  ===========  ==========
-paper   16 / 32 / 64               512 / 256 / 128      512          256
-cpu     8 / 16 / 16                64 / 32 / 32         64           64
-tiny    4 / 4 / 8                  16 / 16 / 16         16           16
-======  =========================  ===================  ===========  ==========
+======  ======================  ==========  =================  ===========  =====  =====
+preset  visual maps (ConvLSTM)  recurrent   motor units (LSTM)  integration  head   batch
+                                kernel
+======  ======================  ==========  =================  ===========  =====  =====
+paper   16 / 32 / 64            5 x 5       512 / 256 / 128    512          256    10
+cpu     8 / 16 / 16             3 x 3       64 / 32 / 32       64           64     20
+tiny    4 / 4 / 8               3 x 3       16 / 16 / 16       16           16     10
+======  ======================  ==========  =================  ===========  =====  =====
+
+The ``cpu`` preset doubles the paper's batch: on 2 CPU cores a training step is dominated by a
+per-time-step cost that does not grow with the batch (small convolutions' backward passes), so
+batch 20 is ~1.4x the sequence-steps/s of batch 10 (``bench/train_throughput.py``); that is what
+brings 100 epochs on 300 episodes under an hour. ``--set batch_size=10`` restores the paper's.
 """
 
 from __future__ import annotations
@@ -30,11 +36,13 @@ from .errors import ConfigError
 #: Size fields a preset sets (everything else is shared by all presets).
 SIZE_FIELDS = (
     "visual_channels",
+    "recurrent_kernel",
     "motor_units",
     "integration_units",
     "head_hidden",
     "encoder_channels",
     "encoder_hidden",
+    "batch_size",
 )
 
 #: Fields filled from the training data by :meth:`VPCConfig.with_data`.
@@ -47,6 +55,7 @@ class VPCConfig:
 
     Sizes (per preset):
         visual_channels: feature maps of the 3 ConvLSTM layers of each stream's visual pathway.
+        recurrent_kernel: kernel of the ConvLSTM recurrent convolution (not given in the paper).
         motor_units: units of the 3 LSTM layers of each stream's motor pathway.
         integration_units: units of the integration LSTM over both streams' top layers.
         head_hidden: hidden width of the attention and motor MLP heads.
@@ -87,6 +96,7 @@ class VPCConfig:
     preset: str = "cpu"
     # sizes
     visual_channels: tuple[int, ...] = (8, 16, 16)
+    recurrent_kernel: int = 3
     motor_units: tuple[int, ...] = (64, 32, 32)
     integration_units: int = 64
     head_hidden: int = 64
@@ -112,7 +122,7 @@ class VPCConfig:
     prefix_len: int = 5
     teacher_weight: float = 0.1
     # training
-    batch_size: int = 10
+    batch_size: int = 20
     lr: float = 5e-4
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
@@ -147,6 +157,8 @@ class VPCConfig:
             problems.append(f"motor_range needs {self.n_joints} [lo, hi] pairs")
         if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
             problems.append(f"motor_sigma needs {self.n_joints} values")
+        if self.recurrent_kernel < 1 or self.recurrent_kernel % 2 == 0:
+            problems.append("recurrent_kernel must be odd")
         if problems:
             raise ConfigError("invalid config: " + "; ".join(problems))
 
@@ -243,27 +255,33 @@ def _coerce(name: str, value: Any) -> Any:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
         visual_channels=(16, 32, 64),
+        recurrent_kernel=5,
         motor_units=(512, 256, 128),
         integration_units=512,
         head_hidden=256,
         encoder_channels=(32, 64),
         encoder_hidden=256,
+        batch_size=10,
     ),
     "cpu": dict(
         visual_channels=(8, 16, 16),
+        recurrent_kernel=3,
         motor_units=(64, 32, 32),
         integration_units=64,
         head_hidden=64,
         encoder_channels=(8, 16),
         encoder_hidden=64,
+        batch_size=20,
     ),
     "tiny": dict(
         visual_channels=(4, 4, 8),
+        recurrent_kernel=3,
         motor_units=(16, 16, 16),
         integration_units=16,
         head_hidden=16,
         encoder_channels=(4, 4),
         encoder_hidden=16,
+        batch_size=10,
     ),
 }
 

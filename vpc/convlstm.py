@@ -3,7 +3,7 @@
 For visual layer l at step t (maps of ``C`` channels and ``H x W`` pixels):
 
     [i, f, o, g] = W_x * x^{l-1}_t            bottom-up: conv 5x5, stride 2, pad 2
-                 + W_h * h^l_{t-1}            recurrent: conv 5x5, stride 1, pad 2
+                 + W_h * h^l_{t-1}            recurrent: conv k x k, stride 1, pad k // 2
                  + W_td (*) h^{l+1}_{t-1}     top-down: deconv 6x6, stride 2, pad 2 (lower layers)
                  + reshape(W_d z_{t-1})       dense: lateral motor state (and, on the top layer,
                                               the integration LSTM a_{t-1}) to a full C x H x W map
@@ -11,8 +11,9 @@ For visual layer l at step t (maps of ``C`` channels and ``H x W`` pixels):
     c^l_t = sigmoid(f) c^l_{t-1} + sigmoid(i) tanh(g)
     h^l_t = sigmoid(o) tanh(c^l_t)
 
-The paper gives the bottom-up and top-down kernels; the recurrent kernel is not stated, we use
-the bottom-up kernel size. The forget-gate bias starts at 1.
+The paper gives the bottom-up and top-down kernels; the recurrent kernel k is not stated
+(``config.recurrent_kernel``: 5 = the bottom-up size in the paper preset, 3 in the smaller ones).
+The forget-gate bias starts at 1.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class ConvLSTMCell(nn.Module):
         size: this layer's resolution H = W.
         dense_inputs: size of the dense (lateral / integration) input vector.
         topdown_channels: channels of the layer above (at half resolution), or None (top layer).
+        recurrent_kernel: kernel size of the recurrent convolution (odd).
     """
 
     def __init__(
@@ -39,11 +41,13 @@ class ConvLSTMCell(nn.Module):
         size: int,
         dense_inputs: int,
         topdown_channels: int | None,
+        recurrent_kernel: int = 5,
     ) -> None:
         super().__init__()
         self.channels, self.size = channels, size
         self.bottom_up = nn.Conv2d(in_channels, 4 * channels, 5, stride=2, padding=2)
-        self.recurrent = nn.Conv2d(channels, 4 * channels, 5, stride=1, padding=2, bias=False)
+        k = recurrent_kernel
+        self.recurrent = nn.Conv2d(channels, 4 * channels, k, stride=1, padding=k // 2, bias=False)
         self.top_down = (
             nn.ConvTranspose2d(topdown_channels, 4 * channels, 6, stride=2, padding=2, bias=False)
             if topdown_channels is not None
@@ -64,10 +68,11 @@ class ConvLSTMCell(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         """One step. ``x`` (B, Cin, 2H, 2W), ``h, c`` (B, C, H, W), ``dense`` (B, D), ``top_down`` (B, C', H/2, W/2)."""
         gates = self.bottom_up(x) + self.recurrent(h)
-        gates = gates + self.dense(dense).view(-1, 4 * self.channels, self.size, self.size)
+        gates += self.dense(dense).view(-1, 4 * self.channels, self.size, self.size)
         if self.top_down is not None and top_down is not None:
-            gates = gates + self.top_down(top_down)
-        i, f, o, g = gates.chunk(4, dim=1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h = torch.sigmoid(o) * torch.tanh(c)
+            gates += self.top_down(top_down)
+        ifo, g = gates.split([3 * self.channels, self.channels], 1)
+        i, f, o = torch.sigmoid(ifo).chunk(3, 1)
+        c = f * c + i * torch.tanh(g)
+        h = o * torch.tanh(c)
         return h, c

@@ -49,8 +49,9 @@ class AttentionHead(MLPHead):
 
     def constrain(self, a: Tensor) -> Tensor:
         """Raw outputs ``(B, 3)`` -> alpha = (s, tx, ty)."""
-        s = self.min_zoom + (1 - self.min_zoom) * torch.sigmoid(a[:, 0])
-        return torch.stack([s, (1 - s) * torch.tanh(a[:, 1]), (1 - s) * torch.tanh(a[:, 2])], -1)
+        a_s, a_t = a.split([1, 2], -1)
+        s = self.min_zoom + (1 - self.min_zoom) * torch.sigmoid(a_s)
+        return torch.cat([s, (1 - s) * torch.tanh(a_t)], -1)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.constrain(self.net(x))

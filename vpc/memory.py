@@ -17,9 +17,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch.nn.functional as F
+import torch
 from torch import Tensor, nn
 
+from .resample import upsample
 from .stn import stn_write
 
 
@@ -60,9 +61,7 @@ class VisualPredictionModule(nn.Module):
 
     def up(self, x: Tensor) -> Tensor:
         """Bilinear upsampling from the view resolution to the image resolution."""
-        if x.shape[-1] == self.image_size:
-            return x
-        return F.interpolate(x, size=self.image_size, mode="bilinear", align_corners=False)
+        return upsample(x, self.image_size)
 
     def forward(
         self,
@@ -82,13 +81,17 @@ class VisualPredictionModule(nn.Module):
             g_f, g_b: foreground and memory gates (B, 1, V, V); bg: memory bg_t (B, 3, H, W).
                 Required with background memory, ignored without.
         """
-        peripheral = self.up(pv)
-        write_mask = stn_write(g_w, alpha, self.image_size)
-        w = (1 - write_mask) * peripheral + write_mask * stn_write(cv, alpha, self.image_size)
+        # One upsampling and one STN write for all maps (same result as one call per map).
+        central = stn_write(torch.cat([cv, g_w], 1), alpha, self.image_size)
+        f_w_cv, write_mask = central.split([3, 1], 1)
         if self.memory is None:
+            peripheral = self.up(pv)
+            w = (1 - write_mask) * peripheral + write_mask * f_w_cv
             return VisualPrediction(w, w, peripheral, write_mask, None, None, None)
         assert g_f is not None and g_b is not None and bg is not None
-        fg, gb = self.up(g_f), self.up(g_b)
+        up = self.up(torch.cat([pv, g_f, g_b], 1))
+        peripheral, fg, gb = up.split([3, 1, 1], 1)
+        w = (1 - write_mask) * peripheral + write_mask * f_w_cv
         r = self.memory.read(bg, fg)
         v = r + fg * w
         return VisualPrediction(v, w, peripheral, write_mask, r, self.memory.update(bg, gb, w), fg)

@@ -165,15 +165,17 @@ class VPCNetwork(nn.Module):
 
     def predict(self, state: NetworkState, background: Tensor | None) -> StepPrediction:
         """Heads + visual prediction module: the prediction for the next step."""
-        d = self.dorsal.predict(state.dorsal)
-        v = self.ventral.predict(state.ventral)
+        d = self.dorsal.predict(state.dorsal)  # [pv, g_f, g_b]
+        v = self.ventral.predict(state.ventral)  # [cv, g_w]
+        pv, g_f, g_b = d.split([3, 1, 1], 1) if d.shape[1] == 5 else (d, None, None)
+        cv, g_w = v.split([3, 1], 1)
         m1 = torch.cat([state.dorsal.mh[0], state.ventral.mh[0]], -1)
         alpha = self.attention_head(m1)
-        vp = self.prediction(d["pv"], v["cv"], v["g_w"], alpha, d["g_f"], d["g_b"], background)
+        vp = self.prediction(pv, cv, g_w, alpha, g_f, g_b, background)
         return StepPrediction(
             frame=vp.frame,
             peripheral=vp.peripheral,
-            central=v["cv"],
+            central=cv,
             write_mask=vp.write_mask,
             background=vp.background,
             read_memory=vp.read,

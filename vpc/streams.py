@@ -25,11 +25,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .config import VPCConfig
 from .convlstm import ConvLSTMCell
+from .resample import downsample
 from .stn import stn_read
 
 
@@ -69,6 +69,7 @@ class Stream(nn.Module):
                     sizes[l],
                     dense_inputs=dense,
                     topdown_channels=None if top else C[l + 1],
+                    recurrent_kernel=config.recurrent_kernel,
                 )
             )
             bottom_up = motor_in if l == 0 else U[l - 1]
@@ -106,52 +107,53 @@ class Stream(nn.Module):
         return StreamState(vh, vc, mh, mc)
 
 
-def _image_head(channels: int, out: int) -> nn.ConvTranspose2d:
-    return nn.ConvTranspose2d(channels, out, 6, stride=2, padding=2)
-
-
 class DorsalStream(Stream):
-    """Peripheral stream: sees the whole frame at half resolution, predicts pv, g_f, g_b."""
+    """Peripheral stream: sees the whole frame at half resolution, predicts pv, g_f, g_b.
+
+    The three image heads are one deconvolution with 3 + 1 + 1 output channels (the same
+    parameters as three separate deconvolutions, in one call): ``image_head.weight`` is
+    ``(C1, 5, 6, 6)``, channels 0-2 -> pv, 3 -> g_f, 4 -> g_b (3 channels, pv only, without memory).
+    """
 
     def __init__(self, config: VPCConfig) -> None:
         super().__init__(config)
-        self.view_size = config.view_size
-        c1 = config.visual_channels[0]
-        self.pv = _image_head(c1, 3)
-        self.g_f = _image_head(c1, 1) if config.background_memory else None
-        self.g_b = _image_head(c1, 1) if config.background_memory else None
+        self.pool = config.image_size // config.view_size
+        self.background_memory = config.background_memory
+        self.image_head = nn.ConvTranspose2d(
+            config.visual_channels[0], 5 if config.background_memory else 3, 6, stride=2, padding=2
+        )
 
     def view(self, frame: Tensor, read_memory: Tensor | None) -> Tensor:
         """x_d = downsample([v_t, r_t]) -> (B, 6, V, V) (3 channels without memory)."""
         x = frame if read_memory is None else torch.cat([frame, read_memory], 1)
-        return F.adaptive_avg_pool2d(x, self.view_size)
+        return downsample(x, self.pool)
 
-    def predict(self, state: StreamState) -> dict[str, Tensor | None]:
-        """pv = tanh(deconv(h^1)), g_f = sigmoid(deconv(h^1)), g_b = sigmoid(deconv(h^1))."""
-        h1 = state.vh[0]
-        return {
-            "pv": torch.tanh(self.pv(h1)),
-            "g_f": torch.sigmoid(self.g_f(h1)) if self.g_f is not None else None,
-            "g_b": torch.sigmoid(self.g_b(h1)) if self.g_b is not None else None,
-        }
+    def predict(self, state: StreamState) -> Tensor:
+        """[pv, g_f, g_b] = [tanh, sigmoid, sigmoid](deconv(h^1)), stacked as (B, 5, V, V)."""
+        y = self.image_head(state.vh[0])
+        if not self.background_memory:
+            return torch.tanh(y)
+        pv, gates = y.split([3, 2], 1)
+        return torch.cat([torch.tanh(pv), torch.sigmoid(gates)], 1)
 
 
 class VentralStream(Stream):
-    """Central stream: sees the attention window, predicts cv and g_w."""
+    """Central stream: sees the attention window, predicts cv and g_w.
+
+    ``image_head.weight`` is ``(C1, 4, 6, 6)``: channels 0-2 -> cv, 3 -> g_w.
+    """
 
     def __init__(self, config: VPCConfig) -> None:
         super().__init__(config)
         self.view_size = config.view_size
-        c1 = config.visual_channels[0]
-        self.cv = _image_head(c1, 3)
-        self.g_w = _image_head(c1, 1)
+        self.image_head = nn.ConvTranspose2d(config.visual_channels[0], 4, 6, stride=2, padding=2)
 
     def view(self, frame: Tensor, read_memory: Tensor | None, alpha: Tensor) -> Tensor:
         """x_v = read([v_t, r_t], alpha_t) -> (B, 6, V, V) (3 channels without memory)."""
         x = frame if read_memory is None else torch.cat([frame, read_memory], 1)
         return stn_read(x, alpha, self.view_size)
 
-    def predict(self, state: StreamState) -> dict[str, Tensor]:
-        """cv = tanh(deconv(h^1)), g_w = sigmoid(deconv(h^1))."""
-        h1 = state.vh[0]
-        return {"cv": torch.tanh(self.cv(h1)), "g_w": torch.sigmoid(self.g_w(h1))}
+    def predict(self, state: StreamState) -> Tensor:
+        """[cv, g_w] = [tanh, sigmoid](deconv(h^1)), stacked as (B, 4, V, V)."""
+        cv, g_w = self.image_head(state.vh[0]).split([3, 1], 1)
+        return torch.cat([torch.tanh(cv), torch.sigmoid(g_w)], 1)

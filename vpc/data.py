@@ -1,0 +1,225 @@
+"""Reading the demonstration datasets (HDF5) and their fingerprints.
+
+Layout (one file per split, written by ``executor``'s collector)::
+
+    /                attrs: version, split, seed, grid_n, T, dt, image_size, joint_names (8),
+                            joint_ranges (8, 2), combos, ...
+    /episodes/<i>/   images uint8 (T, S, S, 3), joints float32 (T, 8), blocks float32 (T, 3, 7)
+                     attrs: goal (e.g. "GBR"), cells int (3, 2), success bool
+
+Episodes are the subgroups of ``/episodes`` named by their decimal index, in numeric order.
+
+Fingerprint. Two levels, both stored in every checkpoint:
+
+- ``format``: the fields a model depends on, ``T, image_size, joint_names, joint_ranges``.
+  Any dataset a model is used with (train, test, a planning episode) must match it.
+- ``episodes``: the format plus ``split``, the number of episodes, their names and a SHA-256 of
+  all joint trajectories (cheap, and it changes whenever the demonstrations do). The free
+  per-sequence posteriors are tied to it: ``--resume`` needs the very same training set.
+
+Each level has a short SHA-256 ``digest`` of its canonical JSON; the field values are stored
+too, so a refusal can name the fields that differ.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import torch
+from torch import Tensor
+
+from .errors import DatasetError
+
+REQUIRED_ROOT_ATTRS = ("T", "image_size", "joint_names", "joint_ranges")
+FORMAT_FIELDS = ("T", "image_size", "joint_names", "joint_ranges")
+
+
+@dataclass(frozen=True)
+class Fingerprint:
+    """What a model needs to know about the data it was trained on (see the module docstring)."""
+
+    fields: dict[str, Any]
+
+    @property
+    def format(self) -> dict[str, Any]:
+        return {k: self.fields[k] for k in FORMAT_FIELDS}
+
+    @property
+    def format_digest(self) -> str:
+        return _digest(self.format)
+
+    @property
+    def digest(self) -> str:
+        return _digest(self.fields)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"fields": self.fields, "format_digest": self.format_digest, "digest": self.digest}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Fingerprint:
+        return cls(dict(d["fields"]))
+
+    def diff(self, other: Fingerprint, level: str = "format") -> list[str]:
+        """``"field: mine vs theirs"`` for every differing field of ``level`` ('format' or 'episodes')."""
+        keys = FORMAT_FIELDS if level == "format" else tuple(self.fields)
+        out = []
+        for k in keys:
+            a, b = self.fields.get(k), other.fields.get(k)
+            if a != b:
+                out.append(f"{k}: {_short(a)} vs {_short(b)}")
+        return out
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass
+class EpisodeSet:
+    """All episodes of one dataset file, in memory.
+
+    Attributes:
+        images: uint8 ``(N, T, S, S, 3)``.
+        joints: float32 ``(N, T, 8)``.
+        goals: goal combo per episode (e.g. ``"GBR"``).
+        names: episode group names (``"0", "1", ...``).
+        attrs: the root attributes (JSON-friendly).
+        fingerprint: see the module docstring.
+    """
+
+    images: np.ndarray
+    joints: np.ndarray
+    goals: list[str]
+    names: list[str]
+    attrs: dict[str, Any]
+    fingerprint: Fingerprint
+    path: Path | None = None
+    success: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+    def __len__(self) -> int:
+        return self.images.shape[0]
+
+    @property
+    def T(self) -> int:
+        return self.images.shape[1]
+
+    @property
+    def image_size(self) -> int:
+        return self.images.shape[2]
+
+
+def _plain(v: Any) -> Any:
+    """h5py attribute values -> JSON-friendly Python values."""
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.ndarray):
+        if v.dtype.kind in "SO":
+            return [_plain(x) for x in v.tolist()]
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def read_dataset(path: str | Path, expect_image_size: int | None = None) -> EpisodeSet:
+    """Read and validate a dataset file.
+
+    Raises:
+        DatasetError: the file is missing or unreadable, a required attribute or dataset is
+            missing, shapes disagree with the root attributes, or values are not finite.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"dataset {path} does not exist; collect it first (vpc-stack collect)")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise DatasetError(f"dataset {path} is not a readable HDF5 file ({e}); re-collect it") from e
+    with f:
+        attrs = {k: _plain(v) for k, v in f.attrs.items()}
+        missing = [k for k in REQUIRED_ROOT_ATTRS if k not in attrs]
+        if missing:
+            raise DatasetError(f"dataset {path} lacks root attribute(s) {', '.join(missing)}; re-collect it")
+        T, S = int(attrs["T"]), int(attrs["image_size"])
+        names_j = [str(x) for x in attrs["joint_names"]]
+        ranges = np.asarray(attrs["joint_ranges"], dtype=np.float64)
+        if ranges.shape != (len(names_j), 2):
+            raise DatasetError(
+                f"dataset {path}: joint_ranges has shape {ranges.shape}, expected ({len(names_j)}, 2)"
+            )
+        if expect_image_size is not None and S != expect_image_size:
+            raise DatasetError(
+                f"dataset {path} has image_size {S}, but the model needs {expect_image_size}x{expect_image_size} frames"
+            )
+        if "episodes" not in f or not isinstance(f["episodes"], h5py.Group):
+            raise DatasetError(f"dataset {path} has no /episodes group")
+        group = f["episodes"]
+        try:
+            names = sorted(group.keys(), key=int)
+        except ValueError as e:
+            raise DatasetError(f"dataset {path}: episode names must be decimal indices ({e})") from e
+        if not names:
+            raise DatasetError(f"dataset {path} has no episodes")
+        N, J = len(names), len(names_j)
+        images = np.empty((N, T, S, S, 3), np.uint8)
+        joints = np.empty((N, T, J), np.float32)
+        goals, success = [], np.zeros(N, bool)
+        for i, name in enumerate(names):
+            ep = group[name]
+            for key in ("images", "joints"):
+                if key not in ep:
+                    raise DatasetError(f"dataset {path}: episode {name} lacks '{key}'")
+            if ep["images"].shape != (T, S, S, 3) or ep["images"].dtype != np.uint8:
+                raise DatasetError(
+                    f"dataset {path}: episode {name} images are {ep['images'].dtype} {ep['images'].shape}, "
+                    f"expected uint8 {(T, S, S, 3)} (root T={T}, image_size={S})"
+                )
+            if ep["joints"].shape != (T, J):
+                raise DatasetError(
+                    f"dataset {path}: episode {name} joints have shape {ep['joints'].shape}, expected {(T, J)}"
+                )
+            images[i] = ep["images"][()]
+            joints[i] = ep["joints"][()]
+            goals.append(str(_plain(ep.attrs.get("goal", ""))))
+            success[i] = bool(ep.attrs.get("success", True))
+    if not np.isfinite(joints).all():
+        bad = sorted({names[i] for i in np.nonzero(~np.isfinite(joints).all((1, 2)))[0]})
+        raise DatasetError(f"dataset {path}: non-finite joint values in episode(s) {', '.join(bad[:5])}")
+    fp = Fingerprint(
+        {
+            "T": T,
+            "image_size": S,
+            "joint_names": names_j,
+            "joint_ranges": np.round(ranges, 9).tolist(),
+            "split": str(attrs.get("split", "")),
+            "n_episodes": N,
+            "episode_names": _digest(names),
+            "joints_sha256": hashlib.sha256(joints.tobytes()).hexdigest()[:16],
+        }
+    )
+    return EpisodeSet(images, joints, goals, names, attrs, fp, path, success)
+
+
+def frames_to_tensor(images: np.ndarray | Tensor) -> Tensor:
+    """uint8 ``(..., H, W, 3)`` -> float ``(..., 3, H, W)`` in [-1, 1]."""
+    x = torch.as_tensor(images)
+    return x.movedim(-1, -3).float().div(127.5).sub(1.0)
+
+
+def tensor_to_frames(x: Tensor) -> np.ndarray:
+    """float ``(..., 3, H, W)`` in [-1, 1] -> uint8 ``(..., H, W, 3)``."""
+    y = ((x.detach().float().clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8)
+    return y.movedim(-3, -1).cpu().numpy()

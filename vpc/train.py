@@ -1,0 +1,329 @@
+"""Training: L = L_v + L_m + beta KL(q || p), Adam, gradient-norm clipping, resumable, DDP-ready.
+
+    for epoch:                                    (shuffled with a per-epoch seed)
+        for batch of sequences i:
+            q_i = posterior(i)  ;  s0 = mu + eps sigma
+            rollout with the observed prefix as input (observe_prefix) and then the
+                closed-loop blend 0.9 * own prediction + 0.1 * target
+            L = sum_t L_v,t + L_m,t  +  beta KL(q || p)
+            Adam step (lr 5e-4 weights + prior, 0.015 free posteriors, weight decay 1e-4 on
+                the weights), gradient norm clipped to 0.2
+        write RUN_DIR/checkpoint.pt, config.json, metrics.jsonl (atomically)
+
+Reproducibility and resume: the shuffling and the noise of every epoch are seeded from
+(seed, epoch[, rank]), and the checkpoint holds the weights and the optimiser state, so
+training 2 epochs and then resuming to 4 gives the same weights as 4 epochs in one go.
+
+Data-parallel: launched by ``torchrun --nproc_per_node N``, each process takes its share of
+every batch and gradients are averaged with ``torch.distributed`` (gloo on CPU, nccl on GPU);
+rank 0 alone writes the run directory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from tqdm.auto import tqdm
+
+from ._io import atomic_write_json, atomic_write_text
+from .checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
+from .config import VPCConfig
+from .data import EpisodeSet, Fingerprint, frames_to_tensor, read_dataset
+from .errors import ConfigError, NonFiniteLossError, RunDirError
+from .motor import encoding_from_data
+from .network import VPCNetwork
+
+METRICS_NAME = "metrics.jsonl"
+CONFIG_NAME = "config.json"
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced."""
+
+    run_dir: Path
+    config: VPCConfig
+    epochs: int
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    model: VPCNetwork | None = None
+
+
+def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Adam:
+    """Adam with the paper's parameter groups.
+
+    - network weights: lr ``config.lr``, weight decay ``config.weight_decay``;
+    - the shared prior: lr ``config.lr``, no weight decay;
+    - the free per-sequence posteriors: lr ``config.lr_posterior``, no weight decay.
+    """
+    special = {id(p) for p in model.intention.prior_parameters() + model.intention.posterior_parameters()}
+    groups = [
+        {"params": [p for p in model.parameters() if id(p) not in special], "lr": config.lr,
+         "weight_decay": config.weight_decay, "name": "weights"},
+        {"params": model.intention.prior_parameters(), "lr": config.lr, "weight_decay": 0.0, "name": "prior"},
+        {"params": model.intention.posterior_parameters(), "lr": config.lr_posterior, "weight_decay": 0.0,
+         "name": "posteriors"},
+    ]
+    return torch.optim.Adam([g for g in groups if g["params"]])
+
+
+def config_for_data(config: VPCConfig, data: EpisodeSet) -> VPCConfig:
+    """Fill the config's data-derived fields from a training set."""
+    if data.T <= config.prefix_len:
+        raise ConfigError(f"episodes have {data.T} steps, not more than the observed prefix ({config.prefix_len})")
+    ranges, sigma = encoding_from_data(data.joints, config.n_refs, config.motor_margin)
+    return config.with_data(len(data), data.T, ranges, sigma)
+
+
+def _epoch_seed(seed: int, epoch: int, rank: int = 0) -> int:
+    return (int(seed) * 1_000_003 + epoch * 7919 + rank * 104_729) % (2**63 - 1)
+
+
+@dataclass
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _init_distributed(device: str) -> tuple[_Dist, torch.device]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if device not in ("cpu", "cuda"):
+        raise ConfigError(f"unknown device {device!r}; use cpu or cuda")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for but no CUDA device is available; use --device cpu")
+    if world <= 1:
+        return _Dist(), torch.device(device if device == "cpu" else "cuda")
+    d = _Dist(int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0")))
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    if device == "cuda":
+        torch.cuda.set_device(d.local_rank)
+        return d, torch.device("cuda", d.local_rank)
+    return d, torch.device("cpu")
+
+
+def _read_metrics(path: Path, upto: int) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in rows if r.get("epoch", 0) <= upto]
+
+
+def _check_run_dir(out: Path, config: VPCConfig, fingerprint: Fingerprint, resume: bool) -> dict[str, Any] | None:
+    """Validate the run directory before anything is written; the checkpoint dict on resume."""
+    ck_path = out / CHECKPOINT_NAME
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"--out {out} exists and is not a directory")
+    if not resume:
+        if ck_path.exists():
+            raise RunDirError(
+                f"{out} already holds a trained run ({ck_path.name}); pass --resume to continue it "
+                "or choose another --out"
+            )
+        return None
+    if not ck_path.exists():
+        raise RunDirError(f"--resume: {out} has no {CHECKPOINT_NAME} to resume; drop --resume to start a new run")
+    ck = read_checkpoint(ck_path)
+    stored = VPCConfig.from_dict(ck["config"])
+    diff = stored.diff(config)
+    if diff:
+        raise RunDirError(
+            f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
+            "pass the same --preset and flags, or choose another --out"
+        )
+    fp_diff = Fingerprint.from_dict(ck["fingerprint"]).diff(fingerprint, "episodes")
+    if fp_diff:
+        raise RunDirError(
+            f"--resume: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
+            "resume with the same --data"
+        )
+    return ck
+
+
+def train(
+    data: str | Path | EpisodeSet,
+    out: str | Path,
+    config: VPCConfig,
+    epochs: int,
+    *,
+    resume: bool = False,
+    device: str = "cpu",
+    seed: int = 0,
+    progress: bool = True,
+    checkpoint_every: int = 1,
+    threads: int | None = None,
+) -> TrainResult:
+    """Train (or resume training) a VPC network and write the run directory.
+
+    Args:
+        data: the training dataset (path or loaded :class:`EpisodeSet`).
+        out: the run directory (``checkpoint.pt``, ``config.json``, ``metrics.jsonl``).
+        config: preset sizes and flags; the data-derived fields are filled here.
+        epochs: the total number of epochs (with ``resume``: continue up to this many).
+        resume: continue the run in ``out`` (same config and data required).
+        device: ``"cpu"`` or ``"cuda"``.
+        seed: seeds the initial weights, the shuffling and the noise.
+        progress: show a tqdm progress bar (rank 0).
+        checkpoint_every: write the checkpoint every k epochs (and always after the last).
+        threads: ``torch.set_num_threads`` (default: leave torch's choice; 1 per process under DDP on CPU).
+
+    Raises:
+        DatasetError, ConfigError, RunDirError: bad input; nothing is written.
+        NonFiniteLossError: a NaN/inf loss or gradient; the last good checkpoint is kept.
+    """
+    if epochs < 1:
+        raise ConfigError(f"--epochs must be >= 1, not {epochs}")
+    d, dev = _init_distributed(device)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    elif d.world > 1 and dev.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // d.world))
+    ds = data if isinstance(data, EpisodeSet) else read_dataset(data, expect_image_size=config.image_size)
+    if ds.image_size != config.image_size:
+        raise ConfigError(f"dataset frames are {ds.image_size}x{ds.image_size}; the model needs {config.image_size}")
+    cfg = config_for_data(config, ds)
+    out = Path(out)
+    ck = _check_run_dir(out, cfg, ds.fingerprint, resume)
+
+    torch.manual_seed(seed)
+    model = VPCNetwork(cfg).to(dev)
+    optimizer = make_optimizer(model, cfg)
+    start = 0
+    metrics: list[dict[str, Any]] = []
+    if ck is not None:
+        model.load_state_dict(ck["model"])
+        optimizer.load_state_dict(ck["optimizer"])
+        start = int(ck["epoch"])
+        metrics = _read_metrics(out / METRICS_NAME, start)
+    if d.main:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out / CONFIG_NAME, cfg.to_dict())
+    net: torch.nn.Module = model
+    if d.world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    N, T, B = len(ds), ds.T, cfg.batch_size
+    motor_all = model.encode_joints(torch.from_numpy(ds.joints).to(dev)).cpu()
+    batches_per_epoch = math.ceil(N / B)
+    if d.main and progress:
+        err = model.motor_encoding.roundtrip_error().max().item()
+        print(
+            f"training {cfg.preset} preset ({model.num_parameters():,} parameters) on {N} episodes x {T} steps, "
+            f"batch {B}, {d.world} process(es) on {dev}; motor round-trip error <= {err:.1e} of range",
+            file=sys.stderr,
+        )
+    bar = tqdm(
+        total=(epochs - start) * batches_per_epoch,
+        disable=not (progress and d.main),
+        unit="batch",
+        dynamic_ncols=True,
+    )
+    saved = start if ck is not None else None
+    try:
+        for epoch in range(start, epochs):
+            try:
+                row = _train_epoch(net, model, optimizer, ds, motor_all, cfg, epoch, epochs, seed, d, dev, bar)
+            except NonFiniteLossError as e:
+                kept = (
+                    f"the last good checkpoint (epoch {saved}) is kept in {out / CHECKPOINT_NAME}"
+                    if saved is not None
+                    else "no checkpoint had been written yet"
+                )
+                raise NonFiniteLossError(
+                    f"{e}; training stopped, {kept}; lower the learning rate (--set lr=...) or check the data"
+                ) from None
+            metrics.append(row)
+            done = epoch + 1
+            if done % checkpoint_every == 0 or done == epochs:
+                if d.main:
+                    save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, done, optimizer, seed)
+                    atomic_write_text(out / METRICS_NAME, "".join(json.dumps(r) + "\n" for r in metrics))
+                saved = done
+    finally:
+        bar.close()
+        if d.world > 1 and dist.is_initialized():
+            dist.barrier()
+    return TrainResult(out, cfg, epochs, metrics, model)
+
+
+def _train_epoch(
+    net: torch.nn.Module,
+    model: VPCNetwork,
+    optimizer: torch.optim.Optimizer,
+    ds: EpisodeSet,
+    motor_all: torch.Tensor,
+    cfg: VPCConfig,
+    epoch: int,
+    epochs: int,
+    seed: int,
+    d: _Dist,
+    dev: torch.device,
+    bar: tqdm,
+) -> dict[str, Any]:
+    net.train()
+    N, T, B = len(ds), ds.T, cfg.batch_size
+    perm = torch.randperm(N, generator=torch.Generator().manual_seed(_epoch_seed(seed, epoch)))
+    torch.manual_seed(_epoch_seed(seed, epoch, d.rank))  # the intention's noise
+    sums = torch.zeros(5, dtype=torch.float64)  # loss, vision, motor, kl, sequences
+    t0 = time.perf_counter()
+    bar.set_description(f"epoch {epoch + 1}/{epochs}")
+    for b, start in enumerate(range(0, N, B)):
+        batch = perm[start : start + B]
+        if d.world > 1:
+            if len(batch) < d.world:
+                bar.update(1)
+                continue  # every process needs a share
+            batch = batch[d.rank :: d.world]
+        idx = batch.sort().values
+        frames = frames_to_tensor(ds.images[idx.numpy()]).to(dev, non_blocking=True)
+        motor = motor_all[idx].to(dev, non_blocking=True)
+        losses = net(frames, motor, idx.to(dev))
+        optimizer.zero_grad(set_to_none=True)
+        losses.loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        finite = torch.tensor(float(torch.isfinite(losses.loss) and torch.isfinite(grad_norm)), device=dev)
+        if d.world > 1:
+            dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+        if finite.item() < 1:
+            raise NonFiniteLossError(
+                f"non-finite loss or gradient at epoch {epoch + 1}, batch {b + 1} "
+                f"(loss {losses.loss.item():.4g}, vision {losses.vision.item():.4g}, motor {losses.motor.item():.4g}, "
+                f"kl {losses.kl.item():.4g})"
+            )
+        optimizer.step()
+        n = len(idx)
+        sums += torch.tensor([losses.loss.item() * n, losses.vision.item() * n, losses.motor.item() * n,
+                              losses.kl.item() * n, n], dtype=torch.float64)
+        elapsed = time.perf_counter() - t0
+        bar.update(1)
+        bar.set_postfix(loss=f"{sums[0].item() / sums[4].item():.4g}",
+                        steps_s=f"{sums[4].item() * T * d.world / max(elapsed, 1e-9):.0f}", refresh=False)
+    if d.world > 1:
+        sums_dev = sums.to(dev)
+        dist.all_reduce(sums_dev)
+        sums = sums_dev.cpu()
+    seconds = time.perf_counter() - t0
+    n = max(sums[4].item(), 1.0)
+    return {
+        "epoch": epoch + 1,
+        "loss": sums[0].item() / n,
+        "vision": sums[1].item() / n,
+        "motor": sums[2].item() / n,
+        "kl": sums[3].item() / n,
+        "seconds": seconds,
+        "seq_steps_per_s": sums[4].item() * T / max(seconds, 1e-9),
+        "sequences": int(sums[4].item()),
+    }
