@@ -52,7 +52,7 @@ def save_checkpoint(
         "model": model.state_dict(),
         "optimizer": None if optimizer is None else optimizer.state_dict(),
         "seed": int(seed),
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),
     }
     return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 

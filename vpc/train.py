@@ -137,18 +137,17 @@ def _check_run_dir(out: Path, config: VPCConfig, fingerprint: Fingerprint, resum
     if not ck_path.exists():
         raise RunDirError(f"--resume: {out} has no {CHECKPOINT_NAME} to resume; drop --resume to start a new run")
     ck = read_checkpoint(ck_path)
-    stored = VPCConfig.from_dict(ck["config"])
-    diff = stored.diff(config)
-    if diff:
-        raise RunDirError(
-            f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
-            "pass the same --preset and flags, or choose another --out"
-        )
     fp_diff = Fingerprint.from_dict(ck["fingerprint"]).diff(fingerprint, "episodes")
     if fp_diff:
         raise RunDirError(
             f"--resume: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
             "resume with the same --data"
+        )
+    diff = VPCConfig.from_dict(ck["config"]).diff(config)
+    if diff:
+        raise RunDirError(
+            f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
+            "pass the same --preset and flags, or choose another --out"
         )
     return ck
 
@@ -326,4 +325,5 @@ def _train_epoch(
         "seconds": seconds,
         "seq_steps_per_s": sums[4].item() * T / max(seconds, 1e-9),
         "sequences": int(sums[4].item()),
+        "processes": d.world,
     }

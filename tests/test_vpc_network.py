@@ -1,0 +1,180 @@
+"""The network: the paper's layer sizes, ablation flags, batched intentions, the observed prefix."""
+
+import numpy as np
+import pytest
+import torch
+
+from vpc.config import VPCConfig
+from vpc.network import VPCNetwork
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def build(preset="tiny", n=3, T=8, **kw):
+    torch.manual_seed(0)
+    cfg = VPCConfig.from_preset(preset, **kw)
+    return VPCNetwork.for_data(cfg, np.random.default_rng(0).normal(size=(n, T, 8)).astype(np.float32))
+
+
+def data(model, B=2, T=8, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    frames = torch.rand(B, T, 3, 64, 64, generator=g) * 2 - 1
+    motor = model.encode_joints(torch.randn(B, T, 8, generator=g))
+    return frames, motor
+
+
+def shape(m):
+    return tuple(m.weight.shape)
+
+
+def test_paper_preset_has_the_paper_layer_sizes_and_runs():
+    model = build("paper")
+    cfg = model.config
+    assert cfg.visual_channels == (16, 32, 64) and cfg.motor_units == (512, 256, 128)
+    assert cfg.integration_units == 512 and cfg.head_hidden == 256
+    for stream in (model.dorsal, model.ventral):
+        v, m = stream.visual, stream.motor
+        assert stream.sizes == [16, 8, 4]
+        # bottom-up conv 5x5 stride 2 pad 2 into 4 gates x C maps; input: image + read memory (6)
+        assert [shape(c.bottom_up) for c in v] == [(64, 6, 5, 5), (128, 16, 5, 5), (256, 32, 5, 5)]
+        assert all(c.bottom_up.stride == (2, 2) and c.bottom_up.padding == (2, 2) for c in v)
+        # top-down deconv 6x6 stride 2 pad 2 from the layer above; none on the top layer
+        assert [shape(c.top_down) for c in v[:2]] == [(32, 64, 6, 6), (64, 128, 6, 6)] and v[2].top_down is None
+        assert all(c.top_down.stride == (2, 2) and c.top_down.padding == (2, 2) for c in v[:2])
+        # lateral motor -> full feature map (kernel = map size); top layer also gets a_{t-1} (512)
+        assert [shape(c.dense) for c in v] == [(4 * 16 * 16 * 16, 512), (4 * 32 * 8 * 8, 256), (4 * 64 * 4 * 4, 128 + 512)]
+        # motor LSTMs 512/256/128: bottom-up + lateral (flattened map) + top-down
+        assert [tuple(c.weight_hh.shape) for c in m] == [(2048, 512), (1024, 256), (512, 128)]
+        assert [tuple(c.weight_ih.shape) for c in m] == [
+            (2048, 80 + 16 * 16 * 16 + 256), (1024, 512 + 32 * 8 * 8 + 128), (512, 256 + 64 * 4 * 4 + 512)]
+    assert shape(model.dorsal.image_head) == (16, 5, 6, 6)  # pv (3) + g_f + g_b
+    assert shape(model.ventral.image_head) == (16, 4, 6, 6)  # cv (3) + g_w
+    assert tuple(model.integration.cell.weight_hh.shape) == (2048, 512)
+    assert tuple(model.integration.cell.weight_ih.shape) == (2048, 2 * (64 * 4 * 4 + 128))
+    for head, out in ((model.attention_head, 3), (model.motor_head, 80)):
+        lin1, norm, _, lin2 = head.net
+        assert shape(lin1) == (256, 1024) and tuple(norm.normalized_shape) == (256,) and shape(lin2) == (out, 256)
+    frames, motor = data(model, B=1, T=3)
+    with torch.no_grad():
+        ro = model.rollout(torch.zeros(1, cfg.s0_dim), 3, frames[:, :1], motor[:, :1])
+    assert ro.frame.shape == (1, 3, 3, 64, 64) and ro.central.shape == (1, 3, 3, 32, 32)
+    assert ro.background.shape == (1, 3, 3, 64, 64) and ro.attention.shape == (1, 3, 3)
+    assert ro.motor_probs.shape == (1, 3, 8, 10) and torch.allclose(ro.motor_probs.sum(-1), torch.ones(1, 3, 8))
+    assert 60e6 < model.num_parameters() < 70e6
+
+
+def test_attention_stays_inside_the_image():
+    model = build()
+    with torch.no_grad():
+        for p in model.attention_head.parameters():
+            p.normal_(0, 3)
+        ro = model.rollout(torch.randn(16, model.config.s0_dim), 4)
+    s, tx, ty = ro.attention.unbind(-1)
+    assert (s >= model.config.min_zoom - 1e-6).all() and (s <= 1).all()
+    assert (tx.abs() <= 1 - s + 1e-6).all() and (ty.abs() <= 1 - s + 1e-6).all()
+
+
+def test_no_background_memory_has_no_memory_path():
+    model = build(background_memory=False)
+    assert model.prediction.memory is None
+    assert shape(model.dorsal.image_head) == (4, 3, 6, 6)  # pv only: no g_f, no g_b
+    for stream in (model.dorsal, model.ventral):
+        assert stream.visual[0].bottom_up.in_channels == 3  # no read-memory input
+    frames, motor = data(model)
+    ro = model.training_rollout(torch.zeros(2, model.config.s0_dim), frames, motor)
+    assert ro.background is None and ro.read_memory is None and ro.foreground is None
+    full = build()
+    assert full.prediction.memory is not None and full.dorsal.visual[0].bottom_up.in_channels == 6
+    assert full.num_parameters() > model.num_parameters()
+
+
+def test_a_batch_of_intentions_equals_one_rollout_per_intention():
+    model = build()
+    frames, motor = data(model, B=1)
+    s0 = torch.randn(5, model.config.s0_dim)
+    Tg = model.config.prefix_len
+    with torch.no_grad():
+        batched = model.rollout(s0, 8, frames[:, :Tg], motor[:, :Tg])  # prefix of batch 1, broadcast
+        for i in range(5):
+            one = model.rollout(s0[i : i + 1], 8, frames[:, :Tg], motor[:, :Tg])
+            assert torch.allclose(batched.frame[i : i + 1], one.frame, atol=1e-5)
+            assert torch.allclose(batched.motor_logp[i : i + 1], one.motor_logp, atol=1e-5)
+    best = batched[2]
+    assert best.frame.shape == (8, 3, 64, 64)
+    vision, motor_kl = model.step_losses(batched, frames, motor)
+    assert vision.shape == (5, 8) and motor_kl.shape == (5, 8)
+
+
+def test_observed_prefix_is_the_input_and_changes_the_prediction():
+    model = build(observe_prefix=True)
+    Tg = model.config.prefix_len
+    frames, motor = data(model, B=1)
+    s0 = torch.randn(1, model.config.s0_dim)
+    other = frames.clone()
+    other[:, :Tg, :, 20:40, 20:40] = 1.0  # a white square in the observed frames
+    with torch.no_grad():
+        a = model.generate(s0, 8, frames[:, :Tg], motor[:, :Tg])
+        b = model.generate(s0, 8, other[:, :Tg], motor[:, :Tg])
+        teach = model.training_rollout(s0, frames, motor)
+    assert torch.equal(a.inputs[:, :Tg], frames[:, :Tg]) and torch.equal(teach.inputs[:, :Tg], frames[:, :Tg])
+    assert torch.equal(a.input_motor[:, :Tg], motor[:, :Tg])
+    # after the prefix: closed loop on the model's own prediction ...
+    assert torch.equal(a.inputs[:, Tg:], a.frame[:, Tg:-1])
+    # ... which depends on what was observed
+    assert (a.frame[:, Tg:] - b.frame[:, Tg:]).abs().max() > 1e-3
+    assert (a.motor_logp[:, Tg:] - b.motor_logp[:, Tg:]).abs().max() > 1e-6
+    assert model.loss_start == 1
+
+
+def test_without_observe_prefix_the_target_reaches_the_input_only_through_the_blend():
+    model = build(observe_prefix=False)
+    Tg = model.config.prefix_len
+    frames, motor = data(model, B=1)
+    s0 = torch.randn(1, model.config.s0_dim)
+    with torch.no_grad():
+        ro = model.training_rollout(s0, frames, motor)
+        blend = 0.9 * ro.frame[:, :-1] + 0.1 * frames[:, :-1]
+        assert torch.allclose(ro.inputs, blend, atol=1e-6)  # every step, t < Tg included
+        assert torch.allclose(ro.input_motor, 0.9 * ro.motor_probs[:, :-1] + 0.1 * motor[:, :-1], atol=1e-6)
+        # the first step's prediction comes from s0 alone, so a changed first frame moves the
+        # input by exactly 0.1 of the change
+        other = frames.clone()
+        other[:, 0] = -frames[:, 0]
+        ro2 = model.training_rollout(s0, other, motor)
+        assert torch.allclose(ro2.inputs[:, 0] - ro.inputs[:, 0], 0.1 * (other[:, 0] - frames[:, 0]), atol=1e-6)
+        # planning-style generation ignores the observed frames altogether (paper-exact)
+        g1 = model.generate(s0, 8, frames[:, :Tg], motor[:, :Tg])
+        g2 = model.generate(s0, 8, other[:, :Tg], motor[:, :Tg])
+        assert torch.equal(g1.frame, g2.frame)
+    assert model.loss_start == 0
+
+
+def test_training_loss_is_the_sum_of_its_terms_and_backpropagates():
+    model = build(beta=0.5)
+    frames, motor = data(model)
+    losses = model(frames, motor, torch.tensor([0, 2]))
+    assert torch.allclose(losses.loss, losses.vision + losses.motor + 0.5 * losses.kl)
+    losses.loss.backward()
+    no_grad = [n for n, p in model.named_parameters() if p.grad is None]
+    assert no_grad == [], no_grad
+    post = model.intention.posterior_mu.grad
+    assert post[1].abs().sum() == 0 and post[0].abs().sum() > 0  # only the batch's posteriors
+
+
+def test_step_losses_by_hand():
+    model = build()
+    frames, motor = data(model, B=1)
+    with torch.no_grad():
+        ro = model.training_rollout(torch.zeros(1, model.config.s0_dim), frames, motor)
+        vision, motor_kl = model.step_losses(ro, frames, motor)
+    t = 3
+    lv = ((ro.frame[0, t] - frames[0, t]) ** 2).sum() + ((ro.peripheral[0, t] - frames[0, t]) ** 2).sum()
+    p, logq = motor[0, t], ro.motor_logp[0, t]
+    lm = (p * (p.log() - logq)).sum()
+    assert torch.allclose(vision[0, t], lv, rtol=1e-5) and torch.allclose(motor_kl[0, t], lm, rtol=1e-4)

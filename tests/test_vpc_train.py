@@ -1,0 +1,190 @@
+"""Training, resume, non-finite losses, the `train` command line and `vpc.load`."""
+
+import argparse
+import json
+
+import pytest
+import torch
+
+import vpc
+from vpc.checkpoint import read_checkpoint
+from vpc.cli import add_train_parser
+from vpc.errors import CheckpointError, ConfigError, DatasetError, NonFiniteLossError, RunDirError
+from vpc.network import Losses, VPCNetwork
+from vpc.synthetic import write_synthetic_dataset
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_synthetic_dataset(tmp_path_factory.mktemp("data") / "train.h5", n_episodes=4, T=10, seed=0)
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="vpc-stack")
+    add_train_parser(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def cli(*argv):
+    args = parser().parse_args(["train", "--no-progress", "--threads", "1", *map(str, argv)])
+    return args.func(args)
+
+
+def snapshot(run):
+    return {p.name: p.read_bytes() for p in sorted(run.iterdir())}
+
+
+def tiny(**kw):
+    return vpc.VPCConfig.from_preset("tiny", batch_size=2, **kw)
+
+
+def test_training_halves_the_loss(dataset, tmp_path):
+    """Tiny preset, 4 synthetic episodes, 16 epochs x 2 updates; lr 2e-3 (4x the paper's, so that
+    it fits a unit test; the slow test below uses the paper's)."""
+    result = vpc.train(dataset, tmp_path / "run", tiny(lr=2e-3), epochs=16, progress=False)
+    losses = [m["loss"] for m in result.metrics]
+    assert losses[-1] <= 0.5 * losses[0], losses
+
+
+@pytest.mark.slow
+def test_training_halves_the_loss_with_the_paper_hyperparameters(dataset, tmp_path):
+    result = vpc.train(dataset, tmp_path / "run", tiny(), epochs=40, progress=False)
+    losses = [m["loss"] for m in result.metrics]
+    assert losses[-1] <= 0.5 * losses[0], losses
+
+
+def test_run_directory_contents(dataset, tmp_path):
+    run = tmp_path / "run"
+    assert cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2,
+               "--no-background-memory", "--deterministic", "--seed", 3) == 0
+    assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "metrics.jsonl"]
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["background_memory"] is False and cfg["stochastic"] is False and cfg["preset"] == "tiny"
+    assert cfg["n_sequences"] == 4 and cfg["seq_len"] == 10 and len(cfg["motor_range"]) == 8
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2]
+    for r in rows:
+        assert {"epoch", "loss", "vision", "motor", "kl", "seconds"} <= set(r)
+        assert r["loss"] == pytest.approx(r["vision"] + r["motor"] + 1e-5 * r["kl"], rel=1e-5)
+    ck = read_checkpoint(run)
+    assert ck["epoch"] == 2 and ck["seed"] == 3 and ck["optimizer"] is not None
+    assert ck["fingerprint"]["fields"]["n_episodes"] == 4
+
+
+def test_resume_gives_the_same_weights_as_one_run(dataset, tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 4, "--out", one, "--batch-size", 2)
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", two, "--batch-size", 2)
+    assert read_checkpoint(two)["epoch"] == 2
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 4, "--out", two, "--batch-size", 2, "--resume")
+    a, b = read_checkpoint(one), read_checkpoint(two)
+    assert b["epoch"] == 4
+    assert a["model"].keys() == b["model"].keys()
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    for sa, sb in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
+        assert torch.equal(sa["exp_avg"], sb["exp_avg"]) and torch.equal(sa["exp_avg_sq"], sb["exp_avg_sq"])
+    la = [json.loads(x)["loss"] for x in (one / "metrics.jsonl").read_text().splitlines()]
+    lb = [json.loads(x)["loss"] for x in (two / "metrics.jsonl").read_text().splitlines()]
+    assert la == lb and len(la) == 4
+    # and a different seed does give different weights (the test can fail)
+    three = tmp_path / "three"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 4, "--out", three, "--batch-size", 2, "--seed", 1)
+    c = read_checkpoint(three)
+    assert not torch.equal(a["model"]["motor_head.net.3.weight"], c["model"]["motor_head.net.3.weight"])
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(dataset, tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    vpc.train(dataset, run, tiny(), epochs=1, progress=False)
+    before = snapshot(run)
+    calls = {"n": 0}
+    forward = VPCNetwork.forward
+
+    def poisoned(self, *a, **kw):
+        out = forward(self, *a, **kw)
+        calls["n"] += 1
+        if calls["n"] == 2:  # the resumed run's first epoch (epoch 2), second batch
+            return Losses(out.loss * float("nan"), out.vision, out.motor, out.kl)
+        return out
+
+    monkeypatch.setattr(VPCNetwork, "forward", poisoned)
+    with pytest.raises(NonFiniteLossError, match=r"epoch 2, batch 2.*last good checkpoint \(epoch 1\)"):
+        vpc.train(dataset, run, tiny(), epochs=3, resume=True, progress=False)
+    assert snapshot(run) == before  # nothing overwritten, no temporary files left
+    assert read_checkpoint(run)["epoch"] == 1
+
+
+def test_bad_input_gets_one_clear_error_and_writes_nothing(dataset, tmp_path, capsys):
+    missing = write_synthetic_dataset(tmp_path / "m.h5", n_episodes=2, T=10, drop_attrs=("joint_ranges",))
+    with pytest.raises(DatasetError, match="joint_ranges"):
+        cli("--data", missing, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "r1")
+    small = write_synthetic_dataset(tmp_path / "s.h5", n_episodes=2, T=10, image_size=32)
+    with pytest.raises(DatasetError, match="image_size 32"):
+        cli("--data", small, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "r2")
+    assert not (tmp_path / "r1").exists() and not (tmp_path / "r2").exists()
+
+    with pytest.raises(SystemExit) as e:
+        cli("--data", dataset, "--preset", "huge", "--epochs", 1, "--out", tmp_path / "r3")
+    assert e.value.code == 2 and "invalid choice: 'huge'" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="unknown preset 'huge'"):
+        vpc.VPCConfig.from_preset("huge")
+    with pytest.raises(ConfigError, match="unknown config field 'lr_posteriors'"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "r3", "--set", "lr_posteriors=1")
+    assert not (tmp_path / "r3").exists()
+
+    run = tmp_path / "run"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", run, "--batch-size", 2)
+    before = snapshot(run)
+    with pytest.raises(RunDirError, match=r"another config \(background_memory: true vs false"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2,
+            "--resume", "--no-background-memory")
+    with pytest.raises(RunDirError, match="visual_channels"):
+        cli("--data", dataset, "--preset", "cpu", "--epochs", 2, "--out", run, "--batch-size", 2, "--resume")
+    with pytest.raises(RunDirError, match="pass --resume"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2)
+    other = write_synthetic_dataset(tmp_path / "o.h5", n_episodes=4, T=10, seed=5)
+    with pytest.raises(RunDirError, match="other data"):
+        cli("--data", other, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2, "--resume")
+    assert snapshot(run) == before
+    with pytest.raises(RunDirError, match="nothing|no checkpoint.pt to resume"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "empty", "--resume")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="no CUDA device"):
+            cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "r4", "--device", "cuda")
+
+
+def test_load_returns_the_trained_model_and_refuses_mismatches(dataset, tmp_path):
+    result = vpc.train(dataset, tmp_path / "run", tiny(), epochs=1, progress=False)
+    model, config = vpc.load(tmp_path / "run")
+    run = vpc.load(tmp_path / "run" / "checkpoint.pt", data=dataset, config=result.config, same_episodes=True)
+    assert config == result.config == run.config and run.epoch == 1 and not model.training
+    for (k, a), b in zip(result.model.state_dict().items(), model.state_dict().values()):
+        assert torch.equal(a, b), k
+    s0 = torch.zeros(1, config.s0_dim)
+    with torch.no_grad():
+        result.model.eval()
+        assert torch.equal(result.model.rollout(s0, 4).frame, model.rollout(s0, 4).frame)
+    # a test split of the same format is fine (planning); the very same episodes are not
+    test = write_synthetic_dataset(tmp_path / "test.h5", n_episodes=3, T=10, seed=9, split="test")
+    vpc.load(tmp_path / "run", data=test)
+    with pytest.raises(CheckpointError, match="split.*n_episodes"):
+        vpc.load(tmp_path / "run", data=test, same_episodes=True)
+    longer = write_synthetic_dataset(tmp_path / "long.h5", n_episodes=3, T=12)
+    with pytest.raises(CheckpointError, match=r"does not fit this dataset \(T: 10 vs 12"):
+        vpc.load(tmp_path / "run", data=longer)
+    with pytest.raises(CheckpointError, match="s0_dim: 16 vs 4"):
+        vpc.load(tmp_path / "run", config=result.config.replace(s0_dim=4))
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        vpc.load(tmp_path / "nowhere")
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        vpc.load(tmp_path / "bad.pt")
