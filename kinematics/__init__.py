@@ -8,35 +8,23 @@ Typical use::
     traj, report = make_feasible(plan, scene)   # 50 Hz, refined + smoothed, re-checked
     if not report.ok: ...                       # never execute an infeasible plan silently
 
-Names are imported lazily, so ``import kinematics.ik`` does not pull in casadi or coal.
+As in mink, the functions ``check``, ``refine`` and ``smooth`` shadow their modules of the
+same name on the package; import other names from the modules
+(``from kinematics.check import POSE_KINDS``).
 """
 
-from __future__ import annotations
+from kinematics.errors import (KinematicsError, NonFiniteTrajectoryError, SceneMismatchError,
+                               TimeOrderError, TrajectoryError, TrajectoryShapeError)
+from kinematics.trajectory import JointTrajectory, Keyframe
+from kinematics.symbolic_fk import SymbolicFK
+from kinematics.check import KINDS, Report, Violation, check
+from kinematics.refine import refine
+from kinematics.smooth import SmoothInfo, smooth
+from kinematics.feasible import CONTROL_DT, KeyframeShift, keyframe_shifts, make_feasible
 
-import importlib
-
-_EXPORTS = {
-    "JointTrajectory": "trajectory", "Keyframe": "trajectory",
-    "check": "check", "Report": "check", "Violation": "check", "KINDS": "check",
-    "refine": "refine",
-    "smooth": "smooth", "SmoothInfo": "smooth",
-    "make_feasible": "feasible", "keyframe_shifts": "feasible", "KeyframeShift": "feasible",
-    "CONTROL_DT": "feasible",
-    "SymbolicFK": "symbolic_fk",
-    "KinematicsError": "errors", "TrajectoryError": "errors", "TrajectoryShapeError": "errors",
-    "NonFiniteTrajectoryError": "errors", "TimeOrderError": "errors",
-    "SceneMismatchError": "errors",
-}
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(f"kinematics.{_EXPORTS[name]}"), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'kinematics' has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__ = [
+    "JointTrajectory", "Keyframe", "check", "Report", "Violation", "KINDS", "refine", "smooth",
+    "SmoothInfo", "make_feasible", "keyframe_shifts", "KeyframeShift", "CONTROL_DT",
+    "SymbolicFK", "KinematicsError", "TrajectoryError", "TrajectoryShapeError",
+    "NonFiniteTrajectoryError", "TimeOrderError", "SceneMismatchError",
+]

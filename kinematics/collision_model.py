@@ -115,6 +115,26 @@ class CollisionWorld:
                 out[k] = res[int(k)].min_distance
         return out
 
+    def pair_distance(self, q9: np.ndarray, pair: int) -> float:
+        """Signed distance (m) of one collision pair at ``q9`` (active or not)."""
+        gd = self.self_data if self.pair_obstacle[pair] == SELF else self.env_data
+        pin.forwardKinematics(self.model, self.data, q9)
+        pin.updateGeometryPlacements(self.model, self.data, self.geom_model, gd)
+        return pin.computeDistance(self.geom_model, gd, int(pair)).min_distance
+
+    def distance_gradient(self, q9: np.ndarray, pair: int, eps: float = 1e-4
+                          ) -> tuple[float, np.ndarray]:
+        """(d, dd/dq_arm (7,)) of one pair at ``q9``: central differences over the 7 arm
+        joints (robust to coal's normal conventions; the distance is only piecewise smooth)."""
+        d0 = self.pair_distance(q9, pair)
+        g = np.empty(7)
+        for j in range(7):
+            qp, qm = q9.copy(), q9.copy()
+            qp[j] += eps
+            qm[j] -= eps
+            g[j] = (self.pair_distance(qp, pair) - self.pair_distance(qm, pair)) / (2 * eps)
+        return d0, g
+
     def tcp_poses(self, q9s: np.ndarray) -> np.ndarray:
         """(N, 4, 4) TCP world poses for configurations (N, 9)."""
         out = np.empty((len(q9s), 4, 4))

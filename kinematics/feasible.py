@@ -3,22 +3,25 @@
 :func:`make_feasible` returns the trajectory on the control-rate grid and the final
 :class:`~kinematics.check.Report`, whose ``notes`` tell the story (input verdict, repaired
 waypoints, solver status, keyframe displacement). If smoothing makes a waypoint collide
-(it cuts corners), the tracking weight around it is raised and the smoothing repeated; if
-the solver fails, the refined but unsmoothed trajectory is returned and the report says
-so. The caller decides what to do with a report that is not ok: never execute it silently.
+(it cuts corners), the distances of the offending pairs are linearised around the smoothed
+path at those samples and added to the next smoothing round as linear constraints
+(sequential convexification, as in TrajOpt); if the solver fails, the refined but
+unsmoothed trajectory is returned and the report says so. The caller decides what to do with a report that is not ok: never execute it silently.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
 
+from kinematics.carry import BlockTrack, track_blocks
 from kinematics.check import Report, check
 from kinematics.collision_model import build_collision_world
 from kinematics.refine import refine
-from kinematics.smooth import SmoothInfo, smooth
+from kinematics.smooth import LinearCut, SmoothInfo, smooth
 from kinematics.trajectory import JointTrajectory
 from robots import panda
 from robots.scene import Scene
@@ -52,29 +55,75 @@ def keyframe_shifts(reference: JointTrajectory, output: JointTrajectory) -> list
     return out
 
 
-def _windows(indices: list[int], n: int, half: int) -> np.ndarray:
-    mask = np.zeros(n, dtype=bool)
-    for i in indices:
-        mask[max(0, i - half):i + half + 1] = True
-    return mask
+def _with_margin(report: Report, min_distance: float) -> Report:
+    """The same check with a smaller collision margin: drop the collision violations whose
+    distance is not below ``min_distance`` (distances do not depend on the margin)."""
+    keep = tuple(v for v in report.violations
+                 if not v.kind.endswith("collision") or v.value < min_distance - 1e-9)
+    keep = tuple(v if not v.kind.endswith("collision") else replace(v, limit=min_distance)
+                 for v in keep)
+    return replace(report, ok=not keep, violations=keep)
+
+
+def _track(traj: JointTrajectory, scene: Scene, world) -> BlockTrack:
+    return track_blocks(traj, np.asarray(scene.blocks, float),
+                        world.tcp_poses(panda.to_finger_q(traj.q)))
+
+
+def _collision_cuts(traj: JointTrajectory, report: Report, world, track: BlockTrack,
+                    margin: float, neighbours: int) -> dict[tuple[int, int], LinearCut]:
+    r"""Linearise the distance of every offending pair at the offending samples (and
+    ``neighbours`` samples on each side) around ``traj``:
+    :math:`d(q) \approx d(\bar q) + g^T (q - \bar q) \ge` ``margin``."""
+    q9 = panda.to_finger_q(traj.q)
+    n = len(traj)
+    pair_index = {pl: k for k, pl in enumerate(world.pair_links)}
+    wanted: dict[tuple[int, int], None] = {}
+    for v in report.violations:
+        if v.pair is None:
+            continue
+        # all pairs between these two links (a link has several geometries)
+        ks = [k for k, pl in enumerate(world.pair_links) if pl == v.pair] or [pair_index[v.pair]]
+        for i in range(max(0, v.index - neighbours), min(n, v.index + neighbours + 1)):
+            for k in ks:
+                wanted[(i, k)] = None
+    seg_of = np.empty(n, dtype=int)
+    for s, seg in enumerate(track.segments):
+        seg_of[seg.start:seg.stop] = s
+    cuts = {}
+    for (i, k) in sorted(wanted, key=lambda ik: seg_of[ik[0]]):
+        seg = track.segments[seg_of[i]]
+        if world.pair_obstacle[k] >= 1 and world.pair_obstacle[k] - 1 == seg.carried:
+            continue  # the carried block is exempt
+        world.set_block_poses(seg.block_poses)
+        d, g = world.distance_gradient(q9[i], k)
+        if d > margin + 0.02 or not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-6:
+            continue  # far away, or no usable gradient
+        cuts[(i, k)] = LinearCut(i, g, float(margin - d + g @ q9[i, :7]))
+    return cuts
 
 
 def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *,
-                  max_rounds: int = 3, weight_boost: float = 30.0, boost_window: float = 0.3,
+                  max_rounds: int = 4, repair_margin: float = 0.003,
+                  cut_margin: float = 0.006, cut_neighbours: int = 2,
                   refine_kw: dict | None = None, smooth_kw: dict | None = None,
                   ) -> tuple[JointTrajectory, Report]:
     """Turn a (decoded) joint plan into a feasible trajectory at the control rate.
 
     Steps: ``check`` the input; resample it to ``dt`` (linear); ``refine`` the infeasible
     configurations (mink); ``smooth`` (casadi/IPOPT); ``check`` the result. Where the smoothed
-    trajectory collides or leaves the joint range, the tracking weights within
-    ``boost_window`` seconds are multiplied by ``weight_boost`` and smoothing is repeated, up
-    to ``max_rounds`` solves.
+    trajectory comes closer than ``repair_margin`` to a collision, the offending pairs'
+    distances are linearised there (and ``cut_neighbours`` samples around) and smoothing is
+    repeated with them as constraints, up to ``max_rounds`` solves.
 
     Args:
         traj: the plan (any time grid).
         scene: the blocks' positions.
         dt: control period (s) of the output.
+        repair_margin: between rounds, waypoints closer than this (m) count as colliding
+            (the final verdict uses 0).
+        cut_margin: clearance (m) the linearised collision constraints ask for.
+        cut_neighbours: samples on each side of an offending one that get the cut too.
         refine_kw, smooth_kw: keyword arguments for :func:`refine` / :func:`smooth`.
 
     Returns:
@@ -94,22 +143,32 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     refined = refine(up, scene, r_up, world=world, **refine_kw)
     notes.append(f"resampled to {len(up)} samples at dt={dt:g} s; refined {len(bad)} "
                  f"infeasible configurations")
-    weights = np.ones(len(up))
+    cuts: dict[tuple[int, int], LinearCut] = {}
     out, report, info = refined, None, None
+    track = None
     for rnd in range(max(1, max_rounds)):
-        smoothed, info = smooth(refined, scene, dt, weights=weights, **smooth_kw)
-        notes.append(f"round {rnd + 1}: {info}")
+        smoothed, info = smooth(refined, scene, dt, cuts=list(cuts.values()),
+                                **smooth_kw)
+        notes.append(f"round {rnd + 1}: {info}" + (f" ({len(cuts)} collision cuts)" if cuts
+                                                    else ""))
         if not info.success:
             out = refined
             report = check(out, scene, world=world)
             notes.append("smoothing failed: returning the refined, unsmoothed trajectory")
             break
         out = smoothed
-        report = check(out, scene, world=world)
-        pose_bad = report.infeasible_poses()
-        if report.ok or not pose_bad:
+        # near misses (closer than repair_margin) count too: the linearisation is approximate
+        report = check(out, scene, world=world, min_distance=repair_margin)
+        if report.ok or rnd == max_rounds - 1:
             break
-        weights[_windows(pose_bad, len(up), int(round(boost_window / dt)))] *= weight_boost
+        if any(v.kind in ("joint_limit",) for v in report.violations):
+            break  # cannot happen (bounds are constraints); nothing a cut would fix
+        track = track or _track(up, scene, world)
+        new = _collision_cuts(out, report, world, track, cut_margin, cut_neighbours)
+        if not new:
+            break
+        cuts.update(new)
+    report = _with_margin(report, 0.0)
     shifts = keyframe_shifts(up, out)
     if shifts:
         worst = max(shifts, key=lambda s: s.displacement)

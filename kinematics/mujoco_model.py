@@ -8,8 +8,9 @@ site ``tcp``) with the collision bits changed so that mink's ``CollisionAvoidanc
 accepts robot-robot pairs (robot contype 2 / conaffinity 3) and robot-obstacle pairs
 (obstacles contype 1 / conaffinity 2). Only used for kinematics, never simulated.
 
-Geom ids 0..16 are the robot's collision geoms in URDF order, identical to the Pinocchio
-geometry order of :mod:`kinematics.collision_model` (link0..7, hand, 4 + 4 finger boxes).
+``IKWorld.robot_geoms[i]`` is the MuJoCo id of Pinocchio collision geometry ``i`` of
+:mod:`kinematics.collision_model` (both follow the URDF order: link0..7, hand, 4 + 4 finger
+boxes); MuJoCo puts the world body's own geoms (table, blocks) first.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class IKWorld:
 
     Attributes:
         model: MjModel (nq = 9). Shared per process: :meth:`set_block_poses` mutates it.
-        robot_geoms: ids of the robot's collision geoms (0..16).
+        robot_geoms: ids of the robot's 17 collision geoms, in URDF (= Pinocchio) order.
         table_geom: id of the table box.
         block_geoms: ids of the R, G, B cubes.
     """
@@ -64,8 +65,10 @@ def ik_world() -> IKWorld:
         world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=[BLOCK_SIZE / 2] * 3,
                        pos=[0.0, 0.0, -10.0 - b], contype=1, conaffinity=2)
     model = spec.compile()
-    robot = tuple(range(N_ROBOT_GEOMS))
-    assert all(model.geom_bodyid[g] == 0 or model.body(model.geom_bodyid[g]).name.startswith(
-        "panda_") for g in robot), "robot geoms are expected first, in URDF order"
+    obstacles = {TABLE, *BLOCK_GEOMS}
+    robot = tuple(g for g in range(model.ngeom) if model.geom(g).name not in obstacles)
+    if len(robot) != N_ROBOT_GEOMS:
+        raise RuntimeError(f"expected {N_ROBOT_GEOMS} robot collision geoms, found {len(robot)}; "
+                           "the URDF or robots.scene._robot_spec() changed")
     return IKWorld(model, robot, model.geom(TABLE).id,
                    tuple(model.geom(n).id for n in BLOCK_GEOMS))

@@ -19,10 +19,18 @@ frozen (``DofFreezingTask`` as an equality constraint) at the input gripper open
 clipped to its range. Starting from a collision-free neighbour, the collision limit keeps
 the repaired waypoints out of collision while the tasks pull them toward the intended TCP
 pose and posture; the velocity limit keeps them within one step's reach of the neighbour.
-Feasible waypoints are returned unchanged.
+A run of infeasible waypoints is first extended over up to ``grow`` seconds of neighbours
+with less than ``min_distance`` clearance (they are feasible but too close to start a
+repair from), never over a keyframe. After a run, the IK keeps following the input (with a
+strong posture task) until it has rejoined it, so that no jump is left at the run's end
+(a repaired run lags behind the input: it is velocity-limited and slides along obstacles),
+stopping at the next feasible keyframe. All other waypoints, and feasible keyframes, are
+returned unchanged.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import mink
 import numpy as np
@@ -41,7 +49,7 @@ SOLVER = "daqp"
 class _IK:
     """mink tasks and limits on the IK world, with one collision limit per carried block."""
 
-    def __init__(self, world: IKWorld, self_pairs: list[tuple[int, int]], *,
+    def __init__(self, world: IKWorld, self_pairs: list[tuple[int, int]], *,  # Pinocchio ids
                  min_distance: float, detection_distance: float, posture_cost: float,
                  orientation_cost: float, gain: float):
         self.world = world
@@ -50,6 +58,7 @@ class _IK:
         self.frame = mink.FrameTask("tcp", "site", position_cost=1.0,
                                     orientation_cost=orientation_cost, lm_damping=1e-2)
         self.posture = mink.PostureTask(m, cost=posture_cost)
+        self.posture_strong = mink.PostureTask(m, cost=1.0)
         fingers = [int(m.jnt_dofadr[m.joint(n).id]) for n in panda.FINGER_JOINT_NAMES]
         self.freeze = mink.DofFreezingTask(m, dof_indices=fingers)
         vel = dict(zip(panda.ARM_JOINT_NAMES, panda.velocity_limits()[:7]))
@@ -67,29 +76,52 @@ class _IK:
             pairs = [(robot[1:], [w.table_geom])]  # panda_link0 stands on the table
             if blocks:
                 pairs.append((robot, blocks))
-            pairs += [([a], [b]) for a, b in self.self_pairs]
+            pairs += [([robot[a]], [robot[b]]) for a, b in self.self_pairs]
             self._collision[carried] = mink.CollisionAvoidanceLimit(
                 w.model, geom_pairs=pairs, **self.kw)
         return self._collision[carried]
 
     def solve(self, q_start9: np.ndarray, q_goal9: np.ndarray, tcp_goal: np.ndarray,
-              carried: int | None, dt: float, substeps: int) -> np.ndarray:
-        """Move from ``q_start9`` toward the goal's TCP pose / posture for ``dt`` seconds."""
+              carried: int | None, dt: float, substeps: int,
+              clearance: Callable[[np.ndarray], float], floor: float,
+              strong_posture: bool = False) -> np.ndarray:
+        """Move from ``q_start9`` toward the goal's TCP pose / posture for ``dt`` seconds.
+
+        Every QP step is validated with the exact ``clearance`` (the checker's distance, m):
+        a step that brings the robot closer than ``min(current, floor)`` minus 1 mm (the
+        collision limit is a linearisation; box edges can slip past it) is undone and retried
+        with half the step, three times at most; then the configuration stays where it is.
+        """
         lo, hi = self.world.model.jnt_range[:9].T
         q = np.clip(q_start9, lo, hi).copy()
         q[7:9] = np.clip(q_goal9[7:9], lo[7:9], hi[7:9])
         self.cfg.update(q)
         self.frame.set_target(mink.SE3.from_matrix(tcp_goal))
-        self.posture.set_target(np.clip(q_goal9, lo, hi))
+        posture = self.posture_strong if strong_posture else self.posture
+        posture.set_target(np.clip(q_goal9, lo, hi))
+        tasks = [self.frame, posture]
         limits = self.base_limits + [self.collision_limit(carried)]
-        h = dt / substeps
-        for _ in range(substeps):
-            try:
-                v = mink.solve_ik(self.cfg, [self.frame, self.posture], h, SOLVER,
-                                  damping=1e-3, limits=limits, constraints=[self.freeze])
-            except mink.NoSolutionFound:
-                break
-            self.cfg.integrate_inplace(v, h)
+        c = clearance(self.cfg.q)
+        remaining, h = dt, dt / substeps
+        while remaining > 1e-9:
+            h = min(h, remaining)
+            q_before = self.cfg.q.copy()
+            for _ in range(4):
+                try:
+                    v = mink.solve_ik(self.cfg, tasks, h, SOLVER,
+                                      damping=1e-3, limits=limits, constraints=[self.freeze])
+                except mink.NoSolutionFound:
+                    return q_before
+                self.cfg.integrate_inplace(v, h)
+                c_new = clearance(self.cfg.q)
+                if c_new >= min(c, floor) - 1e-3:
+                    break
+                self.cfg.update(q_before)
+                h /= 2
+            else:
+                return q_before
+            c = c_new
+            remaining -= h
         return self.cfg.q.copy()
 
 
@@ -104,8 +136,29 @@ def _runs(indices: list[int]) -> list[tuple[int, int]]:
     return out
 
 
+def _grow(runs: list[tuple[int, int]], clearance: np.ndarray, margin: float, limit: int,
+          keep: set[int]) -> list[tuple[int, int]]:
+    """Extend each run over up to ``limit`` neighbours on each side whose clearance is below
+    ``margin`` (never into ``keep``), so that the repair starts from a waypoint with room to
+    spare; runs that meet are merged."""
+    n = len(clearance)
+    grown = []
+    for a, b in runs:
+        a0, b0 = a, b
+        while a > 0 and a0 - a < limit and clearance[a - 1] < margin and a - 1 not in keep:
+            a -= 1
+        while b < n - 1 and b - b0 < limit and clearance[b + 1] < margin and b + 1 not in keep:
+            b += 1
+        if grown and a <= grown[-1][1] + 1:
+            grown[-1] = (grown[-1][0], max(b, grown[-1][1]))
+        else:
+            grown.append((a, b))
+    return grown
+
+
 def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
-           substeps: int = 4, min_distance: float = 0.005, detection_distance: float = 0.03,
+           substeps: int = 4, min_distance: float = 0.01, detection_distance: float = 0.03,
+           grow: float = 0.1, catchup: float = 2.0, rejoin_tol: float = 0.01,
            posture_cost: float = 1e-2, orientation_cost: float = 0.5, gain: float = 0.85,
            world: CollisionWorld | None = None) -> JointTrajectory:
     """Repair the waypoints of ``traj`` whose configuration is infeasible.
@@ -116,8 +169,14 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
         scene: block positions.
         report: ``check(traj, scene)`` if already computed.
         substeps: QP steps per waypoint.
-        min_distance: clearance (m) the collision limit keeps between geom pairs.
+        min_distance: clearance (m) the collision limit keeps between geom pairs. A run of
+            infeasible waypoints is extended over its neighbours that are closer than this,
+            so that the repair starts where there is that much room, by at most ``grow``
+            seconds on each side and never over a grasp/release keyframe.
         detection_distance: pairs closer than this (m) enter the QP.
+        grow: see ``min_distance`` (s).
+        catchup, rejoin_tol: after a run, keep tracking the input (posture cost 1) for at
+            most ``catchup`` seconds until every arm joint is within ``rejoin_tol`` rad of it.
         posture_cost, orientation_cost: task weights (the TCP position cost is 1).
         gain: collision-limit gain in (0, 1].
         world: a collision world to reuse for ``check``.
@@ -143,25 +202,53 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
     ik = _IK(iw, self_pairs, min_distance=min_distance, detection_distance=detection_distance,
              posture_cost=posture_cost, orientation_cost=orientation_cost, gain=gain)
     out = q9.copy()
-    n = len(traj)
     t = traj.times
+
+    def exact_clearance(q: np.ndarray) -> float:
+        ds, _, de, _ = world.min_distances(q)
+        return min(ds, de)
+    n = len(traj)
     current_segment = -1
-    for a, b in _runs(bad):
-        if a > 0:
-            order, prev = range(a, b + 1), a - 1
-        elif b < n - 1:
-            order, prev = range(b, a - 1, -1), b + 1
-        else:
-            order, prev = range(a, b + 1), a
-        for i in order:
-            s = segment_of[i]
-            if s != current_segment:
-                iw.set_block_poses(track.segments[s].block_poses)
-                current_segment = s
-            out[i] = ik.solve(out[prev], q9[i], tcp[i], track.segments[s].carried,
-                              abs(t[i] - t[prev]) or 1e-2, substeps)
-            prev = i
+    clearance = np.minimum(report.min_self_distance, report.min_env_distance)
+    step = float(np.median(np.diff(t)))
+    # feasible keyframes are never touched (a grasp pose has the fingers closer to the block
+    # than min_distance: the collision limit would not let the IK get there)
+    keep = {k.index for k in traj.keyframes()} - set(bad)
+    runs = _grow(_runs(bad), clearance, min_distance, int(round(grow / step)), keep)
+    bad_set = {i for a, b in runs for i in range(a, b + 1)}
+    changed: list[int] = []
+
+    def repair(i: int, prev: int, strong_posture: bool) -> None:
+        nonlocal current_segment
+        s = segment_of[i]
+        if s != current_segment:
+            seg = track.segments[s]
+            iw.set_block_poses(seg.block_poses)
+            world.set_block_poses(seg.block_poses)
+            world.set_exempt_block(seg.carried)
+            current_segment = s
+        out[i] = ik.solve(out[prev], q9[i], tcp[i], track.segments[s].carried,
+                          abs(t[i] - t[prev]) or 1e-2, substeps, exact_clearance, min_distance,
+                          strong_posture)
+        changed.append(i)
+
+    max_catchup = int(round(catchup / step))
+    for a, b in runs:
+        if a == 0 and b < n - 1:  # a run at the very start: repair backwards from b + 1
+            for i in range(b, -1, -1):
+                repair(i, i + 1, False)
+            continue
+        for i in range(a, b + 1):
+            repair(i, max(i - 1, 0), False)
+        # catch up: follow the input (strong posture) until the repaired configuration has
+        # rejoined it, so that no jump is left where the run ends
+        i = b + 1
+        while (i < n and i - b <= max_catchup and i not in bad_set and i not in keep
+               and np.max(np.abs(out[i - 1, :7] - q9[i - 1, :7])) > rejoin_tol):
+            repair(i, i - 1, True)
+            i += 1
     q8 = panda.from_finger_q(out)
     lo, hi = panda.joint_ranges().T
-    q8[bad, 7] = np.clip(q8[bad, 7], lo[7], hi[7])
+    changed_idx = np.array(sorted(set(changed)), dtype=int)
+    q8[changed_idx, 7] = np.clip(q8[changed_idx, 7], lo[7], hi[7])
     return traj.with_q(q8)

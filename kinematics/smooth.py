@@ -56,6 +56,15 @@ _EXPAND = False  # expanding the MX graph to SX costs more in construction than 
 _LIMIT_SHRINK = 0.99  # plan to 99 % of the velocity / acceleration limits (solver tolerance)
 
 
+class LinearCut(NamedTuple):
+    """A linear constraint on one sample's arm joints: ``gradient @ q(t_index)[:7] >= bound``
+    (e.g. a collision distance linearised around a previous solution)."""
+
+    index: int
+    gradient: np.ndarray  # (7,)
+    bound: float
+
+
 class SmoothInfo(NamedTuple):
     """What the smoother did.
 
@@ -166,7 +175,7 @@ class _Problem:
         self.v0, self.keyframe_idx, self.w = v0, keyframe_idx, w
 
     def solve(self, fk_samples: np.ndarray, z_lb: np.ndarray, c_init: np.ndarray,
-              ipopt: dict) -> tuple[np.ndarray | None, dict]:
+              ipopt: dict, cuts: list[LinearCut]) -> tuple[np.ndarray | None, dict]:
         """Build the Opti problem with the TCP constraint at ``fk_samples`` and solve it."""
         K, h, N = self.K, self.h, len(self.ref)
         lo, hi = self.lo, self.hi
@@ -209,6 +218,13 @@ class _Problem:
             j = np.asarray(fk_samples)
             Qj = C @ _sparse_dm(self.B[j]).T
             opti.subject_to(_tcp_z_function().map(len(j))(Qj[:7, :]) >= ca.DM(z_lb[j]).T)
+        # linear cuts on samples (linearised collision distances from the caller)
+        if cuts:
+            idx = [c.index for c in cuts]
+            Gm = np.stack([c.gradient for c in cuts])  # (M, 7)
+            Qc = C[:7, :] @ _sparse_dm(self.B[idx]).T  # (7, M)
+            lhs = ca.sum1(ca.DM(Gm.T) * Qc)
+            opti.subject_to(lhs >= ca.DM([c.bound for c in cuts]).T)
         opti.set_initial(C, c_init)
         opti.solver("ipopt", {"expand": _EXPAND, "print_time": False, "error_on_fail": False},
                     dict({"print_level": _PRINT_LEVEL, "sb": "yes", "tol": 1e-6,
@@ -226,6 +242,7 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
            keyframe_window: float = 0.2, keyframe_weight: float = 10.0,
            weights: np.ndarray | None = None, tcp_constraint: bool = True,
            table_clearance: float = 0.015, tcp_drop: float = 0.005, tcp_window: float = 0.3,
+           cuts: list[LinearCut] | None = None,
            max_iter: int = 100, max_wall_time: float = 2.0, max_rounds: int = 3,
            threshold: float = GRASP_THRESHOLD, hysteresis: float = GRASP_HYSTERESIS,
            ) -> tuple[JointTrajectory, SmoothInfo]:
@@ -251,6 +268,9 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
         weights: optional (N,) per-sample tracking weights, multiplied in (the pipeline raises
             them where a smoothed trajectory collided).
         tcp_constraint: enforce the TCP-height constraint (symbolic FK).
+        cuts: extra linear constraints on samples (:class:`LinearCut`); the pipeline passes
+            collision distances linearised around the previous smoothing round (sequential
+            convexification, as in TrajOpt).
         table_clearance: h_min (m); tcp_drop: delta (m); tcp_window: tau (s).
         max_iter, max_wall_time: IPOPT iteration and wall-time limits per round.
         max_rounds: rounds of lazy TCP-constraint generation.
@@ -287,7 +307,7 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
     ipopt = {"max_iter": int(max_iter), "max_wall_time": float(max_wall_time)}
     status, iters, Cv = "not run", 0, None
     for _ in range(max(1, max_rounds)):
-        Cv, stats = P.solve(fk_samples, zlb, c_init, ipopt)
+        Cv, stats = P.solve(fk_samples, zlb, c_init, ipopt, list(cuts or []))
         status = str(stats.get("return_status", "unknown"))
         iters += int(stats.get("iter_count", 0))
         ok = Cv is not None and np.all(np.isfinite(Cv)) and (

@@ -133,3 +133,112 @@ def pick_and_place_plan(scene: Scene, goal: str = "RGB", n_waypoints: int | None
         return full
     t = np.linspace(full.times[0], full.times[-1], n_waypoints)
     return JointTrajectory(t, full.at(t))
+
+
+# --------------------------------------------------------------------------- defects
+
+DEFECTS = ("joint_limit", "velocity", "self_collision", "below_table", "through_block")
+
+
+def _bump(plan: JointTrajectory, k: int, delta: np.ndarray, half_width: int) -> JointTrajectory:
+    """Add ``delta`` (8,) at waypoint ``k``, faded in/out with cos^2 over +-half_width."""
+    q = plan.q.copy()
+    for d in range(-half_width, half_width + 1):
+        i = k + d
+        if 0 <= i < len(q):
+            q[i] += np.cos(0.5 * np.pi * d / (half_width + 1)) ** 2 * delta
+    return plan.with_q(q)
+
+
+def with_defect(plan: JointTrajectory, scene: Scene, kind: str, index: int | None = None,
+                seed: int = 0) -> tuple[JointTrajectory, int]:
+    """A copy of ``plan`` (a :func:`pick_and_place_plan` with 50 waypoints) with one defect.
+
+    Kinds:
+        "joint_limit": panda_joint6 pushed 0.05 rad above its upper limit (smooth bump).
+        "velocity": one waypoint of the initial hold with panda_joint1 + 0.8 rad (a spike:
+            |v| ~ 2.3 rad/s > 2.175 into and out of it, accelerations still within limits).
+        "self_collision": a smooth detour to a posture in which the arm hits itself
+            (found by a seeded search around the plan's posture).
+        "below_table": a smooth dip of the TCP 2 cm below the table top, beside the blocks.
+        "through_block": a smooth detour that puts a finger 1.5 cm into a block that is not
+            being carried.
+
+    Returns:
+        (defective plan, waypoint index of the defect).
+    """
+    from kinematics.carry import initial_block_poses
+    from kinematics.collision_model import build_collision_world
+
+    lo, hi = panda.joint_ranges().T
+    kf = [k.index for k in plan.keyframes()]
+    q = plan.q
+    if kind == "velocity":
+        k = 2 if index is None else index
+        delta = np.zeros(8)
+        delta[0] = 0.8
+        return _bump(plan, k, delta, 0), k
+    if kind == "joint_limit":
+        k = (kf[0] + 4) if index is None else index  # during the first carry
+        delta = np.zeros(8)
+        delta[5] = (hi[5] + 0.05) - q[k, 5]  # wrist pitch: tilts the hand, hits nothing
+        return _bump(plan, k, delta, 2), k
+    ik = TcpIK()
+    if kind == "below_table":
+        k = 5 if index is None else index  # leaving home, before the first hover
+        ik.reset(q[k])
+        # a spot on the table well away from the blocks, beside the task area
+        spots = np.array([[0.25, 0.30], [0.25, -0.30]])
+        far = spots[np.argmax([np.min(np.linalg.norm(scene.blocks[:, :2] - s_, axis=1))
+                               for s_ in spots])]
+        p = np.array([far[0], far[1], scene.table_top - 0.02])
+        qt, _ = ik.solve(se3(p, ik.tcp().rotation().as_matrix()), q0=q[k], max_iters=400)
+        delta = qt - q[k]
+        delta[7] = 0.0
+        return _bump(plan, k, delta, 3), k
+    if kind == "through_block":
+        k = (kf[0] - 5) if index is None else index  # hovering toward the first block
+        # a block that stays put during the first move: neither grasped there nor the support
+        ik.reset(q[kf[0]])
+        grasped = int(np.argmin(np.linalg.norm(scene.blocks - ik.tcp().translation(), axis=1)))
+        ik.reset(q[kf[1] - 1])
+        support = int(np.argmin(np.linalg.norm(scene.blocks[:, :2] - ik.tcp().translation()[:2],
+                                               axis=1)))
+        mover = next(b for b in range(3) if b not in (grasped, support))
+        c = scene.blocks[mover] + np.array([0.0, 0.0, 0.02])  # 1.5 cm below its top face
+        others = [scene.blocks[b, :2] for b in range(3) if b != mover]
+        ik.reset(q[k])
+        R = ik.tcp().rotation().as_matrix()  # keep the hand's orientation
+        y = R[:, 1]  # finger axis: the left pad sits at TCP + opening / 2 * y
+        options = [(c - 0.04 * y, c - 0.08 * y), (c + 0.04 * y, c + 0.08 * y)]  # (TCP, other pad)
+        p = max(options, key=lambda o: min(np.linalg.norm(o[1][:2] - b) for b in others))[0]
+        qt, _ = ik.solve(se3(p, R), q0=q[k], max_iters=400)
+        delta = qt - q[k]
+        delta[7] = 0.0
+        return _bump(plan, k, delta, 3), k
+    if kind == "self_collision":
+        k = (kf[-1] + 4) if index is None else index
+        w = build_collision_world()
+        w.set_block_poses(initial_block_poses(scene.blocks))
+        rng = np.random.default_rng(seed)
+        best = None
+        for _ in range(300):
+            d = rng.normal(size=7)
+            d /= np.linalg.norm(d)
+            for s in np.linspace(0.1, 1.5, 15):
+                qc = q[k].copy()
+                qc[:7] += s * d
+                if np.any(qc < lo) or np.any(qc > hi):
+                    break
+                ds, _, de, _ = w.min_distances(panda.to_finger_q(qc))
+                if de < 0.03:
+                    break
+                if ds < -0.01:
+                    if best is None or s < best[0]:
+                        best = (s, qc)
+                    break
+        if best is None:
+            raise RuntimeError("no self-colliding posture found near the plan; try another seed")
+        delta = best[1] - q[k]
+        return _bump(plan, k, delta, 2), k
+    raise ValueError(f"unknown defect {kind!r}; use one of {', '.join(DEFECTS)}")
