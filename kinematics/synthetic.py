@@ -45,7 +45,9 @@ def _yaw_for(target: np.ndarray, others: list[np.ndarray]) -> float:
     best, score = 0.0, -np.inf
     for yaw in (0.0, np.pi / 2):
         axis = np.array([-np.sin(yaw), np.cos(yaw)])  # finger axis (TCP y) in world xy
-        s = min((abs(float(np.cross(axis, o[:2] - target[:2]))) for o in others), default=1.0)
+        # distance of the other blocks from the finger axis line (2-D cross product)
+        s = min((abs(axis[0] * (o[1] - target[1]) - axis[1] * (o[0] - target[0]))
+                 for o in others), default=1.0)
         if s > score:
             best, score = yaw, s
     return best

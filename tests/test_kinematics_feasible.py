@@ -1,0 +1,70 @@
+"""make_feasible(): check -> refine -> smooth -> check on plans with one defect each."""
+
+import numpy as np
+import pytest
+
+from kinematics import CONTROL_DT, check, keyframe_shifts, make_feasible, refine
+from kinematics.synthetic import DEFECTS, pick_and_place_plan, with_defect
+from robots.scene import Scene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return Scene.sample("train", seed=0)
+
+
+@pytest.fixture(scope="module")
+def plan(scene):
+    return pick_and_place_plan(scene)
+
+
+def _assert_feasible_and_keyframes_kept(bad, scene, label):
+    traj, rep = make_feasible(bad, scene)
+    assert rep.ok, f"{label}:\n{rep}"
+    assert traj.is_uniform(CONTROL_DT) and len(traj) == len(bad.resample(CONTROL_DT))
+    assert check(traj, scene).ok  # the report is the report of the returned trajectory
+    up = bad.resample(CONTROL_DT)
+    infeasible = set(check(up, scene).infeasible_poses())
+    shifts = [s for s in keyframe_shifts(up, traj) if s.index_in not in infeasible]
+    assert len(shifts) >= 3, f"{label}: the input should be feasible at most keyframes"
+    worst = max(s.displacement for s in shifts)
+    print(f"\n{label}: keyframe TCP displacement max {1000 * worst:.3f} mm; "
+          f"{[n for n in rep.notes if n.startswith('make_feasible')][0]}")
+    assert worst < 0.005
+    assert all(s.index_out is not None and abs(s.index_out - s.index_in) <= 2 for s in shifts)
+    return traj, rep
+
+
+def test_clean_plan(plan, scene):
+    traj, rep = _assert_feasible_and_keyframes_kept(plan, scene, "clean")
+    assert any("input (50 waypoints): feasible" in n for n in rep.notes)
+    assert any("smoothing ok" in n for n in rep.notes)
+
+
+@pytest.mark.parametrize("defect", DEFECTS)
+def test_each_defect_is_repaired(plan, scene, defect):
+    bad, _ = with_defect(plan, scene, defect)
+    assert not check(bad, scene).ok
+    _assert_feasible_and_keyframes_kept(bad, scene, defect)
+
+
+def test_failed_smoothing_returns_the_refined_trajectory_and_says_so(plan, scene):
+    bad, _ = with_defect(plan, scene, "below_table")
+    traj, rep = make_feasible(bad, scene, smooth_kw={"max_iter": 2})
+    up = bad.resample(CONTROL_DT)
+    assert np.array_equal(traj.q, refine(up, scene).q)  # unsmoothed, never garbage
+    assert any("Maximum_Iterations_Exceeded" in n for n in rep.notes)
+    assert any("smoothing failed" in n for n in rep.notes)
+    assert not rep.ok and "acceleration" in rep.counts()  # so it is not executed
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(1, 8))
+def test_all_defects_on_more_scenes(seed):
+    scene = Scene.sample("train", seed=seed)
+    plan = pick_and_place_plan(scene, "GBR")
+    _assert_feasible_and_keyframes_kept(plan, scene, f"seed {seed} clean")
+    for defect in DEFECTS:
+        bad, k = with_defect(plan, scene, defect)
+        assert k in check(bad, scene).indices()
+        _assert_feasible_and_keyframes_kept(bad, scene, f"seed {seed} {defect}")
