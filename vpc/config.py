@@ -14,7 +14,7 @@ preset  visual maps (ConvLSTM)  recurrent   motor units (LSTM)  integration  hea
                                 kernel
 ======  ======================  ==========  =================  ===========  =====  =====
 paper   16 / 32 / 64            5 x 5       512 / 256 / 128    512          256    10
-cpu     8 / 16 / 16             3 x 3       64 / 32 / 32       64           64     20
+cpu     4 / 8 / 16              3 x 3       64 / 32 / 32       64           64     20
 tiny    4 / 4 / 8               3 x 3       16 / 16 / 16       16           16     10
 ======  ======================  ==========  =================  ===========  =====  =====
 
@@ -95,7 +95,7 @@ class VPCConfig:
 
     preset: str = "cpu"
     # sizes
-    visual_channels: tuple[int, ...] = (8, 16, 16)
+    visual_channels: tuple[int, ...] = (4, 8, 16)
     recurrent_kernel: int = 3
     motor_units: tuple[int, ...] = (64, 32, 32)
     integration_units: int = 64
@@ -264,7 +264,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         batch_size=10,
     ),
     "cpu": dict(
-        visual_channels=(8, 16, 16),
+        visual_channels=(4, 8, 16),
         recurrent_kernel=3,
         motor_units=(64, 32, 32),
         integration_units=64,

@@ -23,6 +23,7 @@ otherwise (planning / free generation) the model's own prediction.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
@@ -89,9 +90,13 @@ class Rollout:
         """Per-joint motor probabilities, ``(B, T, J, K)``."""
         return self.motor_logp.exp()
 
-    def __getitem__(self, index) -> Rollout:
+    def __getitem__(self, index: int | slice | Tensor) -> Rollout:
         """Select along the batch dimension (e.g. the best of many samples)."""
         return Rollout(**{f.name: (None if (v := getattr(self, f.name)) is None else v[index]) for f in fields(self)})
+
+
+#: The rollout fields the training loss needs.
+LOSS_FIELDS = ("frame", "peripheral", "motor_logp")
 
 
 class Losses(NamedTuple):
@@ -213,6 +218,7 @@ class VPCNetwork(nn.Module):
         teacher_frames: Tensor | None = None,
         teacher_motor: Tensor | None = None,
         teacher_weight: float | None = None,
+        record: Collection[str] | None = None,
     ) -> Rollout:
         """Generate ``steps`` predicted steps from a batch of intentions ``s0`` ``(B, S)``.
 
@@ -224,6 +230,8 @@ class VPCNetwork(nn.Module):
             teacher_frames, teacher_motor: targets ``(B or 1, T, ...)``; for t >= P the input is
                 ``(1 - w) * own + w * target`` (training). Without them: closed loop, own predictions.
             teacher_weight: w (default: ``config.teacher_weight`` = 0.1).
+            record: the :class:`Rollout` fields to keep (default: all); the others are None.
+                Training keeps only what the loss needs, which saves memory and time.
         """
         B = s0.shape[0]
         w = self.config.teacher_weight if teacher_weight is None else teacher_weight
@@ -255,13 +263,19 @@ class VPCNetwork(nn.Module):
             state = self.step(state, v_in, pred.read_memory, m_in, pred.attention)
             pred = self.predict(state, pred.background)
             preds.append(pred)
+        keep = lambda name: record is None or name in record  # noqa: E731
         stack = lambda xs: None if xs[0] is None else torch.stack(xs, 1)  # noqa: E731
-        out = {f.name: stack([getattr(p, f.name) for p in preds]) for f in fields(StepPrediction)}
-        if steps > 1:
-            out["inputs"], out["input_motor"] = torch.stack(inputs, 1), torch.stack(input_motor, 1)
-        else:
-            out["inputs"] = pred.frame.new_zeros(B, 0, *pred.frame.shape[1:])
-            out["input_motor"] = pred.motor_logp.new_zeros(B, 0, *pred.motor_logp.shape[1:])
+        out = {
+            f.name: stack([getattr(p, f.name) for p in preds]) if keep(f.name) else None
+            for f in fields(StepPrediction)
+        }
+        for name, xs, like in (("inputs", inputs, pred.frame), ("input_motor", input_motor, pred.motor_logp)):
+            if not keep(name):
+                out[name] = None
+            elif xs:
+                out[name] = torch.stack(xs, 1)
+            else:
+                out[name] = like.new_zeros(B, 0, *like.shape[1:])
         return Rollout(**out)
 
     def generate(
@@ -278,12 +292,16 @@ class VPCNetwork(nn.Module):
             return self.rollout(s0, steps, observed_frames, observed_motor)
         return self.rollout(s0, steps)
 
-    def training_rollout(self, s0: Tensor, frames: Tensor, motor: Tensor) -> Rollout:
+    def training_rollout(
+        self, s0: Tensor, frames: Tensor, motor: Tensor, record: Collection[str] | None = None
+    ) -> Rollout:
         """The training rollout: observed prefix as input (if ``observe_prefix``), then the
         0.9/0.1 closed-loop blend with the targets."""
         P = self.config.prefix_len if self.config.observe_prefix else 0
         prefix = (frames[:, :P], motor[:, :P]) if P else (None, None)
-        return self.rollout(s0, frames.shape[1], *prefix, teacher_frames=frames, teacher_motor=motor)
+        return self.rollout(
+            s0, frames.shape[1], *prefix, teacher_frames=frames, teacher_motor=motor, record=record
+        )
 
     # ------------------------------------------------------------------ losses
     @staticmethod
@@ -319,7 +337,7 @@ class VPCNetwork(nn.Module):
         """
         q = self.posterior(frames, motor, index)
         s0 = self.intention.sample(q)
-        ro = self.training_rollout(s0, frames, motor)
+        ro = self.training_rollout(s0, frames, motor, record=LOSS_FIELDS)
         vision, motor_kl = self.step_losses(ro, frames, motor)
         k = self.loss_start
         lv = vision[:, k:].sum(1).mean()
