@@ -112,3 +112,17 @@ def test_amortised_posterior_depends_on_prefix_and_goal_and_trains():
     other_goal[:, -1] = -other_goal[:, -1]
     q1, q2 = model.posterior(frames, motor), model.posterior(other_goal, motor)
     assert not torch.allclose(q1.mu, q2.mu)
+
+
+def test_error_regression_starts_from_the_prior_or_the_amortised_encoder():
+    free = tiny()
+    frames, motor, _ = batch(free, B=1)
+    start = free.intention_start(frames[:, :5], motor[:, :5], frames[:, -1])
+    assert torch.equal(start.mu, free.intention.prior().mu)
+    amortised = tiny(intention="amortised")
+    with torch.no_grad():
+        amortised.intention.encoder.mlp[-1].weight.normal_()
+        start = amortised.intention_start(frames[:, :5], motor[:, :5], frames[:, -1])
+        assert torch.allclose(start.mu, amortised.posterior(frames, motor).mu)  # same inputs as in training
+    with pytest.raises(ValueError, match="goal frame"):
+        amortised.intention_start(frames[:, :5], motor[:, :5])

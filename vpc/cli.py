@@ -54,7 +54,9 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE", default=[],
                    help="override any config field, e.g. --set lr_posterior=0.03 (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="write the checkpoint every K epochs")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's choice); on a machine whose cores other jobs share, "
+                   "--threads 1 (or torchrun with 1 thread per process) avoids OpenMP stalls")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_train)
     return p

@@ -19,6 +19,13 @@ prediction of the first step (v_0, m_0, alpha_0).
 Inputs (``rollout``): for t < len(prefix) the observed frame/joints; otherwise, when teacher
 targets are given (training), the closed-loop blend ``(1 - w) * own + w * target`` with w = 0.1;
 otherwise (planning / free generation) the model's own prediction.
+
+Planning (error regression) uses the same pieces on a batch of intentions, e.g.::
+
+    q = model.intention_start(obs_frames, obs_motor, goal)       # prior, or amortised posterior
+    s0 = q.mu + torch.randn(R * S, dim) * q.sigma                 # restarts x samples at once
+    ro = model.generate(s0, T, obs_frames, obs_motor)             # prefix as input iff observe_prefix
+    vision, motor = model.step_losses(ro, target_frames, target_motor)   # (R * S, T) each
 """
 
 from __future__ import annotations
@@ -71,6 +78,8 @@ class Rollout:
     """A whole predicted sequence, every field stacked over time: ``(B, T, ...)``.
 
     ``inputs``/``input_motor`` are what the network was fed at steps 0..T-2 (``(B, T-1, ...)``).
+    Fields the rollout was not asked to ``record`` are None, as are the memory fields
+    (``background``, ``read_memory``, ``foreground``) without background memory.
     """
 
     frame: Tensor
@@ -322,6 +331,23 @@ class VPCNetwork(nn.Module):
         """First step in the training loss: 0 (paper: v_0 is generated from s0) or 1 with
         ``observe_prefix`` (the first frame is an input, not a prediction)."""
         return 1 if self.config.observe_prefix else 0
+
+    def intention_start(
+        self,
+        observed_frames: Tensor | None = None,
+        observed_motor: Tensor | None = None,
+        goal_frame: Tensor | None = None,
+    ) -> Gaussian:
+        """Where error regression starts, ``(B, S)``: the prior (``intention="free"``), or the
+        amortised encoder's posterior for (the last observed frame ``observed_frames[:, -1]``,
+        ``goal_frame`` (B, 3, H, W), ``observed_motor`` (B, Tg, J, K))."""
+        if not self.intention.amortised:
+            return self.intention.prior()
+        if observed_frames is None or observed_motor is None or goal_frame is None:
+            raise ValueError("the amortised intention needs the observed frames and joints and the goal frame")
+        return self.intention.posterior(
+            prefix_frame=observed_frames[:, -1], goal_frame=goal_frame, prefix_motor=observed_motor
+        )
 
     def posterior(self, frames: Tensor, motor: Tensor, index: Tensor | None = None) -> Gaussian:
         """q(s0) of training sequences: free posteriors by ``index`` or the amortised encoder."""
