@@ -28,6 +28,7 @@ def test_fingerprint_levels(tmp_path):
     b = read_dataset(write_synthetic_dataset(tmp_path / "b.h5", n_episodes=3, T=9, seed=1)).fingerprint
     c = read_dataset(write_synthetic_dataset(tmp_path / "c.h5", n_episodes=3, T=10, seed=0)).fingerprint
     assert a.digest == a2.digest and a.format_digest == a2.format_digest
+    assert read_dataset(tmp_path / "a.h5", images=False).fingerprint == a  # without reading frames
     assert a.format_digest == b.format_digest and a.diff(b) == []
     assert a.digest != b.digest and [d.split(":")[0] for d in a.diff(b, "episodes")] == ["joints_sha256"]
     assert [d.split(":")[0] for d in a.diff(c)] == ["T"]

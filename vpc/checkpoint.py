@@ -132,7 +132,7 @@ def load(
         elif isinstance(data, EpisodeSet):
             other = data.fingerprint
         else:
-            other = read_dataset(data).fingerprint
+            other = read_dataset(data, images=False).fingerprint
         diff = fp.diff(other, "episodes" if same_episodes else "format")
         if diff:
             raise CheckpointError(

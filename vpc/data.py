@@ -134,8 +134,11 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def read_dataset(path: str | Path, expect_image_size: int | None = None) -> EpisodeSet:
+def read_dataset(path: str | Path, expect_image_size: int | None = None, images: bool = True) -> EpisodeSet:
     """Read and validate a dataset file.
+
+    With ``images=False`` the frames are validated but not read (``EpisodeSet.images`` is then
+    all zeros): enough for the fingerprint, at a fraction of the time.
 
     Raises:
         DatasetError: the file is missing or unreadable, a required attribute or dataset is
@@ -174,7 +177,7 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None) -> Epis
         if not names:
             raise DatasetError(f"dataset {path} has no episodes")
         N, J = len(names), len(names_j)
-        images = np.empty((N, T, S, S, 3), np.uint8)
+        frames = np.zeros((N, T, S, S, 3), np.uint8)
         joints = np.empty((N, T, J), np.float32)
         goals, success = [], np.zeros(N, bool)
         for i, name in enumerate(names):
@@ -191,7 +194,8 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None) -> Epis
                 raise DatasetError(
                     f"dataset {path}: episode {name} joints have shape {ep['joints'].shape}, expected {(T, J)}"
                 )
-            images[i] = ep["images"][()]
+            if images:
+                frames[i] = ep["images"][()]
             joints[i] = ep["joints"][()]
             goals.append(str(_plain(ep.attrs.get("goal", ""))))
             success[i] = bool(ep.attrs.get("success", True))
@@ -210,7 +214,7 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None) -> Epis
             "joints_sha256": hashlib.sha256(joints.tobytes()).hexdigest()[:16],
         }
     )
-    return EpisodeSet(images, joints, goals, names, attrs, fp, path, success)
+    return EpisodeSet(frames, joints, goals, names, attrs, fp, path, success)
 
 
 def frames_to_tensor(images: np.ndarray | Tensor) -> Tensor:
