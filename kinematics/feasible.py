@@ -65,6 +65,28 @@ def _with_margin(report: Report, min_distance: float) -> Report:
     return replace(report, ok=not keep, violations=keep)
 
 
+def _input_keyframe_pins(traj: JointTrajectory, r_in: Report, up: JointTrajectory,
+                         refined: JointTrajectory) -> list[tuple[float, np.ndarray]]:
+    """Arm-joint pins at the input's own waypoints on both sides of each of its gripper
+    events (the last waypoint before and the first after), where the input is feasible and
+    refine left the samples around them alone. On the control-rate grid the keyframe samples
+    are pinned by :func:`smooth` itself; this keeps a coarse plan's keyframe waypoints too."""
+    if traj is up:
+        return []
+    bad = set(r_in.infeasible_poses())
+    moved = np.any(refined.q != up.q, axis=1)
+    pins = []
+    for kf in traj.keyframes():
+        for i in (kf.index - 1, kf.index):
+            if i < 1 or i in bad:
+                continue
+            j = int(np.searchsorted(up.times, traj.times[i]))
+            if moved[max(0, j - 1):j + 1].any():
+                continue
+            pins.append((float(traj.times[i]), traj.q[i, :7].copy()))
+    return pins
+
+
 def _track(traj: JointTrajectory, scene: Scene, world) -> BlockTrack:
     return track_blocks(traj, np.asarray(scene.blocks, float),
                         world.tcp_poses(panda.to_finger_q(traj.q)))
@@ -111,7 +133,9 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     """Turn a (decoded) joint plan into a feasible trajectory at the control rate.
 
     Steps: ``check`` the input; resample it to ``dt`` (linear); ``refine`` the infeasible
-    configurations (mink); ``smooth`` (casadi/IPOPT); ``check`` the result. Where the smoothed
+    configurations (mink); ``smooth`` (casadi/IPOPT) with the keyframe samples pinned and,
+    for a coarse input, its arm joints also pinned at the input's own waypoints on both sides
+    of each gripper event (where feasible); ``check`` the result. Where the smoothed
     trajectory comes closer than ``repair_margin`` to a collision, the offending pairs'
     distances are linearised there (and ``cut_neighbours`` samples around) and smoothing is
     repeated with them as constraints, up to ``max_rounds`` solves.
@@ -143,11 +167,12 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     refined = refine(up, scene, r_up, world=world, **refine_kw)
     notes.append(f"resampled to {len(up)} samples at dt={dt:g} s; refined {len(bad)} "
                  f"infeasible configurations")
+    arm_pins = _input_keyframe_pins(traj, r_in, up, refined)
     cuts: dict[tuple[int, int], LinearCut] = {}
     out, report, info = refined, None, None
     track = None
     for rnd in range(max(1, max_rounds)):
-        smoothed, info = smooth(refined, scene, dt, cuts=list(cuts.values()),
+        smoothed, info = smooth(refined, scene, dt, cuts=list(cuts.values()), arm_pins=arm_pins,
                                 **smooth_kw)
         notes.append(f"round {rnd + 1}: {info}" + (f" ({len(cuts)} collision cuts)" if cuts
                                                     else ""))

@@ -16,16 +16,25 @@ with :math:`e_{\text{TCP}}` the error to the input waypoint's TCP pose (``FrameT
 :math:`k`) for every robot geom (links, hand, finger pads) against the table and the
 blocks that are not being carried, and the SRDF self-collision pairs. The finger joints are
 frozen (``DofFreezingTask`` as an equality constraint) at the input gripper opening,
-clipped to its range. Starting from a collision-free neighbour, the collision limit keeps
-the repaired waypoints out of collision while the tasks pull them toward the intended TCP
-pose and posture; the velocity limit keeps them within one step's reach of the neighbour.
-A run of infeasible waypoints is first extended over up to ``grow`` seconds of neighbours
-with less than ``min_distance`` clearance (they are feasible but too close to start a
-repair from), never over a keyframe. After a run, the IK keeps following the input (with a
-strong posture task) until it has rejoined it, so that no jump is left at the run's end
-(a repaired run lags behind the input: it is velocity-limited and slides along obstacles),
-stopping at the next feasible keyframe. All other waypoints, and feasible keyframes, are
-returned unchanged.
+clipped to its range.
+
+Safeguards, because the collision limit is a linearisation (box edges slip past it) and
+differential IK is local:
+
+* every QP step is validated with the checker's exact distance and undone / halved if it
+  ends closer than the floor *and* closer than before (below the floor clearance can only
+  grow); the floor is ``min_distance`` in a run;
+* a run is extended over up to ``grow`` seconds of neighbours with less than
+  ``min_distance`` clearance, so that the repair starts where there is room;
+* after a run the IK keeps following the input (strong posture task, floor = the input's
+  own clearance less 1 mm, >= 2 mm) until it has rejoined it, so that no jump is left
+  where the run ends (a repaired run lags: it is velocity-limited and slides along
+  obstacles); the catch-up stops at the next feasible keyframe.
+
+Feasible keyframes and all waypoints outside the runs and catch-ups are returned unchanged.
+Known limitation: when the input passes through an obstacle right before a grasp, the
+repaired configuration can end up on the wrong side of it and fail to rejoin the approach
+before the grasp keyframe; the jump that remains makes the final check fail (reported).
 """
 
 from __future__ import annotations
@@ -47,7 +56,8 @@ SOLVER = "daqp"
 
 
 class _IK:
-    """mink tasks and limits on the IK world, with one collision limit per carried block."""
+    """mink tasks and limits on the IK world; one collision limit per (carried block,
+    minimum distance)."""
 
     def __init__(self, world: IKWorld, self_pairs: list[tuple[int, int]], *,  # Pinocchio ids
                  min_distance: float, detection_distance: float, posture_cost: float,
@@ -64,12 +74,14 @@ class _IK:
         vel = dict(zip(panda.ARM_JOINT_NAMES, panda.velocity_limits()[:7]))
         self.base_limits = [mink.ConfigurationLimit(m), mink.VelocityLimit(m, vel)]
         self.self_pairs = self_pairs
-        self.kw = dict(gain=gain, minimum_distance_from_collisions=min_distance,
-                       collision_detection_distance=detection_distance)
-        self._collision: dict[int | None, mink.CollisionAvoidanceLimit] = {}
+        self.min_distance = min_distance
+        self.kw = dict(gain=gain, collision_detection_distance=detection_distance)
+        self._collision: dict[tuple[int | None, float], mink.CollisionAvoidanceLimit] = {}
 
-    def collision_limit(self, carried: int | None) -> mink.CollisionAvoidanceLimit:
-        if carried not in self._collision:
+    def collision_limit(self, carried: int | None, min_distance: float
+                        ) -> mink.CollisionAvoidanceLimit:
+        key = (carried, round(min_distance, 4))
+        if key not in self._collision:
             w = self.world
             robot = list(w.robot_geoms)
             blocks = [g for b, g in enumerate(w.block_geoms) if b != carried]
@@ -77,9 +89,9 @@ class _IK:
             if blocks:
                 pairs.append((robot, blocks))
             pairs += [([robot[a]], [robot[b]]) for a, b in self.self_pairs]
-            self._collision[carried] = mink.CollisionAvoidanceLimit(
-                w.model, geom_pairs=pairs, **self.kw)
-        return self._collision[carried]
+            self._collision[key] = mink.CollisionAvoidanceLimit(
+                w.model, geom_pairs=pairs, minimum_distance_from_collisions=key[1], **self.kw)
+        return self._collision[key]
 
     def solve(self, q_start9: np.ndarray, q_goal9: np.ndarray, tcp_goal: np.ndarray,
               carried: int | None, dt: float, substeps: int,
@@ -88,9 +100,10 @@ class _IK:
         """Move from ``q_start9`` toward the goal's TCP pose / posture for ``dt`` seconds.
 
         Every QP step is validated with the exact ``clearance`` (the checker's distance, m):
-        a step that brings the robot closer than ``min(current, floor)`` minus 1 mm (the
-        collision limit is a linearisation; box edges can slip past it) is undone and retried
-        with half the step, three times at most; then the configuration stays where it is.
+        a step that ends closer than ``floor`` (less 1 mm) *and* closer than where it started
+        (the collision limit is a linearisation; box edges can slip past it) is undone and
+        retried with half the step, three times at most; then the configuration stays where
+        it is. Below the floor the clearance can therefore only grow.
         """
         lo, hi = self.world.model.jnt_range[:9].T
         q = np.clip(q_start9, lo, hi).copy()
@@ -100,11 +113,13 @@ class _IK:
         posture = self.posture_strong if strong_posture else self.posture
         posture.set_target(np.clip(q_goal9, lo, hi))
         tasks = [self.frame, posture]
-        limits = self.base_limits + [self.collision_limit(carried)]
+        limits = self.base_limits + [self.collision_limit(carried, min(floor, self.min_distance))]
         c = clearance(self.cfg.q)
-        remaining, h = dt, dt / substeps
-        while remaining > 1e-9:
-            h = min(h, remaining)
+        remaining, nominal = dt, dt / substeps
+        for _ in range(4 * substeps):  # bounded work per waypoint
+            if remaining <= 1e-3 * dt:
+                break
+            h = min(nominal, remaining)
             q_before = self.cfg.q.copy()
             for _ in range(4):
                 try:
@@ -114,7 +129,7 @@ class _IK:
                     return q_before
                 self.cfg.integrate_inplace(v, h)
                 c_new = clearance(self.cfg.q)
-                if c_new >= min(c, floor) - 1e-3:
+                if c_new >= floor - 1e-3 or c_new >= c:
                     break
                 self.cfg.update(q_before)
                 h /= 2
@@ -207,6 +222,7 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
     def exact_clearance(q: np.ndarray) -> float:
         ds, _, de, _ = world.min_distances(q)
         return min(ds, de)
+
     n = len(traj)
     current_segment = -1
     clearance = np.minimum(report.min_self_distance, report.min_env_distance)
@@ -228,11 +244,18 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
             world.set_exempt_block(seg.carried)
             current_segment = s
         out[i] = ik.solve(out[prev], q9[i], tcp[i], track.segments[s].carried,
-                          abs(t[i] - t[prev]) or 1e-2, substeps, exact_clearance, min_distance,
+                          abs(t[i] - t[prev]) or 1e-2, substeps, exact_clearance, floor[i],
                           strong_posture)
         changed.append(i)
 
     max_catchup = int(round(catchup / step))
+    # clearance to keep per waypoint: min_distance in the runs; while catching up, as close as
+    # the (feasible) input less 1 mm where it is closer (a hand about to grasp has its fingers
+    # ~6 mm from the block), but at least 2 mm
+    floor = np.full(n, min_distance)
+    outside = np.ones(n, dtype=bool)
+    outside[sorted(bad_set)] = False  # the runs (with their lead-ins) keep min_distance
+    floor[outside] = np.clip(clearance[outside] - 1e-3, 2e-3, min_distance)
     for a, b in runs:
         if a == 0 and b < n - 1:  # a run at the very start: repair backwards from b + 1
             for i in range(b, -1, -1):

@@ -161,7 +161,8 @@ class _Problem:
     """The data of one smoothing problem (everything but the set of TCP-constrained samples)."""
 
     def __init__(self, ref: JointTrajectory, knot_dt: float, cutoff_hz: float, m: int,
-                 v0: np.ndarray, keyframe_idx: list[int], w: np.ndarray):
+                 v0: np.ndarray, keyframe_idx: list[int], w: np.ndarray,
+                 arm_pins: list[tuple[float, np.ndarray]]):
         self.ref = ref
         t = ref.times
         self.t0, T = float(t[0]), float(t[-1] - t[0])
@@ -173,6 +174,7 @@ class _Problem:
         self.Rc = np.clip(ref.q, self.lo, self.hi)  # pinned values must lie inside the bounds
         self.m, self.lam = m, (2 * math.pi * cutoff_hz) ** (2 * m)
         self.v0, self.keyframe_idx, self.w = v0, keyframe_idx, w
+        self.arm_pins = arm_pins
 
     def solve(self, fk_samples: np.ndarray, z_lb: np.ndarray, c_init: np.ndarray,
               ipopt: dict, cuts: list[LinearCut]) -> tuple[np.ndarray | None, dict]:
@@ -213,6 +215,12 @@ class _Problem:
             idx = self.keyframe_idx
             Bk = bspline_basis(self.ref.times[idx], self.t0, h, K)
             opti.subject_to(C @ _sparse_dm(Bk).T == ca.DM(self.Rc[idx].T))
+        # arm joints pinned at given times (the input's own keyframe waypoints)
+        if self.arm_pins:
+            tp = np.array([p[0] for p in self.arm_pins])
+            qp = np.clip(np.stack([p[1] for p in self.arm_pins]), lo[:7], hi[:7])
+            Bp = bspline_basis(tp, self.t0, h, K)
+            opti.subject_to(C[:7, :] @ _sparse_dm(Bp).T == ca.DM(qp.T))
         # TCP height (symbolic FK) at the chosen samples
         if len(fk_samples):
             j = np.asarray(fk_samples)
@@ -243,6 +251,7 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
            weights: np.ndarray | None = None, tcp_constraint: bool = True,
            table_clearance: float = 0.015, tcp_drop: float = 0.005, tcp_window: float = 0.3,
            cuts: list[LinearCut] | None = None,
+           arm_pins: list[tuple[float, np.ndarray]] | None = None,
            max_iter: int = 100, max_wall_time: float = 2.0, max_rounds: int = 3,
            threshold: float = GRASP_THRESHOLD, hysteresis: float = GRASP_HYSTERESIS,
            ) -> tuple[JointTrajectory, SmoothInfo]:
@@ -268,6 +277,8 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
         weights: optional (N,) per-sample tracking weights, multiplied in (the pipeline raises
             them where a smoothed trajectory collided).
         tcp_constraint: enforce the TCP-height constraint (symbolic FK).
+        arm_pins: (time in s, 7 arm joint angles) pairs the spline must pass through; the
+            pipeline pins the input's own waypoints around its keyframes.
         cuts: extra linear constraints on samples (:class:`LinearCut`); the pipeline passes
             collision distances linearised around the previous smoothing round (sequential
             convexification, as in TrajOpt).
@@ -294,7 +305,7 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
     for kf in keyframes:
         w[np.abs(t - kf.time) <= keyframe_window] *= keyframe_weight
     P = _Problem(ref, knot_dt, cutoff_hz, 2 if minimize == "acceleration" else 3, v0,
-                 [kf.index for kf in keyframes], w)
+                 [kf.index for kf in keyframes], w, list(arm_pins or []))
     K, h = P.K, P.h
     if tcp_constraint:
         top = TABLE_TOP if scene is None else float(scene.table_top)

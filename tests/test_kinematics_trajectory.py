@@ -102,3 +102,14 @@ def test_velocities_and_accelerations_are_finite_differences():
     tr = JointTrajectory(t, q)
     assert np.allclose(tr.velocities()[:, 0], [1.0, 2.0, 0.0])
     assert np.allclose(tr.accelerations()[:, 0], [(2.0 - 1.0) / 0.15, (0.0 - 2.0) / 0.15])
+
+
+def test_check_rejects_a_scene_without_block_positions():
+    from types import SimpleNamespace
+
+    from kinematics import SceneMismatchError
+
+    tr = JointTrajectory(np.arange(5.0), _q())
+    with pytest.raises(SceneMismatchError, match=r"\(3, 3\)") as e:
+        check(tr, SimpleNamespace(blocks=np.zeros((2, 3)), table_top=0.0))
+    assert isinstance(e.value, ValueError)
