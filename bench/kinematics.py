@@ -115,13 +115,15 @@ def main() -> None:
         out, info = smooth(noisy, scene, CONTROL_DT)
         print(f"noisy plan (sigma {1000 * sigma:.0f} mrad): sum |a|^2 {sum_sq_acc(noisy):.3g} -> "
               f"{sum_sq_acc(out):.3g} = {sum_sq_acc(noisy) / sum_sq_acc(out):.1f}x lower; "
-              f"{info.status}, {info.solve_time:.3f} s; final check: {check(out, scene).counts() or 'ok'}")
+              f"{info.status}, {info.solve_time:.3f} s; "
+              f"final check: {check(out, scene).counts() or 'ok'}")
 
     # keyframe TCP displacement against the coarse input's own keyframe waypoints
     traj, rep = make_feasible(plan, scene, CONTROL_DT)
     worst = 0.0
     for kf in plan.keyframes():
-        d = np.linalg.norm(P.tcp_pose(traj.at(kf.time))[:3, 3] - P.tcp_pose(plan.q[kf.index])[:3, 3])
+        p_out = P.tcp_pose(traj.at(kf.time))[:3, 3]
+        d = np.linalg.norm(p_out - P.tcp_pose(plan.q[kf.index])[:3, 3])
         worst = max(worst, d)
     print(f"clean plan: TCP at the 50-waypoint input's keyframe waypoints vs the output at the "
           f"same times: max {1000 * worst:.2f} mm")

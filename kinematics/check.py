@@ -1,14 +1,14 @@
-"""Feasibility check of a joint trajectory: limits, self-collision, collision with the scene.
+r"""Feasibility check of a joint trajectory: limits, self-collision, collision with the scene.
 
 For waypoints :math:`i` with time stamps :math:`t_i`:
 
-* ``joint_limit``: :math:`q_{i,j} \\notin [q^-_j, q^+_j]` (URDF ranges; the gripper opening
+* ``joint_limit``: :math:`q_{i,j} \notin [q^-_j, q^+_j]` (URDF ranges; the gripper opening
   0..0.08 m).
-* ``velocity``: :math:`|v_{i,j}| > \\dot q^{max}_j` with the backward difference
-  :math:`v_i = (q_i - q_{i-1})/(t_i - t_{i-1})`, reported at waypoint :math:`i \\ge 1`
+* ``velocity``: :math:`|v_{i,j}| > \dot q^{max}_j` with the backward difference
+  :math:`v_i = (q_i - q_{i-1})/(t_i - t_{i-1})`, reported at waypoint :math:`i \ge 1`
   (URDF velocity limits).
-* ``acceleration``: :math:`|a_{i,j}| > \\ddot q^{max}_j` with
-  :math:`a_i = (v_{i+1} - v_i)/((t_{i+1} - t_{i-1})/2)`, reported at :math:`1 \\le i \\le N-2`.
+* ``acceleration``: :math:`|a_{i,j}| > \ddot q^{max}_j` with
+  :math:`a_i = (v_{i+1} - v_i)/((t_{i+1} - t_{i-1})/2)`, reported at :math:`1 \le i \le N-2`.
   The URDF has no acceleration limits; :data:`robots.panda.ACCELERATION_LIMITS` are Franka's
   published joint limits (Franka Control Interface docs, "Limits for Panda") plus our
   gripper value.

@@ -6,7 +6,8 @@ waypoints, solver status, keyframe displacement). If smoothing makes a waypoint 
 (it cuts corners), the distances of the offending pairs are linearised around the smoothed
 path at those samples and added to the next smoothing round as linear constraints
 (sequential convexification, as in TrajOpt); if the solver fails, the refined but
-unsmoothed trajectory is returned and the report says so. The caller decides what to do with a report that is not ok: never execute it silently.
+unsmoothed trajectory is returned and the report says so. The caller decides what to do
+with a report that is not ok: never execute it silently.
 """
 
 from __future__ import annotations
@@ -159,8 +160,8 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     world = build_collision_world()
     notes = []
     r_in = check(traj, scene, world=world)
-    notes.append(f"input ({len(traj)} waypoints): "
-                 + ("feasible" if r_in.ok else ", ".join(f"{n} {k}" for k, n in r_in.counts().items())))
+    verdict = "feasible" if r_in.ok else ", ".join(f"{n} {k}" for k, n in r_in.counts().items())
+    notes.append(f"input ({len(traj)} waypoints): {verdict}")
     up = traj if traj.is_uniform(dt) else traj.resample(dt)
     r_up = check(up, scene, world=world) if up is not traj else r_in
     bad = r_up.infeasible_poses()

@@ -15,7 +15,8 @@ trajectory's own time grid (the control rate). Its control points :math:`c_j \in
     q(t_0) = r_0,\; \dot q(t_0) = \dot q_0\ (\text{fixed start state}),\quad
     q(t_k) = r_k \text{ at grasp/release keyframes},
 
-    z_{tcp}(q(t_k)) \ge \max(\min(z_{table} + h_{min},\, \underline z_k),\; \underline z_k - \delta),
+    z_{tcp}(q(t_k)) \ge \max(\min(z_{table} + h_{min},\, \underline z_k),\;
+                             \underline z_k - \delta),
     \quad \underline z_k = \min_{|t_l - t_k| \le \tau} z_{tcp}(r_l),
 
 with :math:`r_k` the (refined) input waypoints, :math:`S` = diag(1 / joint range), :math:`m`

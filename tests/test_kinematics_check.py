@@ -15,7 +15,8 @@ from robots.scene import Scene
 EXPECTED_KIND = {"joint_limit": "joint_limit", "velocity": "velocity",
                  "self_collision": "self_collision", "below_table": "collision",
                  "through_block": "collision"}
-DETAIL = re.compile(r"^panda_\w+ vs (table|block_[RGB]|panda_\w+): [+-]\d+\.\d cm at t=\d+\.\d\d s$")
+DETAIL = re.compile(
+    r"^panda_\w+ vs (table|block_[RGB]|panda_\w+): [+-]\d+\.\d cm at t=\d+\.\d\d s$")
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,8 @@ def test_symbolic_tcp_fk_matches_pinocchio_on_100_random_configurations():
     assert pos_err < 1e-9
     assert rot_err < 1e-9
     # the same function evaluated symbolically (as the smoother does, mapped over samples)
-    f = ca.Function("p", [q := ca.SX.sym("q", 7)], [fk.position(q)]).map(100)
+    qs = ca.SX.sym("q", 7)
+    f = ca.Function("p", [qs], [fk.position(qs)]).map(100)
     p = np.asarray(f(q8[:, :7].T)).T
     ref_p = np.array([P.tcp_pose(q)[:3, 3] for q in q8])
     assert np.abs(p - ref_p).max() < 1e-9
