@@ -126,3 +126,10 @@ def test_error_regression_starts_from_the_prior_or_the_amortised_encoder():
         assert torch.allclose(start.mu, amortised.posterior(frames, motor).mu)  # same inputs as in training
     with pytest.raises(ValueError, match="goal frame"):
         amortised.intention_start(frames[:, :5], motor[:, :5])
+
+
+def test_fixed_prior_is_not_learned():
+    it = Intention(VPCConfig.from_preset("tiny", n_sequences=2, learn_prior=False))
+    assert it.prior_parameters() == [] and len(it.posterior_parameters()) == 2
+    p = it.prior()
+    assert torch.equal(p.mu, torch.zeros(1, it.s0_dim)) and torch.allclose(p.sigma, torch.ones(1, it.s0_dim))

@@ -87,6 +87,11 @@ class VPCConfig:
     Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
     (network weights only), grad_clip (global gradient-norm clip).
 
+    Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
+    ``min_zoom`` and the initial-state map (see :mod:`vpc.network`); ``observe_prefix=True`` is
+    the default because two prototypes that kept the prefix only in the loss planned at chance
+    (``notes/PROTOTYPE.md``). The planning issue compares the variants and may change defaults.
+
     Data-derived (filled by :meth:`with_data`): n_sequences (training sequences, one free
     posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the training data),
     motor_margin (fraction of the range the reference points extend beyond it on each side),

@@ -7,8 +7,8 @@ Its state a_{t-1} is the top-down input of both streams' top layers (visual and 
 
 from __future__ import annotations
 
-from torch import Tensor, nn
 import torch
+from torch import Tensor, nn
 
 
 class IntegrationLSTM(nn.Module):
