@@ -148,7 +148,7 @@ class Expert:
             for k in range(1, n + 1):
                 s = _min_jerk(k / n)
                 target = se3(p0 + s * (np.asarray(p1) - p0), slerp(s).as_matrix())
-                q = ik.step(target, CONTROL_DT, iterations=2)
+                q = ik.step(target, CONTROL_DT / 2, iterations=2)  # two half-steps per tick
                 q[7] = state["grip"]
                 tick(q)
 
