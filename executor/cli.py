@@ -29,9 +29,95 @@ def _cmd_collect(args) -> int:
     return 0
 
 
-def _cmd_not_yet(args) -> int:
-    print(f"vpc-stack {args.command}: not yet available (the pipeline is still being built)")
+def _run_and_save(scene, args, out) -> int:
+    from pathlib import Path
+
+    from executor.pipeline import plan_then_execute
+
+    out = Path(out)
+    plan_kwargs = {k: v for k, v in (("epochs", args.plan_epochs), ("samples", args.samples),
+                                     ("restarts", args.restarts)) if v is not None}
+    res = plan_then_execute(scene, goal=args.goal, model=args.run, ground=args.ground,
+                            seed=args.seed, execute_infeasible=args.execute_infeasible,
+                            refine=not args.no_refine, smooth=not args.no_smooth,
+                            plan_kwargs=plan_kwargs, progress=not args.quiet)
+    out.mkdir(parents=True, exist_ok=True)
+    res.save_figures(out / "figures")
+    res.save_html(out / "replay.html")
+    res.save_json(out / "result.json")
+    j = res.to_json()
+    print(f"goal {res.goal}: {'SUCCESS' if res.outcome.success else 'FAILED'} - {res.outcome.reason}")
+    if res.report is not None:
+        print(res.report.summary(max_items=2))
+    if res.goal_identification:
+        gi = res.goal_identification
+        print(f"plan picks {gi['picks']} onto {gi['places']} (goal order right: {gi['order_right']})")
+    print("timings (s): " + ", ".join(f"{k} {v}" for k, v in j["timings_s"].items()))
+    print(f"wrote {out / 'result.json'}, {out / 'replay.html'}, {out / 'figures'}/")
     return 0
+
+
+def _cmd_run(args) -> int:
+    from robots.scene import Scene
+
+    return _run_and_save(Scene.sample(args.split, seed=args.seed), args, args.out)
+
+
+DEMO_SCENE = {"split": "test", "seed": 3, "goal": "GBR"}
+
+
+def _cmd_demo(args) -> int:
+    from robots.scene import Scene
+
+    args.goal = args.goal or DEMO_SCENE["goal"]
+    scene = Scene.sample(DEMO_SCENE["split"], seed=DEMO_SCENE["seed"])
+    return _run_and_save(scene, args, args.out)
+
+
+def _cmd_view(args) -> int:
+    import json
+    import time
+    from pathlib import Path
+
+    d = Path(args.result_dir)
+    page = d / "replay.html"
+    if not page.exists():
+        raise FileNotFoundError(f"{page} not found: run `vpc-stack run ... --out {d}` first")
+    if not args.serve:
+        print(f"open {page.resolve().as_uri()} in a browser (standalone page), or pass --serve")
+        return 0
+    import numpy as np
+
+    from executor.viewer import Viewer
+
+    res = json.loads((d / "result.json").read_text())
+    v = Viewer()
+    blocks = np.zeros((3, 7))
+    blocks[:, :3] = res["scene"]["blocks"]
+    blocks[:, 3] = 1
+    v.display(np.asarray(__import__("robots.panda", fromlist=["home"]).home()), blocks)
+    print(f"meshcat server at {v.url} (Ctrl-C to stop); the full replay is in {page}")
+    try:
+        while True:
+            time.sleep(1)
+    except KeyboardInterrupt:
+        v.close()
+    return 0
+
+
+def _add_run_args(s, need_goal: bool) -> None:
+    s.add_argument("--goal", required=need_goal, default=None,
+                   help="goal order, base first: RGB RBG GRB GBR BRG BGR")
+    s.add_argument("--run", default=None, help="run directory (default: the shipped checkpoint)")
+    s.add_argument("--ground", action="store_true", help="snap grasps/places to blocks seen in the image")
+    s.add_argument("--no-refine", action="store_true", help="skip the mink refinement")
+    s.add_argument("--no-smooth", action="store_true", help="skip the casadi smoothing")
+    s.add_argument("--execute-infeasible", action="store_true",
+                   help="execute even when the kinematics report is not ok")
+    s.add_argument("--plan-epochs", type=int, default=None, help="error-regression epochs")
+    s.add_argument("--samples", type=int, default=None, help="samples of s0 per epoch")
+    s.add_argument("--restarts", type=int, default=None, help="restarts")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,10 +142,23 @@ def build_parser() -> argparse.ArgumentParser:
         add_train_parser = None
     if add_train_parser is not None:
         add_train_parser(sub)
-    for name in ("plan", "eval", "run", "view", "demo"):
-        if name not in sub.choices:
-            s = sub.add_parser(name, help=f"{name} (not yet)")
-            s.set_defaults(func=_cmd_not_yet)
+
+    r = sub.add_parser("run", help="plan with VPC and execute in MuJoCo on a sampled scene")
+    _add_run_args(r, need_goal=True)
+    r.add_argument("--split", default="test", help="scene grid: train or test (default test)")
+    r.add_argument("--seed", type=int, default=0, help="scene seed (and planning seed)")
+    r.add_argument("--out", required=True, help="output directory")
+    r.set_defaults(func=_cmd_run)
+
+    d = sub.add_parser("demo", help="`run` on one fixed test scene with the shipped checkpoint")
+    _add_run_args(d, need_goal=False)
+    d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    d.set_defaults(func=_cmd_demo, seed=0)
+
+    v = sub.add_parser("view", help="show a run's result in meshcat")
+    v.add_argument("result_dir", help="directory written by `vpc-stack run`")
+    v.add_argument("--serve", action="store_true", help="start a live meshcat server on 127.0.0.1")
+    v.set_defaults(func=_cmd_view)
     return p
 
 
