@@ -1,0 +1,45 @@
+"""Export a trained run for shipping: weights only (no optimiser state), optionally float16.
+
+The exported checkpoint loads with :func:`vpc.load` like any other (weights are cast back to
+the model's float32 on load); it cannot be resumed (no optimiser state).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import torch
+
+from ._io import atomic_write
+from .checkpoint import checkpoint_path, read_checkpoint
+
+
+def export_run(run: str | Path, out: str | Path, half: bool = True) -> Path:
+    """Write ``out/checkpoint.pt`` (+ config.json, metrics.jsonl) from the run ``run``."""
+    src = checkpoint_path(run)
+    ck = read_checkpoint(src)
+    ck["optimizer"] = None
+    if half:
+        ck["model"] = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["model"].items()}
+    ck["exported_from"] = {"run": str(Path(run)), "epoch": int(ck["epoch"]), "half": bool(half)}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "checkpoint.pt", lambda tmp: torch.save(ck, tmp))
+    for name in ("config.json", "metrics.jsonl"):
+        if (src.parent / name).exists():
+            shutil.copyfile(src.parent / name, out / name)
+    return out / "checkpoint.pt"
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("run")
+    ap.add_argument("out")
+    ap.add_argument("--fp32", action="store_true", help="keep float32 weights")
+    a = ap.parse_args()
+    p = export_run(a.run, a.out, half=not a.fp32)
+    print(json.dumps({"checkpoint": str(p), "bytes": p.stat().st_size}))
