@@ -142,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
         add_train_parser = None
     if add_train_parser is not None:
         add_train_parser(sub)
+        from vpc.cli import add_plan_parser, add_eval_parser
+        add_plan_parser(sub); add_eval_parser(sub)
 
     r = sub.add_parser("run", help="plan with VPC and execute in MuJoCo on a sampled scene")
     _add_run_args(r, need_goal=True)

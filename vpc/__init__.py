@@ -11,6 +11,7 @@ Quick start::
     cfg = vpc.VPCConfig.from_preset("tiny")
     vpc.train("data/train.h5", "runs/tiny", cfg, epochs=5)
     model, config = vpc.load("runs/tiny")
+    p = vpc.plan(model, frames[:5], joints[:5], goal_image)   # error regression -> vpc.Plan
 """
 
 from .checkpoint import LoadedRun, load, save_checkpoint
@@ -27,6 +28,7 @@ from .errors import (
 from .intention import Gaussian, Intention, kl_normal
 from .motor import SparseMotorEncoding
 from .network import Losses, Rollout, VPCNetwork
+from .planning import Plan, PlanningError, plan, plan_batch, simulate
 from .train import TrainResult, train
 
 __all__ = [
@@ -41,6 +43,8 @@ __all__ = [
     "LoadedRun",
     "Losses",
     "NonFiniteLossError",
+    "Plan",
+    "PlanningError",
     "Rollout",
     "RunDirError",
     "SparseMotorEncoding",
@@ -51,8 +55,11 @@ __all__ = [
     "frames_to_tensor",
     "kl_normal",
     "load",
+    "plan",
+    "plan_batch",
     "read_dataset",
     "save_checkpoint",
+    "simulate",
     "tensor_to_frames",
     "train",
 ]

@@ -9,13 +9,26 @@
 ``--deterministic`` is the paper's deterministic ablation (``stochastic=False``: s0 = mu, no
 sampling). Data-parallel: ``torchrun --nproc_per_node N -m vpc train ...``.
 
-Without the lead's CLI: ``python -m vpc train ...``.
+Planning and the paper's evaluation::
+
+    vpc-stack plan --run RUN_DIR --data FILE.h5 --episode I --out PLAN.npz [--figures DIR]
+        [--epochs E] [--samples S] [--restarts R] [--lr X] [--seed S] [--threads N]
+    vpc-stack eval --run RUN_DIR [--run RUN_DIR ...] --data test.h5 [--episodes K] --json OUT.json
+        [--epochs E] [--samples S] [--restarts R] [--batch-episodes N] ...
+
+``plan`` uses the episode's first Tg frames and joints as the observed prefix and its last frame
+as the goal image. Without ``--epochs/--samples/--restarts`` the paper's protocol is used
+(50 x 16 x 6; 500 epochs and no sampling for a deterministic model); smaller numbers run a
+reduced protocol, which the outputs record.
+
+Without the lead's CLI: ``python -m vpc train|plan|eval ...``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from .config import PRESETS, VPCConfig, parse_overrides
@@ -106,11 +119,151 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_protocol_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("planning protocol (defaults: the paper's)")
+    g.add_argument("--epochs", type=int, default=None,
+                   help="error-regression epochs (paper: 50; 500 for a deterministic model)")
+    g.add_argument("--samples", type=int, default=16, help="s0 samples per restart and epoch (paper: 16)")
+    g.add_argument("--restarts", type=int, default=6, help="independent restarts (paper: 6)")
+    g.add_argument("--lr", type=float, default=0.1, help="Adam learning rate of the intention (default 0.1)")
+    g.add_argument("--beta", type=float, default=None, help="KL weight (default: the model's)")
+    g.add_argument("--seed", type=int, default=0, help="seeds the samples")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's choice; 1 when other jobs share the cores)")
+    p.add_argument("--no-progress", action="store_true", help="no progress output")
+
+
+def _protocol(args: argparse.Namespace) -> dict[str, Any]:
+    return {"epochs": args.epochs, "samples": args.samples, "restarts": args.restarts, "lr": args.lr,
+            "beta": args.beta, "seed": args.seed}
+
+
+def _setup(args: argparse.Namespace) -> None:
+    import torch
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise VPCError(f"--threads must be >= 1, not {args.threads}")
+        torch.set_num_threads(args.threads)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise VPCError("--device cuda was asked for but no CUDA device is available; use --device cpu")
+
+
+def add_plan_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``plan`` on an ``argparse`` subparsers object; its handler returns an exit code."""
+    p = subparsers.add_parser(
+        "plan",
+        help="plan one episode by error regression (goal = its last frame)",
+        description="Infer the intention whose mental simulation starts like the episode's first Tg "
+        "steps and ends at its last frame; write the plan (.npz) and optionally its figures.",
+    )
+    p.add_argument("--run", required=True, help="run directory (or checkpoint.pt) of a trained model")
+    p.add_argument("--data", required=True, help="dataset (.h5) holding the episode")
+    p.add_argument("--episode", type=int, required=True, help="episode index (0-based, file order)")
+    p.add_argument("--out", required=True, help="output PLAN.npz")
+    p.add_argument("--figures", default=None, metavar="DIR", help="also write the PNG figures into DIR")
+    _add_protocol_args(p)
+    p.set_defaults(func=run_plan)
+    return p
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    """Handler of ``vpc-stack plan``: 0 on success; raises :class:`VPCError` on bad input."""
+    import json
+
+    from .checkpoint import load
+    from .data import read_dataset
+    from .evaluate import SEEN_COMBOS, plan_metrics
+    from .planning import plan
+
+    _setup(args)
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise VPCError(f"--out must be a .npz file, not {out}")
+    if out.exists() and out.is_dir():
+        raise VPCError(f"--out {out} is a directory")
+    loaded = load(args.run, data=args.data, device=args.device)
+    ds = read_dataset(args.data, expect_image_size=loaded.config.image_size)
+    if not 0 <= args.episode < len(ds):
+        raise VPCError(f"--episode {args.episode} is out of range: {args.data} has episodes 0..{len(ds) - 1}")
+    i = args.episode
+    p = plan(loaded.model, ds.images[i], ds.joints[i], ds.images[i, -1], progress=not args.no_progress,
+             **_protocol(args))
+    p.save(out)
+    summary = {"episode": i, "goal": ds.goals[i], "seen": ds.goals[i] in SEEN_COMBOS, "out": str(out),
+               **plan_metrics(p, ds.images[i], ds.joints[i]), "loss": p.loss, "start_loss": p.start_loss,
+               "seconds": p.seconds}
+    if args.figures:
+        from .figures import save_plan_figures
+
+        refs = loaded.model.motor_encoding.refs.cpu().numpy()
+        paths = save_plan_figures(p, args.figures, ds.images[i], ds.joints[i], refs)
+        summary["figures"] = [str(x) for x in paths]
+    print(json.dumps(summary))
+    return 0
+
+
+def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``eval`` on an ``argparse`` subparsers object; its handler returns an exit code."""
+    p = subparsers.add_parser(
+        "eval",
+        help="plan every test episode and score the plans (DTW, RMSE, SSIM, PSNR)",
+        description="The paper's evaluation: plan each episode from its first Tg steps and its last "
+        "frame; per-episode and aggregate scores (seen / unseen goal combos) per run, and a "
+        "comparison table of several runs.",
+    )
+    p.add_argument("--run", action="append", required=True, help="run directory (repeat to compare runs)")
+    p.add_argument("--data", required=True, help="test dataset (.h5)")
+    p.add_argument("--episodes", type=int, default=None, metavar="K",
+                   help="plan K episodes, round-robin over the goal combos (default: all)")
+    p.add_argument("--json", required=True, help="output JSON (written atomically)")
+    p.add_argument("--batch-episodes", type=int, default=1, metavar="N",
+                   help="plan N episodes in one batch (faster per episode; seconds are then per-episode "
+                   "shares of the batch)")
+    _add_protocol_args(p)
+    p.set_defaults(func=run_eval)
+    return p
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """Handler of ``vpc-stack eval``: 0 on success; raises :class:`VPCError` on bad input."""
+    from ._io import atomic_write_json
+    from .checkpoint import checkpoint_path, read_checkpoint
+    from .data import read_dataset
+    from .evaluate import comparison_table, evaluate_run, select_episodes
+
+    _setup(args)
+    out = Path(args.json)
+    if out.exists() and out.is_dir():
+        raise VPCError(f"--json {out} is a directory")
+    for run in args.run:  # fail on a bad run before any planning
+        read_checkpoint(checkpoint_path(run))
+    ds = read_dataset(args.data)
+    episodes = select_episodes(ds.goals, args.episodes)
+    say = None if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    results = [
+        evaluate_run(run, ds, episodes, batch_episodes=args.batch_episodes, progress=say, device=args.device,
+                     **_protocol(args))
+        for run in args.run
+    ]
+    names = [r["name"] for r in results]
+    if len(set(names)) < len(names):
+        for r in results:
+            r["name"] = r["run"]
+    table = comparison_table(results)
+    atomic_write_json(out, {"data": str(args.data), "episodes": episodes, "table": table, "runs": results})
+    print(table)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m vpc train ...``: the vpc subcommands on their own."""
     parser = argparse.ArgumentParser(prog="python -m vpc")
     sub = parser.add_subparsers(dest="command", required=True)
     add_train_parser(sub)
+    add_plan_parser(sub)
+    add_eval_parser(sub)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

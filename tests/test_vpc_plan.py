@@ -1,0 +1,301 @@
+"""Planning by error regression (vpc.plan), the plan/eval command lines and the figures.
+
+A tiny model (32x32 frames, observed prefix as input, free posteriors) is trained in the
+module fixture on 4 synthetic episodes; planning must then recover a training episode's
+intention better than a random one.
+"""
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import vpc
+from vpc.cli import add_eval_parser, add_plan_parser
+from vpc.errors import CheckpointError, VPCError
+from vpc.evaluate import select_episodes
+from vpc.metrics import joint_dtw
+from vpc.planning import PlanningError, Protocol
+from vpc.stn import window_pixels
+from vpc.synthetic import write_synthetic_dataset
+
+SIZE, T = 32, 10
+SIX = ("RGB", "RBG", "GRB", "GBR", "BRG", "BGR")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def tiny(**kw):
+    base = dict(batch_size=4, image_size=SIZE, view_size=SIZE // 2)
+    return vpc.VPCConfig.from_preset("tiny", **{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny model trained for 150 updates (all 4 episodes per batch), lr 3e-3, posteriors 0.03."""
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("plan")
+    data = write_synthetic_dataset(root / "train.h5", n_episodes=4, T=T, image_size=SIZE, seed=0)
+    result = vpc.train(data, root / "run", tiny(lr=3e-3, lr_posterior=0.03), epochs=150, progress=False)
+    return {"root": root, "data": data, "run": root / "run", "model": result.model.eval(),
+            "ds": vpc.read_dataset(data)}
+
+
+@pytest.fixture(scope="module")
+def untrained(tmp_path_factory):
+    """An untrained tiny model on 32x32 synthetic data (for the protocol mechanics)."""
+    torch.manual_seed(0)
+    path = write_synthetic_dataset(tmp_path_factory.mktemp("d") / "d.h5", n_episodes=2, T=8, image_size=SIZE, seed=1)
+    ds = vpc.read_dataset(path)
+    return vpc.VPCNetwork.for_data(tiny(), ds.joints).eval(), ds
+
+
+# --------------------------------------------------------------------------- recovery
+def test_planning_recovers_a_training_episodes_intention(trained):
+    """On every training episode: the planned joints are closer (DTW) to the episode than those
+    of random prior samples rolled out after the same prefix, and the loss falls."""
+    model, ds = trained["model"], trained["ds"]
+    prior = model.intention.prior()
+    g = torch.Generator().manual_seed(5)
+    for i in range(len(ds)):
+        p = vpc.plan(model, ds.images[i], ds.joints[i], ds.images[i, -1], epochs=20, samples=8, restarts=2, seed=1)
+        d_plan = joint_dtw(p.joints, ds.joints[i])
+        d_random = []
+        for _ in range(8):
+            s0 = (prior.mu + prior.sigma * torch.randn(prior.mu.shape, generator=g))[0].detach().numpy()
+            sim = vpc.simulate(model, s0, ds.images[i], ds.joints[i], ds.images[i, -1])
+            d_random.append(joint_dtw(sim.joints, ds.joints[i]))
+        assert d_plan < np.mean(d_random), (i, d_plan, d_random)
+        h = p.loss_history
+        assert h.shape == (20,) and p.restart_loss_history.shape == (20, 2)
+        assert h[-5:].min() < 0.9 * h[0], h
+        assert p.loss == pytest.approx(h.min(), rel=1e-4)
+        assert p.loss <= p.start_loss
+
+
+def test_plan_fields_and_npz_roundtrip(trained, tmp_path):
+    model, ds = trained["model"], trained["ds"]
+    seen = []
+    p = vpc.plan(model, ds.images[0], ds.joints[0], ds.images[0, -1], epochs=3, samples=4, restarts=2,
+                 callback=lambda e, best: seen.append((e, best)))
+    assert [e for e, _ in seen] == [1, 2, 3]
+    assert all(b1 >= b2 for (_, b1), (_, b2) in zip(seen, seen[1:]))  # the best so far never rises
+    assert p.frames.shape == (T, SIZE, SIZE, 3) and p.frames.dtype == np.uint8
+    assert p.peripheral.shape == (T, SIZE, SIZE, 3) and p.central.shape == (T, SIZE // 2, SIZE // 2, 3)
+    assert p.background.shape == (T, SIZE, SIZE, 3) and p.background.dtype == np.uint8
+    assert p.attention.shape == (T, 3) and p.attention_px.shape == (T, 2)
+    np.testing.assert_allclose(p.attention_px, window_pixels(torch.from_numpy(p.attention), SIZE)[:, :2].numpy())
+    assert p.motor_probs.shape == (T, 8, 10)
+    np.testing.assert_allclose(p.motor_probs.sum(-1), 1.0, atol=1e-5)
+    assert p.joints.shape == (T, 8)
+    mu, sigma = p.intention
+    assert mu.shape == sigma.shape == p.s0.shape == (model.config.s0_dim,) and (sigma > 0).all()
+    assert set(p.loss_terms) == {"prefix_vision", "prefix_motor", "goal_vision", "kl"}
+    # the plan's own loss is the loss of its s0, recomputed from scratch
+    again = vpc.simulate(model, p.s0, ds.images[0], ds.joints[0], ds.images[0, -1], mu=mu, sigma=sigma)
+    assert again.loss == pytest.approx(p.loss, rel=1e-4)
+    np.testing.assert_array_equal(again.frames, p.frames)
+    path = p.save(tmp_path / "p.npz")
+    with np.load(path) as z:
+        assert {"frames", "joints", "attention", "background", "loss_history"} <= set(z.files)
+    q = vpc.Plan.load(path)
+    np.testing.assert_array_equal(q.joints, p.joints)
+    assert q.loss == p.loss and q.protocol == p.protocol and q.protocol["epochs"] == 3
+
+
+def test_figures_are_written(trained, tmp_path):
+    from vpc.figures import save_plan_figures
+
+    model, ds = trained["model"], trained["ds"]
+    p = vpc.plan(model, ds.images[1], ds.joints[1], ds.images[1, -1], epochs=1, samples=2, restarts=1)
+    paths = save_plan_figures(p, tmp_path / "fig", ds.images[1], ds.joints[1], model.motor_encoding.refs.numpy())
+    assert [x.name for x in paths] == ["simulation.png", "attention.png", "motor.png", "loss.png"]
+    for x in paths:
+        assert x.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and x.stat().st_size > 2000
+    # the pipeline passes only the goal image
+    assert len(save_plan_figures(p, tmp_path / "fig2", goal_image=ds.images[1, -1])) == 4
+
+
+# --------------------------------------------------------------------------- protocol mechanics
+def test_batched_sequential_and_full_gradient_give_the_same_plan(untrained):
+    model, ds = untrained
+    args = (model, ds.images[0], ds.joints[0], ds.images[0, -1])
+    kw = dict(epochs=3, samples=3, restarts=2, seed=4)
+    a = vpc.plan(*args, **kw)
+    b = vpc.plan(*args, batched=False, **kw)
+    c = vpc.plan(*args, grad_pass="full", **kw)
+    for other in (b, c):
+        np.testing.assert_allclose(other.loss_history, a.loss_history, rtol=1e-4)
+        np.testing.assert_allclose(other.s0, a.s0, rtol=1e-3, atol=1e-5)
+    assert all(p.requires_grad for p in model.parameters())  # unfrozen again
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    vpc.plan(*args, epochs=2, samples=2, restarts=1, lr=0.5)
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())  # weights untouched
+
+
+def test_plan_batch_plans_episodes_independently(untrained):
+    model, ds = untrained
+    plans = vpc.plan_batch(model, ds.images[:2], ds.joints[:2], ds.images[:2, -1], epochs=2, samples=2, restarts=2)
+    assert len(plans) == 2 and plans[0].protocol["episodes_in_batch"] == 2
+    assert not np.array_equal(plans[0].frames, plans[1].frames)
+
+
+def test_protocol_defaults_are_the_papers():
+    torch.manual_seed(0)
+    joints = np.random.default_rng(0).normal(size=(2, 8, 8)).astype(np.float32)
+    sto = vpc.VPCNetwork.for_data(tiny(), joints)
+    det = vpc.VPCNetwork.for_data(tiny(stochastic=False), joints)
+    p = Protocol().resolved(sto)
+    assert (p.epochs, p.samples, p.restarts, p.beta, p.prefix_len, p.steps) == (50, 16, 6, 1e-5, 5, 8)
+    q = Protocol().resolved(det)
+    assert (q.epochs, q.samples, q.restarts) == (500, 1, 6)
+
+
+def test_deterministic_and_amortised_models_plan(untrained):
+    _, ds = untrained
+    torch.manual_seed(0)
+    det = vpc.VPCNetwork.for_data(tiny(stochastic=False, background_memory=False), ds.joints).eval()
+    p = vpc.plan(det, ds.images[0], ds.joints[0], ds.images[0, -1], epochs=3, restarts=3)
+    assert p.protocol["samples"] == 1 and p.background is None and np.all(p.sigma == 1.0)
+    np.testing.assert_allclose(p.s0, p.mu)
+    assert p.restart_loss_history.shape == (3, 3)
+    assert len(set(p.restart_loss_history[0].round(3))) == 3  # restarts start at different points
+    amo = vpc.VPCNetwork.for_data(tiny(intention="amortised"), ds.joints).eval()
+    with torch.no_grad():
+        amo.intention.encoder.mlp[-1].bias.normal_()  # a non-trivial encoder output
+    q = vpc.plan(amo, ds.images[0], ds.joints[0], ds.images[0, -1], epochs=1, samples=1, restarts=1, lr=1e-6)
+    assert q.protocol["start"] == "encoder"
+    with torch.no_grad():
+        enc = amo.intention_start(vpc.frames_to_tensor(ds.images[:1, :5]),
+                                  amo.encode_joints(torch.from_numpy(ds.joints[:1, :5])),
+                                  vpc.frames_to_tensor(ds.images[:1, -1]))
+    np.testing.assert_allclose(q.mu, enc.mu[0].numpy(), atol=1e-5)
+    with pytest.raises(PlanningError, match="amortised"):
+        vpc.plan(amo, ds.images[0], ds.joints[0], ds.images[0, -1], prefix_len=3, epochs=1)
+
+
+# --------------------------------------------------------------------------- bad input
+def test_bad_input_gives_one_clear_error_each(untrained):
+    model, ds = untrained
+    fr, jo, goal = ds.images[0], ds.joints[0], ds.images[0, -1]
+    cases = [
+        (dict(goal_image=np.zeros((64, 64, 3), np.uint8)), r"goal_image must have shape \(32, 32, 3\)"),
+        (dict(goal_image=goal.astype(np.float32)), "goal_image must be uint8"),
+        (dict(goal_image=goal[..., 0]), "goal_image must have shape"),
+        (dict(frames=fr.astype(np.float64)), "frames must be uint8"),
+        (dict(frames=fr[:, :16]), "frames must have shape"),
+        (dict(frames=fr[:3]), "only 3 frames were given"),
+        (dict(joints=jo[:2]), "only 2 joint readings"),
+        (dict(joints=jo[:, :7]), r"joints must have shape \(T, 8\)"),
+        (dict(joints=np.where(np.arange(8) == 2, np.nan, jo)), "non-finite"),
+        (dict(prefix_len=9), "Tg = 9 .*not shorter than the planned sequence"),
+        (dict(prefix_len=6, steps=6), "not shorter than the planned sequence"),
+        (dict(prefix_len=0), "Tg must be >= 1"),
+        (dict(epochs=0), "epochs must be >= 1"),
+        (dict(samples=0), "samples must be >= 1"),
+        (dict(restarts=0), "restarts must be >= 1"),
+        (dict(lr=0.0), "lr must be > 0"),
+        (dict(grad_pass="some"), "grad_pass"),
+    ]
+    for change, msg in cases:
+        kw = dict(frames=fr, joints=jo, goal_image=goal, epochs=1, samples=1, restarts=1)
+        kw.update(change)
+        with pytest.raises(PlanningError, match=msg):
+            vpc.plan(model, **kw)
+    with pytest.raises(PlanningError, match="VPCNetwork"):
+        vpc.plan(object(), fr, jo, goal)
+    assert issubclass(PlanningError, VPCError)
+
+
+# --------------------------------------------------------------------------- command lines
+def parser():
+    p = argparse.ArgumentParser(prog="vpc-stack")
+    sub = p.add_subparsers(dest="command", required=True)
+    add_plan_parser(sub)
+    add_eval_parser(sub)
+    return p
+
+
+def cli(*argv):
+    args = parser().parse_args([*map(str, argv), "--no-progress", "--threads", "1"])
+    return args.func(args)
+
+
+def test_plan_cli_writes_the_plan_and_figures(trained, tmp_path, capsys):
+    out = tmp_path / "plan.npz"
+    assert cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", 2, "--out", out,
+               "--figures", tmp_path / "fig", "--epochs", 2, "--samples", 2, "--restarts", 1) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["episode"] == 2 and summary["dtw"] > 0 and len(summary["figures"]) == 4
+    with np.load(out) as z:
+        assert z["frames"].shape == (T, SIZE, SIZE, 3) and z["loss_history"].shape == (2,)
+    with pytest.raises(VPCError, match=r"--episode 4 is out of range: .* has episodes 0..3"):
+        cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", 4, "--out", out)
+    with pytest.raises(VPCError, match="--episode -1 is out of range"):
+        cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", -1, "--out", out)
+    with pytest.raises(VPCError, match=r"\.npz"):
+        cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", 0, "--out", tmp_path / "p.txt")
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        cli("plan", "--run", tmp_path / "nothing", "--data", trained["data"], "--episode", 0, "--out", out)
+    other = write_synthetic_dataset(tmp_path / "t12.h5", n_episodes=2, T=12, image_size=SIZE)
+    with pytest.raises(CheckpointError, match="does not fit this dataset"):
+        cli("plan", "--run", trained["run"], "--data", other, "--episode", 0, "--out", out)
+
+
+def test_eval_cli_compares_two_runs(trained, tmp_path, capsys):
+    # a second run: the deterministic ablation without background memory, briefly trained
+    det = tmp_path / "det"
+    vpc.train(trained["data"], det, tiny(stochastic=False, background_memory=False), epochs=2, progress=False)
+    test = write_synthetic_dataset(tmp_path / "test.h5", n_episodes=8, T=T, image_size=SIZE, seed=3,
+                                   split="test", combos=SIX)
+    out = tmp_path / "eval.json"
+    assert cli("eval", "--run", trained["run"], "--run", det, "--data", test, "--episodes", 6, "--json", out,
+               "--epochs", 2, "--samples", 2, "--restarts", 2, "--batch-episodes", 4) == 0
+    table = capsys.readouterr().out
+    lines = [x for x in table.splitlines() if x.startswith("|")]
+    assert "DTW seen" in lines[0] and "DTW unseen" in lines[0] and len(lines) == 4
+    assert lines[2].startswith("| run ") and lines[3].startswith("| det ")
+    res = json.loads(out.read_text())
+    assert res["table"].strip() == table.strip()
+    assert [r["name"] for r in res["runs"]] == ["run", "det"]
+    for r in res["runs"]:
+        rows = r["episodes"]
+        assert sorted(x["goal"] for x in rows) == sorted(SIX)
+        for x in rows:
+            assert {"episode", "goal", "seen", "dtw", "rmse", "ssim", "psnr", "ssim_final", "psnr_final",
+                    "seconds"} <= set(x)
+            assert x["seen"] == (x["goal"] not in ("BRG", "BGR"))
+        agg = r["aggregate"]
+        assert (agg["all"]["n"], agg["seen"]["n"], agg["unseen"]["n"]) == (6, 4, 2)
+        assert agg["all"]["dtw"]["mean"] == pytest.approx(np.mean([x["dtw"] for x in rows]))
+        assert agg["unseen"]["rmse"]["mean"] == pytest.approx(
+            np.mean([x["rmse"] for x in rows if not x["seen"]]))
+    assert res["runs"][1]["protocol"]["samples"] == 1  # deterministic: no sampling
+    with pytest.raises(VPCError, match="only 8 episodes"):
+        cli("eval", "--run", trained["run"], "--data", test, "--episodes", 9, "--json", out)
+    with pytest.raises(CheckpointError):
+        cli("eval", "--run", trained["run"], "--run", tmp_path / "missing", "--data", test, "--json", out)
+
+
+def test_episode_selection_covers_every_combo():
+    goals = ["RGB"] * 5 + ["BGR"] * 2 + ["GBR"]
+    assert select_episodes(goals, 3) == [0, 5, 7]
+    assert select_episodes(goals, None) == list(range(8))
+    with pytest.raises(VPCError):
+        select_episodes(goals, 0)
+
+
+def test_vpc_stack_registers_plan_and_eval():
+    from executor.cli import build_parser
+
+    choices = build_parser()._subparsers._group_actions[0].choices
+    assert choices["plan"].get_default("func").__module__ == "vpc.cli"
+    assert choices["eval"].get_default("func").__module__ == "vpc.cli"
