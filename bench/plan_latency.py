@@ -1,0 +1,137 @@
+"""Wall time and peak memory of planning by error regression (vpc.plan) on this machine.
+
+For each preset (``tiny``, ``cpu``; untrained weights: the cost does not depend on them) and
+T = 50 steps of 64x64 frames, the paper's full protocol (6 restarts x 16 samples x 50 epochs):
+
+- ``batched``: vpc.plan's default — per epoch one forward pass over all 96 samples without a
+  graph, then forward + backward over the 6 winners;
+- ``full_graph``: one forward pass over all 96 samples *with* the graph and the backward pass
+  through it (masked to the winners) — the same gradient, for comparison;
+- ``sequential``: a loop over restarts and samples, one rollout at a time (the baseline).
+
+The full protocol is timed for ``batched``; ``full_graph`` and ``sequential`` are timed over
+``--probe-epochs`` epochs and extrapolated to 50 (said so in the output). Every measurement
+runs in its own process, so that its peak resident memory (``ru_maxrss`` minus the process's
+memory before planning) is its own.
+
+    .venv/bin/python bench/plan_latency.py [--presets tiny cpu] [--threads 2] [--probe-epochs 2]
+        [--json runs/plan_latency.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
+    """One measurement, in this process."""
+    import numpy as np
+    import torch
+
+    import vpc
+    from vpc.synthetic import make_episode
+
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    ep = [make_episode(rng, T, 64, "RGB") for _ in range(2)]
+    joints = np.stack([e["joints"] for e in ep])
+    torch.manual_seed(0)
+    model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
+    frames, goal = ep[0]["images"], ep[0]["images"][-1]
+    kw = dict(epochs=epochs, samples=16, restarts=6, seed=0)
+    if mode == "sequential":
+        kw["batched"] = False
+    elif mode == "full_graph":
+        kw["grad_pass"] = "full"
+    vpc.plan(model, frames, joints[0], goal, epochs=1, samples=2, restarts=1)  # warm-up
+    base = _rss_mib()
+    t0 = time.perf_counter()
+    p = vpc.plan(model, frames, joints[0], goal, **kw)
+    wall = time.perf_counter() - t0
+    return {
+        "preset": preset,
+        "mode": mode,
+        "epochs_timed": epochs,
+        "wall_s": wall,
+        "per_epoch_s": wall / epochs,
+        "full_protocol_s": wall / epochs * 50,
+        "extrapolated": epochs != 50,
+        "peak_rss_mib": _rss_mib(),
+        "peak_rss_over_base_mib": _rss_mib() - base,
+        "parameters": model.num_parameters(),
+        "loss_first_last": [float(p.loss_history[0]), float(p.loss_history[-1])],
+        "threads": threads,
+    }
+
+
+def run_child(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
+    cmd = [sys.executable, __file__, "--child", preset, mode, str(epochs), str(threads), str(T)]
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"{preset}/{mode} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        preset, mode, epochs, threads, T = sys.argv[2:7]
+        sys.path.insert(0, str(ROOT))
+        print(json.dumps(measure(preset, mode, int(epochs), int(threads), int(T))))
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--presets", nargs="+", default=["tiny", "cpu"])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--probe-epochs", type=int, default=2,
+                    help="epochs timed for the full-graph and sequential variants (extrapolated to 50)")
+    ap.add_argument("--full-epochs", type=int, default=50, help="epochs timed for the batched default")
+    ap.add_argument("--T", type=int, default=50)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    rows = []
+    for preset in args.presets:
+        for mode, epochs in (("batched", args.full_epochs), ("full_graph", args.probe_epochs),
+                             ("sequential", args.probe_epochs)):
+            r = run_child(preset, mode, epochs, args.threads, args.T)
+            rows.append(r)
+            print(f"{preset:5s} {mode:10s} {r['per_epoch_s']:7.3f} s/epoch -> full protocol {r['full_protocol_s']:7.1f} s"
+                  f"{' (extrapolated from ' + str(epochs) + ' epochs)' if r['extrapolated'] else ''}; "
+                  f"peak RSS +{r['peak_rss_over_base_mib']:.0f} MiB", flush=True)
+    summary = {}
+    for preset in args.presets:
+        by = {r["mode"]: r for r in rows if r["preset"] == preset}
+        summary[preset] = {
+            "full_protocol_batched_s": by["batched"]["full_protocol_s"],
+            "sequential_over_batched": by["sequential"]["per_epoch_s"] / by["batched"]["per_epoch_s"],
+            "full_graph_over_batched": by["full_graph"]["per_epoch_s"] / by["batched"]["per_epoch_s"],
+            "peak_rss_over_base_mib": {m: by[m]["peak_rss_over_base_mib"] for m in by},
+            "under_30_s": by["batched"]["full_protocol_s"] < 30.0,
+        }
+        s = summary[preset]
+        print(f"{preset}: full protocol (6x16x50) batched {s['full_protocol_batched_s']:.1f} s "
+              f"({'under' if s['under_30_s'] else 'over'} the 30 s target); sequential / batched = "
+              f"{s['sequential_over_batched']:.1f}x; full-graph / batched = {s['full_graph_over_batched']:.2f}x")
+    result = {"threads": args.threads, "T": args.T, "cpu_count": os.cpu_count(), "rows": rows, "summary": summary}
+    if args.json:
+        sys.path.insert(0, str(ROOT))
+        from vpc._io import atomic_write_json
+
+        atomic_write_json(args.json, result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
