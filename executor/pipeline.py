@@ -47,6 +47,9 @@ REPO = Path(__file__).resolve().parents[1]
 SHIPPED_RUN = REPO / "runs" / "shipped"
 
 
+RELEASE_SNAP_MIN = 0.03  # m
+
+
 class PipelineError(ValueError):
     """Bad input to the pipeline (goal, goal image, checkpoint)."""
 
@@ -129,43 +132,71 @@ def goal_identification(traj: JointTrajectory, blocks: np.ndarray, goal: str) ->
             "order_right": picks == want_picks and places == want_places}
 
 
-def ground_plan(traj: JointTrajectory, blocks: np.ndarray, half_width: int = 4) -> JointTrajectory:
-    """Snap grasp / place keyframes to localised block positions (3, 3).
+def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> JointTrajectory:
+    """Snap the plan's grasps and places, in xy, to block positions (3, 3) localised in the image.
 
-    At a grasp keyframe the TCP goes to the nearest localised block (5 mm below its centre);
-    at the release that follows, above the block it is placed on. The joint correction at the
-    keyframe (mink IK, planned orientation kept) is applied to the neighbouring waypoints with
-    a smooth taper over ``half_width`` waypoints on each side.
+    Anchors: at each grasp keyframe the TCP goes over the nearest localised block. At the last
+    closed waypoint before each release the plan's own aim is kept, shifted by the mean grasp
+    correction (a plan that is off as a whole stays consistent), unless it then still misses
+    the block it is placed on (the nearest other block, which moves onto its support once
+    placed) by more than ``RELEASE_SNAP_MIN``; then it snaps onto it. The aim is not snapped
+    blindly: the cube in the hand sits up to ~2 cm off the TCP (it shifts in the grip) and the
+    demonstrations, hence the plans, compensate for that. The xy offsets needed at the anchors are
+    held over each anchor's gripper phase, interpolated linearly between anchors, and zero
+    during the observed prefix and at the end (home). Each waypoint is then re-solved with
+    mink IK for its planned TCP pose shifted by that offset (height and orientation kept).
     """
-    ik = TcpIK()
     robot = panda.build_pinocchio()
-    q = np.array(traj.q, copy=True)
-    pos = np.asarray(blocks, float)[:, :3].copy()
-    kfs = traj.keyframes()
-    carried = None
+    q = np.asarray(traj.q, float)
     n = len(q)
-    for k in kfs:
-        T_plan = robot.tcp_pose(q[k.index])
+    tcp = np.stack([robot.tcp_pose(x) for x in q])
+    pos = np.asarray(blocks, float)[:, :3].copy()
+    closed = traj.gripper_closed()
+    # pass 1: which block each grasp takes and where the plan places it
+    events, carried = [], None
+    for k in traj.keyframes():
         if k.kind == "grasp":
-            carried = _nearest_block(T_plan[:2, 3], pos)
-            target = pos[carried] - [0, 0, GRASP_BELOW_CENTRE]
-        else:
-            if carried is None:
-                continue
-            support = _nearest_block(T_plan[:2, 3], pos, exclude=[carried])
-            centre = pos[support] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
-            target = centre - [0, 0, GRASP_BELOW_CENTRE]
+            carried = _nearest_block(tcp[k.index, :2, 3], pos)
+            events.append((k.index, carried, pos[carried, :2] - tcp[k.index, :2, 3]))
+        elif carried is not None:
+            i = max(k.index - 1, 0)  # still closed, at the place height
+            support = _nearest_block(tcp[i, :2, 3], pos, exclude=[carried])
+            events.append((i, None, pos[support, :2] - tcp[i, :2, 3]))
             pos[carried] = pos[support] + [0, 0, BLOCK_SIZE]
             carried = None
-        q_new, _ = ik.solve(se3(target, T_plan[:3, :3]), q0=q[k.index])
-        dq = q_new - q[k.index]
-        dq[7] = 0.0
-        # the closed (grasp) or open (release) phase around the keyframe moves with it
-        for i in range(max(0, k.index - half_width - 1), min(n, k.index + half_width + 2)):
-            d = abs(i - k.index)
-            w = 1.0 if d <= 1 else 0.5 * (1 + np.cos(np.pi * (d - 1) / (half_width + 1)))
-            q[i] += w * dq
-    return traj.with_q(q)
+    grasp_deltas = [d for _, b, d in events if b is not None]
+    common = np.mean(grasp_deltas, axis=0) if grasp_deltas else np.zeros(2)
+    # pass 2: grasps snap fully; a place keeps the plan's own aim (shifted by the plan's common
+    # grasp error) unless it then still misses its support by more than RELEASE_SNAP_MIN
+    anchors: list[tuple[int, np.ndarray]] = []  # (waypoint, xy offset)
+    for i, b, d in events:
+        if b is None and np.linalg.norm(d - common) <= RELEASE_SNAP_MIN:
+            d = common
+        anchors.append((i, d))
+    if not anchors:
+        return traj
+    # offset field: zero before the first motion and at the end; hold each anchor's offset over
+    # the waypoints of its gripper phase next to it
+    ts = [min(prefix, anchors[0][0]) - 1, *[a for a, _ in anchors], n - 2]
+    ds = [np.zeros(2), *[d for _, d in anchors], np.zeros(2)]
+    offset = np.stack([np.interp(np.arange(n), ts, [d[j] for d in ds]) for j in range(2)], 1)
+    for a, d in anchors:
+        lo, hi = a, a
+        while lo - 1 >= 0 and closed[lo - 1] == closed[a] and a - lo < 2:
+            lo -= 1
+        while hi + 1 < n and closed[hi + 1] == closed[a] and hi - a < 1:
+            hi += 1
+        offset[lo:hi + 1] = d
+    ik = TcpIK()
+    out = q.copy()
+    ik.reset(q[0])
+    for i in range(n):
+        if np.linalg.norm(offset[i]) < 1e-4:
+            continue
+        target = tcp[i, :3, 3] + [offset[i, 0], offset[i, 1], 0.0]
+        qi, _ = ik.solve(se3(target, tcp[i, :3, :3]), q0=q[i], max_iters=100, posture=q[i])
+        out[i, :7] = qi[:7]
+    return traj.with_q(out)
 
 
 def make_trajectory(planned: JointTrajectory, scene: Scene, refine: bool = True,

@@ -40,7 +40,8 @@ KINDS: tuple[str, ...] = ("joint_limit", "velocity", "acceleration", "self_colli
 POSE_KINDS: frozenset[str] = frozenset({"joint_limit", "self_collision", "collision"})
 _UNITS = ("rad",) * 7 + ("m",)
 _REL_TOL = 1e-6  # relative slack on velocity / acceleration limits (finite-difference noise)
-_POS_TOL = 1e-9  # rad (m): slack on joint position limits
+_POS_TOL = 1e-4  # rad (m): slack on joint position limits (the simulated fingers overshoot
+# their 0.04 m stop by ~2e-5 m under the soft joint limits, so measured openings reach 0.08004)
 
 
 @dataclass(frozen=True)

@@ -56,16 +56,26 @@ class TcpIK:
         return self.q
 
     def solve(self, target: mink.SE3, q0: np.ndarray | None = None, dt: float = 0.02,
-              max_iters: int = 200, tol: float = 1e-4) -> tuple[np.ndarray, float]:
-        """Iterate to convergence; returns (q (8,), final position error in metres)."""
+              max_iters: int = 200, tol: float = 1e-4,
+              posture: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """Iterate to convergence; returns (q (8,), final position error in metres).
+
+        ``posture`` (8,): the redundancy is resolved toward it instead of home (e.g. the
+        planned posture when a waypoint is only nudged)."""
         if q0 is not None:
             self.reset(q0)
+        if posture is not None:
+            self.posture_task.set_target(panda.to_finger_q(posture))
         self.frame_task.set_target(target)
         err = np.inf
-        for _ in range(max_iters):
-            self.step(target, dt)
-            e = self.frame_task.compute_error(self.configuration)
-            err = float(np.linalg.norm(e[:3]))
-            if err < tol and np.linalg.norm(e[3:]) < 1e-3:
-                break
+        try:
+            for _ in range(max_iters):
+                self.step(target, dt)
+                e = self.frame_task.compute_error(self.configuration)
+                err = float(np.linalg.norm(e[:3]))
+                if err < tol and np.linalg.norm(e[3:]) < 1e-3:
+                    break
+        finally:
+            if posture is not None:
+                self.posture_task.set_target(panda.to_finger_q(panda.home()))
         return self.q, err
