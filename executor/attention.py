@@ -16,7 +16,7 @@ from robots.camera import Camera
 def tcp_pixels(joints: np.ndarray, camera: Camera | None = None) -> np.ndarray:
     """(T, 8) joint vectors -> (T, 2) pixel coordinates (u, v) of the TCP."""
     camera = camera or Camera.scene()
-    robot = panda.build_pinocchio()
+    robot = panda.pinocchio_panda()
     pts = np.stack([robot.tcp_pose(q)[:3, 3] for q in np.asarray(joints)])
     return camera.project(pts)
 

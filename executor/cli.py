@@ -32,8 +32,11 @@ def _cmd_collect(args) -> int:
 def _run_and_save(scene, args, out) -> int:
     from pathlib import Path
 
+    import torch
+
     from executor.pipeline import plan_then_execute
 
+    torch.set_num_threads(max(1, args.threads))
     out = Path(out)
     plan_kwargs = {k: v for k, v in (("epochs", args.plan_epochs), ("samples", args.samples),
                                      ("restarts", args.restarts)) if v is not None}
@@ -117,6 +120,8 @@ def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--plan-epochs", type=int, default=None, help="error-regression epochs")
     s.add_argument("--samples", type=int, default=None, help="samples of s0 per epoch")
     s.add_argument("--restarts", type=int, default=None, help="restarts")
+    s.add_argument("--threads", type=int, default=1,
+                   help="torch threads for planning (default 1: robust on a loaded machine)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

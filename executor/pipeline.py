@@ -105,7 +105,7 @@ def _nearest_block(xy: np.ndarray, blocks: np.ndarray, exclude=()) -> int:
 
 
 def tcp_positions(q: np.ndarray) -> np.ndarray:
-    robot = panda.build_pinocchio()
+    robot = panda.pinocchio_panda()
     return np.stack([robot.tcp_pose(x)[:3, 3] for x in np.asarray(q)])
 
 
@@ -146,7 +146,7 @@ def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> J
     during the observed prefix and at the end (home). Each waypoint is then re-solved with
     mink IK for its planned TCP pose shifted by that offset (height and orientation kept).
     """
-    robot = panda.build_pinocchio()
+    robot = panda.pinocchio_panda()
     q = np.asarray(traj.q, float)
     n = len(q)
     tcp = np.stack([robot.tcp_pose(x) for x in q])

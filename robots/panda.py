@@ -147,6 +147,12 @@ class PinocchioPanda:
         return data.oMf[self.tcp_frame].homogeneous.copy()
 
 
+@functools.cache
+def pinocchio_panda() -> PinocchioPanda:
+    """A shared, cached :func:`build_pinocchio` for read-only use (FK); don't add geometry to it."""
+    return build_pinocchio()
+
+
 def build_pinocchio() -> PinocchioPanda:
     """Build fresh Pinocchio models of the Panda (callers may add environment geometry)."""
     import pinocchio as pin

@@ -1,0 +1,97 @@
+"""plan_then_execute end to end with a tiny model trained here, the run CLI, and its errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vpc
+from executor.collect import collect
+from executor.pipeline import PipelineError, plan_then_execute
+from robots.scene import Scene
+
+FAST = {"epochs": 2, "samples": 2, "restarts": 1}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pipe")
+    data = d / "train.h5"
+    collect("train", 2, 0, data, workers=1, progress=False)
+    cfg = vpc.VPCConfig.from_preset("tiny")
+    vpc.train(data, d / "run", cfg, epochs=1, progress=False)
+    return d / "run"
+
+
+def test_plan_then_execute_end_to_end(tiny_run, tmp_path):
+    scene = Scene.sample("test", seed=3)
+    res = plan_then_execute(scene, goal="GBR", model=tiny_run, plan_kwargs=FAST,
+                            execute_infeasible=True)
+    assert res.plan.joints.shape == (50, 8) and res.planned.q.shape == (50, 8)
+    assert np.allclose(res.planned.q[:5], res.planned.q[0], atol=1e-3)  # observed prefix
+    assert res.trajectory is not None and res.report is not None and res.executed
+    assert res.rollout is not None and len(res.rollout.times) > 100
+    assert isinstance(res.outcome.success, bool) and res.outcome.reason
+    assert set(res.timings) >= {"observe", "goal", "plan", "feasible", "execute", "verify"}
+    assert res.attention["centre_baseline_mean_px"] > 0
+    j = res.to_json()
+    json.dumps(j)
+    assert j["goal"] == "GBR" and j["kinematics"]["summary"]
+    figs = res.save_figures(tmp_path / "figs")
+    assert any(p.name == "simulation.png" for p in figs) and all(p.exists() for p in figs)
+    page = res.save_html(tmp_path / "replay.html")
+    assert page.stat().st_size > 1_000_000
+
+
+def test_infeasible_plan_is_refused(tiny_run, monkeypatch):
+    import executor.pipeline as P
+
+    real = vpc.plan
+
+    def bad_plan(*a, **k):
+        p = real(*a, **k)
+        p.joints = np.array(p.joints, copy=True)
+        p.joints[20:30, 3] = -0.01  # joint 4 beyond its upper limit (-0.0698 rad)
+        return p
+
+    monkeypatch.setattr(vpc, "plan", bad_plan)
+    monkeypatch.setattr(P, "make_feasible", lambda traj, scene, dt: (traj.resample(dt), P.check(traj.resample(dt), scene)))
+    res = plan_then_execute(Scene.sample("test", seed=3), goal="RGB", model=tiny_run, plan_kwargs=FAST)
+    assert not res.executed and res.rollout is None and not res.outcome.success
+    assert "not executed" in res.outcome.reason and "NOT FEASIBLE" in res.outcome.reason
+    assert res.report.of_kind("joint_limit")
+
+
+def test_bad_input(tiny_run):
+    scene = Scene.sample("test", seed=3)
+    with pytest.raises(ValueError, match="unknown goal"):
+        plan_then_execute(scene, goal="RGX", model=tiny_run)
+    with pytest.raises(PipelineError, match="uint8"):
+        plan_then_execute(scene, goal_image=np.zeros((32, 32, 3), np.uint8), model=tiny_run)
+    with pytest.raises(PipelineError, match="no checkpoint"):
+        plan_then_execute(scene, goal="RGB", model="/nonexistent/run")
+    with pytest.raises(PipelineError, match="goal"):
+        plan_then_execute(scene, model=tiny_run)
+
+
+def test_run_cli(tiny_run, tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "executor.cli", "run", "--goal", "BRG", "--seed", "3",
+           "--run", str(tiny_run), "--out", str(out), "--plan-epochs", "2", "--samples", "2",
+           "--restarts", "1", "--quiet", "--execute-infeasible"]
+    r = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads((out / "result.json").read_text())
+    assert res["goal"] == "BRG" and (out / "replay.html").exists() and (out / "figures").is_dir()
+    bad = subprocess.run([sys.executable, "-m", "executor.cli", "run", "--goal", "RRB", "--out",
+                          str(tmp_path / "bad")], cwd=root, capture_output=True, text=True)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
+    missing = subprocess.run([sys.executable, "-m", "executor.cli", "run", "--goal", "RGB",
+                              "--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "m")],
+                             cwd=root, capture_output=True, text=True)
+    assert missing.returncode == 2 and "no checkpoint" in missing.stderr
