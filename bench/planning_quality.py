@@ -262,6 +262,40 @@ def summarise(rows: list[dict]) -> list[dict]:
     return out
 
 
+def _paired(a: dict[int, float], b: dict[int, float], seed: int = 0) -> dict | None:
+    """Mean of a - b over the episodes both have, with a bootstrap 95 % interval."""
+    common = sorted(set(a) & set(b))
+    if len(common) < 2:
+        return None
+    d = np.array([a[i] - b[i] for i in common])
+    rng = np.random.default_rng(seed)
+    boots = d[rng.integers(0, len(d), (4000, len(d)))].mean(1)
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return {"n": len(d), "mean_diff": float(d.mean()), "ci95": [float(lo), float(hi)],
+            "a_better_fraction": float(np.mean(d < 0))}
+
+
+def comparisons(rows: list[dict], metric: str = "dtw") -> list[dict]:
+    """Paired differences (per episode) of the planned sequences: each run against the others,
+    and planned against the random prior sample and the mean trajectory within each run."""
+    out = []
+    by: dict[tuple, dict[int, float]] = {}
+    for r in rows:
+        by.setdefault((r["run"], r["split"], r["method"]), {})[r["episode"]] = r[metric]
+    runs = sorted({r["run"] for r in rows})
+    for split in ("test", "train"):
+        for i, a in enumerate(runs):
+            for b in runs[i + 1 :]:
+                c = _paired(by.get((a, split, "planned"), {}), by.get((b, split, "planned"), {}))
+                if c:
+                    out.append({"split": split, "a": f"{a}/planned", "b": f"{b}/planned", "metric": metric, **c})
+            for ref in ("random", "mean_trajectory", "own"):
+                c = _paired(by.get((a, split, "planned"), {}), by.get((a, split, ref), {}))
+                if c:
+                    out.append({"split": split, "a": f"{a}/planned", "b": f"{a}/{ref}", "metric": metric, **c})
+    return out
+
+
 def table(summary: list[dict]) -> str:
     head = ["run", "split", "method", "n", "DTW mean +- std", "DTW seen/unseen", "RMSE", "order right", "notes"]
     lines = []
@@ -347,7 +381,8 @@ def main() -> int:
             "complete": done, "protocol": protocol, "test_episodes": test_eps, "train_episodes": train_eps,
             "runs": runs_info, "jobs": args.jobs, "threads_per_job": args.threads,
             "batch_episodes": args.batch_episodes, "wall_seconds": time.perf_counter() - t_start,
-            "tasks": task_seconds, "summary": summary, "table": table(summary) if summary else "", "rows": rows,
+            "tasks": task_seconds, "summary": summary, "table": table(summary) if summary else "",
+            "comparisons": {m: comparisons(rows, m) for m in ("dtw", "rmse")} if rows else {}, "rows": rows,
         })
 
     print(f"{len(specs)} tasks over {args.jobs} process(es); protocol {protocol}; "
@@ -374,6 +409,10 @@ def main() -> int:
             write(False)
     write(True)
     print(table(summarise(rows)))
+    print("\npaired differences of DTW (a - b; negative = a closer to the demonstration), bootstrap 95 % CI:")
+    for c in comparisons(rows, "dtw"):
+        print(f"  {c['split']:5s} {c['a']:>28s} - {c['b']:<28s} {c['mean_diff']:+.3f} "
+              f"[{c['ci95'][0]:+.3f}, {c['ci95'][1]:+.3f}]  a better on {100 * c['a_better_fraction']:.0f}% (n={c['n']})")
     return 0
 
 
