@@ -108,6 +108,30 @@ def _cmd_view(args) -> int:
     return 0
 
 
+def _eval_with_execute(vpc_eval):
+    def handler(args) -> int:
+        rc = vpc_eval(args)
+        if rc or not args.execute:
+            return rc
+        from vpc._io import atomic_write_json
+
+        from executor.evaluate import execute_episodes, executed_table
+
+        doc = json.loads(open(args.json).read())
+        kw = {k: v for k, v in (("epochs", args.epochs), ("samples", args.samples),
+                                ("restarts", args.restarts), ("lr", args.lr)) if v is not None}
+        grounds = {"off": [False], "on": [True], "both": [False, True]}[args.ground]
+        say = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
+        doc["executed"] = [execute_episodes(run, args.data, doc["episodes"], ground=g,
+                                            plan_kwargs=kw, seed=args.seed, progress=say)
+                           for run in args.run for g in grounds]
+        atomic_write_json(args.json, doc)
+        print(executed_table(doc["executed"]))
+        return 0
+
+    return handler
+
+
 def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--goal", required=need_goal, default=None,
                    help="goal order, base first: RGB RBG GRB GBR BRG BGR")
@@ -141,14 +165,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=_cmd_collect)
 
-    try:
-        from vpc.cli import add_train_parser
-    except ImportError:
-        add_train_parser = None
-    if add_train_parser is not None:
-        add_train_parser(sub)
-        from vpc.cli import add_plan_parser, add_eval_parser
-        add_plan_parser(sub); add_eval_parser(sub)
+    from vpc.cli import add_eval_parser, add_plan_parser, add_train_parser
+
+    add_train_parser(sub)
+    add_plan_parser(sub)
+    e = add_eval_parser(sub)  # vpc's eval gains --execute (it needs the simulator: lives here)
+    e.add_argument("--execute", action="store_true",
+                   help="also execute every plan in MuJoCo: success, goal identification, "
+                        "attention vs TCP (written under 'executed' in the JSON)")
+    e.add_argument("--ground", choices=["off", "on", "both"], default="off",
+                   help="with --execute: grounding switch (both = the ablation)")
+    e.set_defaults(func=_eval_with_execute(e.get_default("func")))
 
     r = sub.add_parser("run", help="plan with VPC and execute in MuJoCo on a sampled scene")
     _add_run_args(r, need_goal=True)

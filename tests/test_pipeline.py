@@ -95,3 +95,20 @@ def test_run_cli(tiny_run, tmp_path):
                               "--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "m")],
                              cwd=root, capture_output=True, text=True)
     assert missing.returncode == 2 and "no checkpoint" in missing.stderr
+
+
+def test_eval_execute_cli(tiny_run, tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    data = tmp_path / "test.h5"
+    collect("test", 1, 5, data, workers=1, progress=False)
+    out = tmp_path / "eval.json"
+    cmd = [sys.executable, "-m", "executor.cli", "eval", "--run", str(tiny_run), "--data", str(data),
+           "--json", str(out), "--epochs", "2", "--samples", "2", "--restarts", "1",
+           "--execute", "--ground", "both", "--no-progress", "--threads", "1"]
+    r = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    assert len(doc["executed"]) == 2 and {e["ground"] for e in doc["executed"]} == {False, True}
+    row = doc["executed"][0]["rows"][0]
+    assert {"success", "reason", "picks", "order_right", "attention_mean_px"} <= set(row)
+    assert "success" in r.stdout and "centre px" in r.stdout

@@ -1,0 +1,78 @@
+"""Executed evaluation: plan_then_execute on every selected test episode's scene.
+
+For each run and episode: the scene (cells, split) and goal come from the dataset; the goal
+image is rendered from the goal order (:mod:`executor.goal`); the plan is made feasible,
+executed and verified. Rows hold executed success, the reason, goal identification (which
+blocks the decoded plan grasps and where it places them) and the attention-vs-TCP distances;
+aggregates are split by seen (training) and unseen goal combos.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from executor.env import Env
+from executor.pipeline import load_model, plan_then_execute
+from robots.scene import COMBOS, Scene
+
+SEEN = set(COMBOS["train"])
+
+
+def _aggregate(rows: list[dict]) -> dict:
+    if not rows:
+        return {"n": 0}
+    mean = lambda k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))  # noqa: E731
+    return {"n": len(rows), "success": mean("success"), "picks_right": mean("picks_right"),
+            "order_right": mean("order_right"), "executed": mean("executed"),
+            "attention_mean_px": mean("attention_mean_px"),
+            "centre_baseline_mean_px": mean("centre_baseline_mean_px")}
+
+
+def execute_episodes(run, data: str, episodes: list[int], *, ground: bool = False,
+                     plan_kwargs: dict | None = None, seed: int = 0, progress=None) -> dict:
+    """Rows and aggregates (all / seen / unseen) of executed plans for one run."""
+    import h5py
+
+    model = load_model(run)
+    env = Env()
+    rows = []
+    with h5py.File(data, "r") as f:
+        split = str(f.attrs["split"])
+        meta = [(i, str(f["episodes"][str(i)].attrs["goal"]), f["episodes"][str(i)].attrs["cells"][()])
+                for i in episodes]
+    for n, (i, goal, cells) in enumerate(meta):
+        t = time.perf_counter()
+        res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,
+                                ground=ground, seed=seed, plan_kwargs=plan_kwargs, env=env)
+        gi = res.goal_identification or {}
+        rows.append({"episode": i, "goal": goal, "seen": goal in SEEN,
+                     "success": bool(res.outcome.success), "reason": res.outcome.reason,
+                     "executed": res.executed, "feasible": bool(res.report.ok),
+                     "picks": gi.get("picks"), "places": gi.get("places"),
+                     "picks_right": bool(gi.get("picks_right")),
+                     "order_right": bool(gi.get("order_right")),
+                     "attention_mean_px": res.attention["mean_px"],
+                     "centre_baseline_mean_px": res.attention["centre_baseline_mean_px"],
+                     "seconds": time.perf_counter() - t})
+        if progress:
+            progress(f"{run} ground={ground} episode {i} ({n + 1}/{len(meta)}) {goal}: "
+                     f"{'success' if res.outcome.success else 'fail'} - {res.outcome.reason}")
+    return {"run": str(run), "ground": ground, "rows": rows, "all": _aggregate(rows),
+            "seen": _aggregate([r for r in rows if r["seen"]]),
+            "unseen": _aggregate([r for r in rows if not r["seen"]])}
+
+
+def executed_table(results: list[dict]) -> str:
+    head = f"{'run':<28} {'ground':<6} {'set':<7} {'n':>3} {'success':>8} {'picks':>6} {'order':>6} {'att px':>7} {'centre px':>9}"
+    lines = [head, "-" * len(head)]
+    for r in results:
+        for s in ("all", "seen", "unseen"):
+            a = r[s]
+            if not a.get("n"):
+                continue
+            lines.append(f"{r['run'][-28:]:<28} {str(r['ground']):<6} {s:<7} {a['n']:>3} "
+                         f"{a['success']:>8.2f} {a['picks_right']:>6.2f} {a['order_right']:>6.2f} "
+                         f"{a['attention_mean_px']:>7.1f} {a['centre_baseline_mean_px']:>9.1f}")
+    return "\n".join(lines)
