@@ -16,16 +16,6 @@ from robots.scene import Scene
 FAST = {"epochs": 2, "samples": 2, "restarts": 1}
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("pipe")
-    data = d / "train.h5"
-    collect("train", 2, 0, data, workers=1, progress=False)
-    cfg = vpc.VPCConfig.from_preset("tiny")
-    vpc.train(data, d / "run", cfg, epochs=1, progress=False)
-    return d / "run"
-
-
 def test_plan_then_execute_end_to_end(tiny_run, tmp_path):
     scene = Scene.sample("test", seed=3)
     res = plan_then_execute(scene, goal="GBR", model=tiny_run, plan_kwargs=FAST,

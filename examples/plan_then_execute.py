@@ -1,0 +1,26 @@
+"""The Python API in a few lines: plan a stack with VPC, make it feasible, execute, verify.
+
+    python examples/plan_then_execute.py [--run RUN_DIR] [--goal BGR] [--seed 3] [--fast]
+"""
+
+import argparse
+
+from executor import Scene, plan_then_execute
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--run", default=None, help="trained run (default: the shipped checkpoint)")
+ap.add_argument("--goal", default="BGR")
+ap.add_argument("--seed", type=int, default=3)
+ap.add_argument("--fast", action="store_true", help="a 2x2x1 planning protocol (smoke test)")
+ap.add_argument("--out", default="out/example")
+args = ap.parse_args()
+
+scene = Scene.sample(split="test", seed=args.seed)  # blocks on the 8x8 test grid
+result = plan_then_execute(scene, goal=args.goal, model=args.run,
+                           plan_kwargs={"epochs": 2, "samples": 2, "restarts": 1} if args.fast else None,
+                           execute_infeasible=args.fast)
+print("success:", result.outcome.success, "-", result.outcome.reason)
+print(result.report.summary(max_items=1))          # the kinematics verdict
+print("plan picks", result.goal_identification)     # which blocks the plan grasps / places on
+result.save_figures(f"{args.out}/figures")          # mental simulation strip, attention, motor
+result.save_html(f"{args.out}/replay.html")         # meshcat replay (robot + plan ghost)
