@@ -155,7 +155,9 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
                              attempt=g.attrs.get("attempt", 0), failures="[]")
     done = {int(p.name.split(".")[0]) for p in parts.glob("*.npz") if not p.name.endswith(".tmp.npz")}
     todo = [i for i in range(int(episodes)) if i not in done]
-    workers = max(1, min(int(workers or os.cpu_count() or 1), max(len(todo), 1)))
+    if workers is None:  # all cores, but a few episodes are not worth the process start-up
+        workers = (os.cpu_count() or 1) if len(todo) >= 8 else 1
+    workers = max(1, min(int(workers), max(len(todo), 1)))
     jobs = [(split, int(seed), i, int(T), str(parts)) for i in todo]
     failures: list[str] = []
     t0 = time.time()
