@@ -298,4 +298,6 @@ def test_vpc_stack_registers_plan_and_eval():
 
     choices = build_parser()._subparsers._group_actions[0].choices
     assert choices["plan"].get_default("func").__module__ == "vpc.cli"
-    assert choices["eval"].get_default("func").__module__ == "vpc.cli"
+    # executor wraps vpc's eval handler to add --execute (the simulator lives there)
+    assert choices["eval"].get_default("func").__module__ in ("vpc.cli", "executor.cli")
+    assert "--execute" in choices["eval"].format_help()
