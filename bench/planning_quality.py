@@ -25,7 +25,29 @@ each; the JSON is rewritten (atomically) after every task.
 
     .venv/bin/python bench/planning_quality.py --runs runs/prefix_on runs/prefix_off runs/amortised \\
         --test-episodes 45 --train-episodes 20 --epochs 30 --samples 8 --restarts 2 --jobs 2 \\
-        --json runs/planning_quality.json
+        --json runs/planning_quality.json      [--resume: keep finished tasks after a crash]
+
+Measured (December 2026, 2 CPU cores, cpu preset, 30 training epochs each = 450 updates).
+Reduced protocol: 2 restarts x 8 samples x 20 epochs, lr 0.1. The paper's 6 x 16 x 50 costs
+about 10x more, and 3 x 65 episodes at that cost did not fit the ~30 min budget. 18 test
+episodes (3 per combo) and 12 training episodes per run; 2 x 1-thread workers; ~35 min wall.
+
+    mean DTW (RMSE)        test planned   test random   train planned   train random   train own
+    prefix_on              6.16 (0.314)   6.28 (0.325)  6.39 (0.330)    6.55 (0.341)   6.39 (0.331)
+    prefix_off (paper)     6.26 (0.315)   6.66 (0.336)  6.62 (0.336)    6.94 (0.352)   6.61 (0.335)
+    amortised              6.09 (0.309)   6.48 (0.340)  6.39 (0.328)    6.79 (0.357)   6.39 (0.328)
+    mean train trajectory  5.44 (0.272)                 5.95 (0.298)
+
+Pick order right: 0 % for every run and method (planned, random, own), 100 % for the
+demonstrations. No plan closes the gripper (it stays above 0.058 m; holding a cube is 0.047 m).
+Every model still predicts a blurred mean motion that is further from the demonstrations
+than the constant mean trajectory. The prefix swap moved the joints by 0.13-0.17 DTW
+(0 for prefix_off, which does not see the prefix), with "closer to the other episode" at
+50-58 %: chance. Error regression found a lower loss than the true posterior on 100 % /
+92 % of training episodes (prefix_on / prefix_off). Paired test differences: amortised -
+prefix_on -0.06 [-0.11, -0.02], amortised - prefix_off -0.17 [-0.20, -0.14]. These are
+significant but small next to the 0.65 gap to the mean trajectory. None of the variants
+plans yet; the default was left unchanged.
 """
 
 from __future__ import annotations
@@ -223,6 +245,10 @@ def task_bounds(spec: dict) -> list[dict]:
     return rows
 
 
+def _task_key(t: dict) -> tuple:
+    return (t.get("name", t.get("run")), t["kind"], t.get("split"), tuple(t.get("episodes", [])))
+
+
 def _run_task(spec: dict) -> tuple[dict, list[dict], float]:
     t0 = time.perf_counter()
     rows = task_plan(spec) if spec["kind"] == "plan" else task_bounds(spec)
@@ -337,6 +363,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     ap.add_argument("--no-pick-order", action="store_true")
     ap.add_argument("--json", default="runs/planning_quality.json")
+    ap.add_argument("--resume", action="store_true", help="keep the finished tasks of --json, run the others")
     args = ap.parse_args()
 
     import vpc
@@ -373,40 +400,52 @@ def main() -> int:
                                                  "stochastic", "s0_dim", "beta", "sigma_floor")}}
     rows: list[dict] = []
     task_seconds: list[dict] = []
+    if args.resume and Path(args.json).is_file():
+        prev = json.loads(Path(args.json).read_text())
+        if prev.get("protocol") != protocol or prev.get("test_episodes") != test_eps \
+                or prev.get("train_episodes") != train_eps:
+            raise SystemExit(f"--resume: {args.json} was written with another protocol or episode selection")
+        rows = prev["rows"]
+        task_seconds = prev["tasks"]
+        done = {_task_key(t) for t in task_seconds}
+        specs = [sp for sp in specs if _task_key(sp) not in done]
+        print(f"resuming: {len(task_seconds)} tasks done, {len(specs)} to go", file=sys.stderr, flush=True)
     t_start = time.perf_counter()
+    t_before = sum(t["seconds"] for t in task_seconds) / max(args.jobs, 1) if args.resume else 0.0
 
     def write(done: bool) -> None:
         summary = summarise(rows) if rows else []
         atomic_write_json(args.json, {
             "complete": done, "protocol": protocol, "test_episodes": test_eps, "train_episodes": train_eps,
             "runs": runs_info, "jobs": args.jobs, "threads_per_job": args.threads,
-            "batch_episodes": args.batch_episodes, "wall_seconds": time.perf_counter() - t_start,
+            "batch_episodes": args.batch_episodes, "wall_seconds": time.perf_counter() - t_start + t_before,
             "tasks": task_seconds, "summary": summary, "table": table(summary) if summary else "",
             "comparisons": {m: comparisons(rows, m) for m in ("dtw", "rmse")} if rows else {}, "rows": rows,
         })
 
+    def record(spec: dict, rs: list[dict], sec: float) -> None:
+        rows.extend(rs)
+        task_seconds.append({"run": spec["name"], "kind": spec["kind"], "split": spec.get("split"),
+                             "episodes": spec.get("episodes", []), "seconds": sec})
+        print(f"[{time.perf_counter() - t_start:6.0f} s] {spec['name']} {spec['kind']} "
+              f"{spec.get('split', '')} {len(spec.get('episodes', []))} done in {sec:.0f} s",
+              file=sys.stderr, flush=True)
+        write(False)
+
     print(f"{len(specs)} tasks over {args.jobs} process(es); protocol {protocol}; "
           f"{len(test_eps)} test + {len(train_eps)} train episodes per run", file=sys.stderr, flush=True)
     if args.jobs > 1:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(args.jobs) as pool:
-            for spec, rs, sec in pool.imap_unordered(_run_task, specs):
-                rows.extend(rs)
-                task_seconds.append({"run": spec["name"], "kind": spec["kind"], "split": spec.get("split"),
-                                     "episodes": len(spec.get("episodes", [])), "seconds": sec})
-                print(f"[{time.perf_counter() - t_start:6.0f} s] {spec['name']} {spec['kind']} "
-                      f"{spec.get('split', '')} {len(spec.get('episodes', []))} done in {sec:.0f} s",
-                      file=sys.stderr, flush=True)
-                write(False)
+        # a worker that dies makes the pool raise (BrokenProcessPool) instead of waiting forever;
+        # rerun with --resume to do only the missing tasks
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_run_task, sp) for sp in specs]
+            for fut in as_completed(futures):
+                record(*fut.result())
     else:
         for spec in specs:
-            spec, rs, sec = _run_task(spec)
-            rows.extend(rs)
-            task_seconds.append({"run": spec["name"], "kind": spec["kind"], "split": spec.get("split"),
-                                 "episodes": len(spec.get("episodes", [])), "seconds": sec})
-            print(f"[{time.perf_counter() - t_start:6.0f} s] {spec['name']} {spec['kind']} done in {sec:.0f} s",
-                  file=sys.stderr, flush=True)
-            write(False)
+            record(*_run_task(spec))
     write(True)
     print(table(summarise(rows)))
     print("\npaired differences of DTW (a - b; negative = a closer to the demonstration), bootstrap 95 % CI:")

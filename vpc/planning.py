@@ -32,6 +32,12 @@ can be planned in one batch (:func:`plan_batch`), which is what ``vpc-stack eval
 
 Planning learning rate. The paper does not give it; the default ``lr = 0.1`` (Adam) is the
 Tani lab's GLean planner default (``notes/LAB_CODE.md``).
+
+Cost (``bench/plan_latency.py``, 2 CPU cores, 2 threads, T = 50, 64x64, December 2026): the full
+protocol takes 146 s (``tiny``) and 166 s (``cpu``) per episode, 2.4 GB peak memory; the
+per-step image-resolution work (STN write, upsampling, the memory module; the same for every
+preset) dominates, so the small presets barely differ. The full-graph variant is 2.3-2.6x
+slower at 2.7x the memory; the sequential loop 7x slower.
 """
 
 from __future__ import annotations
