@@ -99,7 +99,8 @@ def observe(env: Env, scene: Scene, T: int, Tg: int) -> tuple[np.ndarray, np.nda
 
 
 def _nearest_block(xy: np.ndarray, blocks: np.ndarray, exclude=()) -> int:
-    d = np.linalg.norm(blocks[:, :2] - xy, axis=1)
+    """Index of the block nearest in xy; of a stack (same xy), the top one."""
+    d = np.linalg.norm(blocks[:, :2] - xy, axis=1) - 1e-3 * blocks[:, 2]
     d[list(exclude)] = np.inf
     return int(np.argmin(d))
 

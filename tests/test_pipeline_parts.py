@@ -27,6 +27,12 @@ def test_goal_identification_of_the_expert(demo):
     scene, _, plan, _ = demo
     gi = goal_identification(plan, scene.blocks, "BRG")
     assert gi["picks"] == ["R", "G"] and gi["places"] == ["B", "R"] and gi["order_right"]
+    # the second place lands on the top of the stack, whichever index the blocks have
+    for goal, seed in (("GRB", 12), ("RGB", 13)):
+        sc = Scene.sample("test", seed=seed)
+        ep = Expert().run(sc, goal).downsample(50)
+        p = JointTrajectory(stored_ticks(50) * CONTROL_DT, ep["joints"])
+        assert goal_identification(p, sc.blocks, goal)["order_right"], goal
     wrong = goal_identification(plan, scene.blocks, "BGR")
     assert not wrong["picks_right"]
 
