@@ -178,3 +178,19 @@ def test_step_losses_by_hand():
     p, logq = motor[0, t], ro.motor_logp[0, t]
     lm = (p * (p.log() - logq)).sum()
     assert torch.allclose(vision[0, t], lv, rtol=1e-5) and torch.allclose(motor_kl[0, t], lm, rtol=1e-4)
+
+
+def test_keep_steps_keeps_exactly_those_steps_of_the_full_rollout():
+    model = build()
+    frames, motor = data(model, B=3)
+    s0 = torch.randn(3, model.config.s0_dim)
+    with torch.no_grad():
+        full = model.rollout(s0, 8, frames[:, :3], motor[:, :3])
+        kept = model.rollout(s0, 8, frames[:, :3], motor[:, :3], record=("frame", "motor_logp"), keep_steps=[7, 1, 2])
+    assert kept.frame.shape[1] == 3 and kept.peripheral is None
+    torch.testing.assert_close(kept.frame, full.frame[:, [1, 2, 7]])
+    torch.testing.assert_close(kept.motor_logp, full.motor_logp[:, [1, 2, 7]])
+    with pytest.raises(ValueError, match="keep_steps"):
+        model.rollout(s0, 8, keep_steps=[8], record=("frame",))
+    with pytest.raises(ValueError, match="inputs"):
+        model.rollout(s0, 8, keep_steps=[1])  # record=None would include the inputs

@@ -21,6 +21,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from .deconv import Deconv
+
 
 class ConvLSTMCell(nn.Module):
     """One ConvLSTM layer of a visual pathway.
@@ -49,7 +51,7 @@ class ConvLSTMCell(nn.Module):
         k = recurrent_kernel
         self.recurrent = nn.Conv2d(channels, 4 * channels, k, stride=1, padding=k // 2, bias=False)
         self.top_down = (
-            nn.ConvTranspose2d(topdown_channels, 4 * channels, 6, stride=2, padding=2, bias=False)
+            Deconv(topdown_channels, 4 * channels, 6, stride=2, padding=2, bias=False)
             if topdown_channels is not None
             else None
         )

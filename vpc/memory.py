@@ -30,12 +30,12 @@ class BackgroundMemory(nn.Module):
     @staticmethod
     def read(bg: Tensor, g_f: Tensor) -> Tensor:
         """r = (1 - g_f) * bg: the memory where the foreground does not cover it."""
-        return (1 - g_f) * bg
+        return torch.addcmul(bg, g_f, bg, value=-1.0)  # bg - g_f * bg, one pass
 
     @staticmethod
     def update(bg: Tensor, g_b: Tensor, w: Tensor) -> Tensor:
         """bg' = (1 - g_b) * bg + g_b * w: write the new image where g_b is open."""
-        return (1 - g_b) * bg + g_b * w
+        return torch.lerp(bg, w, g_b)
 
 
 @dataclass
@@ -84,14 +84,16 @@ class VisualPredictionModule(nn.Module):
         # One upsampling and one STN write for all maps (same result as one call per map).
         central = stn_write(torch.cat([cv, g_w], 1), alpha, self.image_size)
         f_w_cv, write_mask = central.split([3, 1], 1)
+        # Image-resolution maps are the cost of planning on a CPU (memory-bound): each equation
+        # is one fused pass (lerp / addcmul) instead of 3-4 elementwise ops.
         if self.memory is None:
             peripheral = self.up(pv)
-            w = (1 - write_mask) * peripheral + write_mask * f_w_cv
+            w = torch.lerp(peripheral, f_w_cv, write_mask)  # (1 - m) * up(pv) + m * f_w(cv)
             return VisualPrediction(w, w, peripheral, write_mask, None, None, None)
         assert g_f is not None and g_b is not None and bg is not None
         up = self.up(torch.cat([pv, g_f, g_b], 1))
         peripheral, fg, gb = up.split([3, 1, 1], 1)
-        w = (1 - write_mask) * peripheral + write_mask * f_w_cv
+        w = torch.lerp(peripheral, f_w_cv, write_mask)
         r = self.memory.read(bg, fg)
-        v = r + fg * w
+        v = torch.addcmul(r, fg, w)  # r + up(g_f) * w
         return VisualPrediction(v, w, peripheral, write_mask, r, self.memory.update(bg, gb, w), fg)

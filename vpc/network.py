@@ -210,8 +210,9 @@ class VPCNetwork(nn.Module):
         if not self.config.background_memory:
             read_memory = None
         m = motor.flatten(1)
-        dorsal = self.dorsal(self.dorsal.view(frame, read_memory), m, state.dorsal, state.a)
-        ventral = self.ventral(self.ventral.view(frame, read_memory, attention), m, state.ventral, state.a)
+        maps = (frame,) if read_memory is None else (frame, read_memory)  # [v_t, r_t]
+        dorsal = self.dorsal(self.dorsal.view(maps), m, state.dorsal, state.a)
+        ventral = self.ventral(self.ventral.view(maps, attention), m, state.ventral, state.a)
         a, c = self.integration(
             (dorsal.vh[2], dorsal.mh[2]), (ventral.vh[2], ventral.mh[2]), (state.a, state.c)
         )
@@ -228,6 +229,7 @@ class VPCNetwork(nn.Module):
         teacher_motor: Tensor | None = None,
         teacher_weight: float | None = None,
         record: Collection[str] | None = None,
+        keep_steps: Collection[int] | None = None,
     ) -> Rollout:
         """Generate ``steps`` predicted steps from a batch of intentions ``s0`` ``(B, S)``.
 
@@ -241,6 +243,11 @@ class VPCNetwork(nn.Module):
             teacher_weight: w (default: ``config.teacher_weight`` = 0.1).
             record: the :class:`Rollout` fields to keep (default: all); the others are None.
                 Training keeps only what the loss needs, which saves memory and time.
+            keep_steps: keep the predictions of these steps only (sorted, in ``0..steps-1``;
+                the Rollout's time axis is then ``len(keep_steps)`` long). Planning's selection
+                pass keeps the steps its loss reads (the prefix and the goal step), which saves
+                the copies and the memory of 50 full-resolution frames per rollout. The
+                ``inputs``/``input_motor`` fields cannot be recorded with it.
         """
         B = s0.shape[0]
         w = self.config.teacher_weight if teacher_weight is None else teacher_weight
@@ -251,13 +258,23 @@ class VPCNetwork(nn.Module):
             raise ValueError("give both teacher_frames and teacher_motor, or neither")
         if P > steps:
             raise ValueError(f"the prefix ({P} steps) is longer than the rollout ({steps} steps)")
+        kept = None
+        if keep_steps is not None:
+            kept = sorted(set(int(t) for t in keep_steps))
+            if not kept or kept[0] < 0 or kept[-1] >= steps:
+                raise ValueError(f"keep_steps must be non-empty steps in 0..{steps - 1}, got {kept}")
+            if record is None or "inputs" in record or "input_motor" in record:
+                raise ValueError("keep_steps keeps predictions only: pass a record without inputs/input_motor")
+        keep_step = (lambda t: True) if kept is None else set(kept).__contains__
+        keep = lambda name: record is None or name in record  # noqa: E731
+        keep_inputs = keep("inputs") or keep("input_motor")
         state = self.initial(s0)
         bg = None
         if self.config.background_memory:
             size = self.config.image_size
             bg = s0.new_zeros(B, 3, size, size)
         pred = self.predict(state, bg)
-        preds, inputs, input_motor = [pred], [], []
+        preds, inputs, input_motor = [pred] if keep_step(0) else [], [], []
         for t in range(steps - 1):
             if t < P:
                 v_in = prefix_frames[:, t].expand(B, -1, -1, -1)
@@ -267,12 +284,13 @@ class VPCNetwork(nn.Module):
                 m_in = (1 - w) * pred.motor_logp.exp() + w * teacher_motor[:, t]
             else:
                 v_in, m_in = pred.frame, pred.motor_logp.exp()
-            inputs.append(v_in)
-            input_motor.append(m_in)
+            if keep_inputs:
+                inputs.append(v_in)
+                input_motor.append(m_in)
             state = self.step(state, v_in, pred.read_memory, m_in, pred.attention)
             pred = self.predict(state, pred.background)
-            preds.append(pred)
-        keep = lambda name: record is None or name in record  # noqa: E731
+            if keep_step(t + 1):
+                preds.append(pred)
         stack = lambda xs: None if xs[0] is None else torch.stack(xs, 1)  # noqa: E731
         out = {
             f.name: stack([getattr(p, f.name) for p in preds]) if keep(f.name) else None

@@ -286,22 +286,37 @@ class _Problem:
         return self.obs_frames.shape[0]
 
 
-def _generate(model: VPCNetwork, s0: Tensor, pb: _Problem, episode: Tensor, record: Any) -> Rollout:
-    """Rollouts of s0 ``(B, S)``, each after the prefix of its episode ``episode`` ``(B,)``."""
+def _loss_steps(pb: _Problem) -> list[int]:
+    """The steps L_p reads: the prefix k..Tg-1 and the goal step Te = T - 1."""
+    return sorted(set(range(pb.loss_start, pb.prefix_len)) | {pb.steps - 1})
+
+
+def _generate(
+    model: VPCNetwork, s0: Tensor, pb: _Problem, episode: Tensor, record: Any, loss_only: bool = False
+) -> Rollout:
+    """Rollouts of s0 ``(B, S)``, each after the prefix of its episode ``episode`` ``(B,)``.
+    ``loss_only`` keeps only the steps of :func:`_loss_steps` (the selection and gradient passes)."""
+    keep = _loss_steps(pb) if loss_only else None
     if model.config.observe_prefix:
-        return model.rollout(s0, pb.steps, pb.obs_frames[episode], pb.obs_motor[episode], record=record)
-    return model.rollout(s0, pb.steps, record=record)
+        return model.rollout(
+            s0, pb.steps, pb.obs_frames[episode], pb.obs_motor[episode], record=record, keep_steps=keep
+        )
+    return model.rollout(s0, pb.steps, record=record, keep_steps=keep)
 
 
 def _loss_terms(model: VPCNetwork, ro: Rollout, pb: _Problem, episode: Tensor) -> dict[str, Tensor]:
-    """Per-rollout planning-loss terms ``(B,)`` (without the KL)."""
+    """Per-rollout planning-loss terms ``(B,)`` (without the KL), from a whole rollout or one
+    that kept only the :func:`_loss_steps`."""
     k, Tg = pb.loss_start, pb.prefix_len
+    steps = _loss_steps(pb)
+    pos = (lambda t: t) if ro.frame.shape[1] == pb.steps else steps.index  # noqa: E731
     terms: dict[str, Tensor] = {}
     if Tg > k:
+        a, b = pos(k), pos(Tg - 1) + 1
         sub = Rollout(
-            frame=ro.frame[:, k:Tg], peripheral=ro.peripheral[:, k:Tg], central=None, write_mask=None,
+            frame=ro.frame[:, a:b], peripheral=ro.peripheral[:, a:b], central=None, write_mask=None,
             background=None, read_memory=None, foreground=None, attention=None,
-            motor_logp=ro.motor_logp[:, k:Tg], inputs=None, input_motor=None,
+            motor_logp=ro.motor_logp[:, a:b], inputs=None, input_motor=None,
         )
         v, m = VPCNetwork.step_losses(sub, pb.obs_frames[episode, k:Tg], pb.obs_motor[episode, k:Tg])
         terms["prefix_vision"], terms["prefix_motor"] = v.sum(1), m.sum(1)
@@ -592,13 +607,13 @@ def _sample_losses(model: VPCNetwork, pb: _Problem, s0: Tensor, kl: Tensor, batc
     kl_all = kl[:, :, None].expand(N, R, S).reshape(-1)
     flat = s0.reshape(-1, D)
     if batched:
-        ro = _generate(model, flat, pb, episode, PLAN_LOSS_FIELDS)
+        ro = _generate(model, flat, pb, episode, PLAN_LOSS_FIELDS, loss_only=True)
         out = _total(_loss_terms(model, ro, pb, episode), kl_all, pb.beta)
     else:
         parts = []
         for i in range(flat.shape[0]):
             e = episode[i : i + 1]
-            ro = _generate(model, flat[i : i + 1], pb, e, PLAN_LOSS_FIELDS)
+            ro = _generate(model, flat[i : i + 1], pb, e, PLAN_LOSS_FIELDS, loss_only=True)
             parts.append(_total(_loss_terms(model, ro, pb, e), kl_all[i : i + 1], pb.beta))
         out = torch.cat(parts)
     return out.reshape(N, R, S)

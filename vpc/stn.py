@@ -14,6 +14,8 @@ the 64-pixel grid, a 32-pixel read picks exact pixels, so write(read(x)) = x ins
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -40,6 +42,12 @@ def stn_read(x: Tensor, alpha: Tensor, size: int) -> Tensor:
     """Crop-and-resample the attention window of ``x`` ``(B, C, H, W)`` to ``(B, C, size, size)``."""
     grid = F.affine_grid(read_theta(alpha), [x.shape[0], x.shape[1], size, size], align_corners=False)
     return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
+
+
+def stn_read_many(xs: Sequence[Tensor], alpha: Tensor, size: int) -> list[Tensor]:
+    """:func:`stn_read` of several maps ``(B, C_i, H, W)`` of one batch with one sampling grid."""
+    grid = F.affine_grid(read_theta(alpha), [xs[0].shape[0], 1, size, size], align_corners=False)
+    return [F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False) for x in xs]
 
 
 def stn_write(y: Tensor, alpha: Tensor, size: int) -> Tensor:

@@ -22,6 +22,7 @@ images and sigmoid for the gates, at the view resolution (32 x 32).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -29,8 +30,9 @@ from torch import Tensor, nn
 
 from .config import VPCConfig
 from .convlstm import ConvLSTMCell
+from .deconv import Deconv
 from .resample import downsample
-from .stn import stn_read
+from .stn import stn_read_many
 
 
 @dataclass
@@ -119,14 +121,16 @@ class DorsalStream(Stream):
         super().__init__(config)
         self.pool = config.image_size // config.view_size
         self.background_memory = config.background_memory
-        self.image_head = nn.ConvTranspose2d(
+        self.image_head = Deconv(
             config.visual_channels[0], 5 if config.background_memory else 3, 6, stride=2, padding=2
         )
 
-    def view(self, frame: Tensor, read_memory: Tensor | None) -> Tensor:
-        """x_d = downsample([v_t, r_t]) -> (B, 6, V, V) (3 channels without memory)."""
-        x = frame if read_memory is None else torch.cat([frame, read_memory], 1)
-        return downsample(x, self.pool)
+    def view(self, maps: Sequence[Tensor]) -> Tensor:
+        """x_d = downsample([v_t, r_t]) -> (B, 6, V, V) (3 channels without memory).
+
+        ``maps`` = (v_t, r_t) or (v_t,): each is downsampled, then stacked at the view size
+        (the same numbers as stacking first, without an image-size copy)."""
+        return torch.cat([downsample(x, self.pool) for x in maps], 1)
 
     def predict(self, state: StreamState) -> Tensor:
         """[pv, g_f, g_b] = [tanh, sigmoid, sigmoid](deconv(h^1)), stacked as (B, 5, V, V)."""
@@ -146,12 +150,12 @@ class VentralStream(Stream):
     def __init__(self, config: VPCConfig) -> None:
         super().__init__(config)
         self.view_size = config.view_size
-        self.image_head = nn.ConvTranspose2d(config.visual_channels[0], 4, 6, stride=2, padding=2)
+        self.image_head = Deconv(config.visual_channels[0], 4, 6, stride=2, padding=2)
 
-    def view(self, frame: Tensor, read_memory: Tensor | None, alpha: Tensor) -> Tensor:
-        """x_v = read([v_t, r_t], alpha_t) -> (B, 6, V, V) (3 channels without memory)."""
-        x = frame if read_memory is None else torch.cat([frame, read_memory], 1)
-        return stn_read(x, alpha, self.view_size)
+    def view(self, maps: Sequence[Tensor], alpha: Tensor) -> Tensor:
+        """x_v = read([v_t, r_t], alpha_t) -> (B, 6, V, V) (3 channels without memory); ``maps``
+        as for the dorsal view, read with one sampling grid."""
+        return torch.cat(stn_read_many(maps, alpha, self.view_size), 1)
 
     def predict(self, state: StreamState) -> Tensor:
         """[cv, g_w] = [tanh, sigmoid](deconv(h^1)), stacked as (B, 4, V, V)."""
