@@ -36,7 +36,8 @@ def _run_and_save(scene, args, out) -> int:
 
     from executor.pipeline import plan_then_execute
 
-    torch.set_num_threads(max(1, args.threads))
+    if args.threads is not None:
+        torch.set_num_threads(max(1, args.threads))
     out = Path(out)
     plan_kwargs = {k: v for k, v in (("epochs", args.plan_epochs), ("samples", args.samples),
                                      ("restarts", args.restarts)) if v is not None}
@@ -122,9 +123,9 @@ def _eval_with_execute(vpc_eval):
                                 ("restarts", args.restarts), ("lr", args.lr)) if v is not None}
         grounds = {"off": [False], "on": [True], "both": [False, True]}[args.ground]
         say = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
-        doc["executed"] = [execute_episodes(run, args.data, doc["episodes"], ground=g,
-                                            plan_kwargs=kw, seed=args.seed, progress=say)
-                           for run in args.run for g in grounds]
+        doc["executed"] = [res for run in args.run
+                           for res in execute_episodes(run, args.data, doc["episodes"], grounds=tuple(grounds),
+                                                       plan_kwargs=kw, seed=args.seed, progress=say)]
         atomic_write_json(args.json, doc)
         print(executed_table(doc["executed"]))
         return 0
@@ -144,8 +145,9 @@ def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--plan-epochs", type=int, default=None, help="error-regression epochs")
     s.add_argument("--samples", type=int, default=None, help="samples of s0 per epoch")
     s.add_argument("--restarts", type=int, default=None, help="restarts")
-    s.add_argument("--threads", type=int, default=1,
-                   help="torch threads for planning (default 1: robust on a loaded machine)")
+    s.add_argument("--threads", type=int, default=None,
+                   help="torch threads for planning (default: torch's choice, all cores; "
+                        "1 when other jobs share the cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

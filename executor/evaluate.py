@@ -30,38 +30,44 @@ def _aggregate(rows: list[dict]) -> dict:
             "centre_baseline_mean_px": mean("centre_baseline_mean_px")}
 
 
-def execute_episodes(run, data: str, episodes: list[int], *, ground: bool = False,
-                     plan_kwargs: dict | None = None, seed: int = 0, progress=None) -> dict:
-    """Rows and aggregates (all / seen / unseen) of executed plans for one run."""
+def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool, ...] = (False,),
+                     plan_kwargs: dict | None = None, seed: int = 0, progress=None) -> list[dict]:
+    """Rows and aggregates (all / seen / unseen) of executed plans for one run: one result per
+    grounding setting in ``grounds``. Each episode is planned once and that plan is executed
+    under every setting, so the grounding ablation is paired."""
     import h5py
 
     model = load_model(run)
     env = Env()
-    rows = []
+    rows: dict[bool, list[dict]] = {g: [] for g in grounds}
     with h5py.File(data, "r") as f:
         split = str(f.attrs["split"])
         meta = [(i, str(f["episodes"][str(i)].attrs["goal"]), f["episodes"][str(i)].attrs["cells"][()])
                 for i in episodes]
     for n, (i, goal, cells) in enumerate(meta):
-        t = time.perf_counter()
-        res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,
-                                ground=ground, seed=seed, plan_kwargs=plan_kwargs, env=env)
-        gi = res.goal_identification or {}
-        rows.append({"episode": i, "goal": goal, "seen": goal in SEEN,
-                     "success": bool(res.outcome.success), "reason": res.outcome.reason,
-                     "executed": res.executed, "feasible": bool(res.report.ok),
-                     "picks": gi.get("picks"), "places": gi.get("places"),
-                     "picks_right": bool(gi.get("picks_right")),
-                     "order_right": bool(gi.get("order_right")),
-                     "attention_mean_px": res.attention["mean_px"],
-                     "centre_baseline_mean_px": res.attention["centre_baseline_mean_px"],
-                     "seconds": time.perf_counter() - t})
-        if progress:
-            progress(f"{run} ground={ground} episode {i} ({n + 1}/{len(meta)}) {goal}: "
-                     f"{'success' if res.outcome.success else 'fail'} - {res.outcome.reason}")
-    return {"run": str(run), "ground": ground, "rows": rows, "all": _aggregate(rows),
-            "seen": _aggregate([r for r in rows if r["seen"]]),
-            "unseen": _aggregate([r for r in rows if not r["seen"]])}
+        plan = None
+        for g in grounds:
+            t = time.perf_counter()
+            res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,
+                                    ground=g, seed=seed, plan_kwargs=plan_kwargs, env=env, plan=plan)
+            plan = res.plan
+            gi = res.goal_identification or {}
+            rows[g].append({"episode": i, "goal": goal, "seen": goal in SEEN,
+                            "success": bool(res.outcome.success), "reason": res.outcome.reason,
+                            "executed": res.executed, "feasible": bool(res.report.ok),
+                            "picks": gi.get("picks"), "places": gi.get("places"),
+                            "picks_right": bool(gi.get("picks_right")),
+                            "order_right": bool(gi.get("order_right")),
+                            "attention_mean_px": res.attention["mean_px"],
+                            "centre_baseline_mean_px": res.attention["centre_baseline_mean_px"],
+                            "plan_seconds": res.timings.get("plan", 0.0),
+                            "seconds": time.perf_counter() - t})
+            if progress:
+                progress(f"{run} ground={g} episode {i} ({n + 1}/{len(meta)}) {goal}: "
+                         f"{'success' if res.outcome.success else 'fail'} - {res.outcome.reason}")
+    return [{"run": str(run), "ground": g, "rows": r, "all": _aggregate(r),
+             "seen": _aggregate([x for x in r if x["seen"]]),
+             "unseen": _aggregate([x for x in r if not x["seen"]])} for g, r in rows.items()]
 
 
 def executed_table(results: list[dict]) -> str:

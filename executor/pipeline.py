@@ -333,7 +333,7 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
                       model=None, *, refine: bool = True, smooth: bool = True,
                       ground: bool = False, seed: int = 0, execute_infeasible: bool = False,
                       render_every: int = 10, plan_kwargs: dict | None = None,
-                      progress: bool = False, env: Env | None = None) -> Result:
+                      progress: bool = False, env: Env | None = None, plan=None) -> Result:
     """Plan a stack with VPC and execute it in MuJoCo. See the module docstring.
 
     Args:
@@ -346,6 +346,9 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
         ground: snap grasp/place keyframes to blocks localised in the camera image.
         execute_infeasible: execute even when the kinematics report is not ok.
         plan_kwargs: protocol overrides for :func:`vpc.plan` (epochs, samples, restarts...).
+        plan: a :class:`vpc.Plan` already made by this model for this scene and goal (e.g. by
+            an earlier call's ``result.plan``): it is executed as is, without planning again.
+            The grounding ablation uses it to execute one plan with and without grounding.
     """
     import torch
     import vpc
@@ -371,15 +374,21 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
         net, cfg = model
     lap("load")
     T, Tg = int(cfg.seq_len), int(cfg.prefix_len)
+    if plan is not None and np.shape(plan.joints) != (T, cfg.n_joints):
+        raise PipelineError(f"the given plan has joints of shape {np.shape(plan.joints)}, but this "
+                            f"model plans ({T}, {cfg.n_joints}); pass a plan made by the same model")
     env = env or Env()
     frames, joints = observe(env, scene, T, Tg)
     lap("observe")
     if goal_image is None:
         goal_image = render_goal_image(scene, goal, env)
     lap("goal")
-    torch.manual_seed(seed)
-    p = vpc.plan(net, frames, joints, goal_image, seed=seed, progress=progress,
-                 **(plan_kwargs or {}))
+    if plan is None:
+        torch.manual_seed(seed)
+        p = vpc.plan(net, frames, joints, goal_image, seed=seed, progress=progress,
+                     **(plan_kwargs or {}))
+    else:
+        p = plan
     lap("plan")
     times = stored_ticks(T) * CONTROL_DT
     q_plan = np.array(p.joints, dtype=float, copy=True)

@@ -5,6 +5,17 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+@pytest.fixture
+def one_torch_thread():
+    """Run a test with one torch thread (small models are faster so, and CI has 2 cores)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """A tiny VPC model trained for one epoch on two collected episodes (a run directory)."""

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,8 @@ def test_bad_input(tiny_run):
         plan_then_execute(scene, goal="RGB", model="/nonexistent/run")
     with pytest.raises(PipelineError, match="goal"):
         plan_then_execute(scene, model=tiny_run)
+    with pytest.raises(PipelineError, match="given plan"):
+        plan_then_execute(scene, goal="RGB", model=tiny_run, plan=SimpleNamespace(joints=np.zeros((10, 8))))
 
 
 def test_run_cli(tiny_run, tmp_path):
@@ -101,4 +104,8 @@ def test_eval_execute_cli(tiny_run, tmp_path):
     assert len(doc["executed"]) == 2 and {e["ground"] for e in doc["executed"]} == {False, True}
     row = doc["executed"][0]["rows"][0]
     assert {"success", "reason", "picks", "order_right", "attention_mean_px"} <= set(row)
+    # one plan per episode, executed with and without grounding (a paired ablation)
+    again = doc["executed"][1]["rows"][0]
+    assert again["plan_seconds"] < 0.05 < row["plan_seconds"]
+    assert again["attention_mean_px"] == row["attention_mean_px"] and again["picks"] == row["picks"]
     assert "success" in r.stdout and "centre px" in r.stdout

@@ -12,12 +12,7 @@ from vpc.intention import Gaussian, Intention, kl_normal
 from vpc.network import VPCNetwork
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(**kw):

@@ -7,12 +7,7 @@ from vpc.memory import BackgroundMemory, VisualPredictionModule
 from vpc.stn import window_mask
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 B, V, H = 2, 32, 64

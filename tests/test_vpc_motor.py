@@ -8,12 +8,7 @@ from vpc.motor import SparseMotorEncoding, best_sigma_factor, encoding_from_data
 from vpc.synthetic import PANDA_RANGES
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _encoding(ranges):

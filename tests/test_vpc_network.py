@@ -8,12 +8,7 @@ from vpc.config import VPCConfig
 from vpc.network import VPCNetwork
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def build(preset="tiny", n=3, T=8, **kw):

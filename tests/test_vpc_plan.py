@@ -25,12 +25,7 @@ SIZE, T = 32, 10
 SIX = ("RGB", "RBG", "GRB", "GBR", "BRG", "BGR")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(**kw):

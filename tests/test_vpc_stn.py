@@ -8,12 +8,7 @@ from vpc.resample import downsample, upsample
 from vpc.stn import stn_read, stn_write, window_mask, window_pixels
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_write_of_read_is_exact_inside_a_pixel_aligned_window():
