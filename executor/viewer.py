@@ -34,7 +34,7 @@ class Viewer:
 
     Args:
         zmq_url: connect to a running meshcat server instead of starting one.
-        ghost: also load a translucent second robot for the planned motion.
+        ghost: also load a translucent second robot (its collision meshes) for the planned motion.
     """
 
     def __init__(self, zmq_url: str | None = None, ghost: bool = False):
@@ -50,8 +50,10 @@ class Viewer:
         self._viz.loadViewerModel(rootNodeName="panda")
         self._ghost = None
         if ghost:
+            # The ghost draws the collision meshes (STL, ~0.1 MB) rather than a second copy of
+            # the visual meshes (DAE, ~11 MB): the standalone page stays a third of the size.
             self._ghost = MeshcatVisualizer(self.robot.model, self.robot.collision_model,
-                                            self.robot.visual_model)
+                                            self.robot.collision_model)
             self._ghost.initViewer(viewer=self.vis, open=False)
             self._ghost.loadViewerModel(rootNodeName="plan_ghost", visual_color=[0.3, 0.6, 1.0, 0.3])
         self.vis["table"].set_object(
