@@ -29,7 +29,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(**kw):
-    base = dict(batch_size=4, image_size=SIZE, view_size=SIZE // 2)
+    base = dict(batch_size=4, image_size=SIZE, view_size=SIZE // 2, intention="free")
     return vpc.VPCConfig.from_preset("tiny", **{**base, **kw})
 
 

@@ -38,7 +38,7 @@ def snapshot(run):
 
 
 def tiny(**kw):
-    return vpc.VPCConfig.from_preset("tiny", batch_size=2, **kw)
+    return vpc.VPCConfig.from_preset("tiny", **{"batch_size": 2, "intention": "free", **kw})
 
 
 def test_training_halves_the_loss(dataset, tmp_path):
