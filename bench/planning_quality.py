@@ -24,30 +24,23 @@ Work is split into (run, chunk of episodes) tasks over ``--jobs`` processes with
 each; the JSON is rewritten (atomically) after every task.
 
     .venv/bin/python bench/planning_quality.py --runs runs/prefix_on runs/prefix_off runs/amortised \\
-        --test-episodes 45 --train-episodes 20 --epochs 30 --samples 8 --restarts 2 --jobs 2 \\
-        --json runs/planning_quality.json      [--resume: keep finished tasks after a crash]
+        --test-episodes 45 --train-episodes 20 --epochs 20 --samples 8 --restarts 2 --jobs 1 \\
+        --json runs/planning_quality_full.json      [--resume: keep finished tasks after a crash]
 
-Measured (December 2026, 2 CPU cores, cpu preset, 30 training epochs each = 450 updates).
-Reduced protocol: 2 restarts x 8 samples x 20 epochs, lr 0.1. The paper's 6 x 16 x 50 costs
-about 10x more, and 3 x 65 episodes at that cost did not fit the ~30 min budget. 18 test
-episodes (3 per combo) and 12 training episodes per run; 2 x 1-thread workers; ~35 min wall.
+Measured (December 2026, 2 CPU cores, cpu preset, 30 training epochs each = 450 updates),
+reduced protocol 2 restarts x 8 samples x 20 epochs, lr 0.1, 45 test + 20 train episodes per
+run, one 1-thread worker, 73 min (docs/planning_quality.md has the whole table):
 
     mean DTW (RMSE)        test planned   test random   train planned   train random   train own
-    prefix_on              6.16 (0.314)   6.28 (0.325)  6.39 (0.330)    6.55 (0.341)   6.39 (0.331)
-    prefix_off (paper)     6.26 (0.315)   6.66 (0.336)  6.62 (0.336)    6.94 (0.352)   6.61 (0.335)
-    amortised              6.09 (0.309)   6.48 (0.340)  6.39 (0.328)    6.79 (0.357)   6.39 (0.328)
-    mean train trajectory  5.44 (0.272)                 5.95 (0.298)
+    prefix_on              6.16 (0.316)   6.31 (0.327)  6.07 (0.312)    6.20 (0.324)   6.08 (0.314)
+    prefix_off (paper)     6.29 (0.317)   6.67 (0.337)  6.27 (0.317)    6.59 (0.333)   6.27 (0.318)
+    amortised              6.11 (0.310)   6.48 (0.340)  6.06 (0.309)    6.45 (0.340)   6.06 (0.310)
+    mean train trajectory  5.52 (0.276)                 5.49 (0.275)
 
-Pick order right: 0 % for every run and method (planned, random, own), 100 % for the
-demonstrations. No plan closes the gripper (it stays above 0.058 m; holding a cube is 0.047 m).
-Every model still predicts a blurred mean motion that is further from the demonstrations
-than the constant mean trajectory. The prefix swap moved the joints by 0.13-0.17 DTW
-(0 for prefix_off, which does not see the prefix), with "closer to the other episode" at
-50-58 %: chance. Error regression found a lower loss than the true posterior on 100 % /
-92 % of training episodes (prefix_on / prefix_off). Paired test differences: amortised -
-prefix_on -0.06 [-0.11, -0.02], amortised - prefix_off -0.17 [-0.20, -0.14]. These are
-significant but small next to the 0.65 gap to the mean trajectory. None of the variants
-plans yet; the default was left unchanged.
+Paired test differences: amortised - prefix_on -0.058 [-0.090, -0.026], amortised -
+prefix_off -0.179 [-0.199, -0.160]: amortised plans best and is the default. Pick order right:
+0 % for every run and method, 100 % for the demonstrations. Every variant is further from
+the demonstrations than the constant mean trajectory; the prefix swap is at chance (55 %).
 """
 
 from __future__ import annotations

@@ -59,7 +59,9 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--no-observe-prefix = paper-exact (prefix only in the loss)",
     )
     p.add_argument("--intention", choices=["free", "amortised"], default=None,
-                   help="free per-sequence posteriors (paper, default) or an amortised encoder")
+                   help="amortised: an encoder from (prefix, goal image) to the posterior, also "
+                        "planning's starting point (default: it planned best); free: per-sequence "
+                        "posteriors (the paper)")
     p.add_argument("--s0-dim", type=int, default=None, help="dimension of the intention s0")
     p.add_argument("--sigma-floor", type=float, default=None, help="lower bound on the intention's sigma")
     p.add_argument("--beta", type=float, default=None, help="KL weight (paper: 1e-5)")

@@ -68,8 +68,9 @@ class VPCConfig:
         min_zoom: smallest attention scale s; the window's side is ``s * image_size``.
 
     Intention (initial state s0 = mu + eps * sigma):
-        intention: ``"free"`` (paper: one learned posterior per training sequence) or
-            ``"amortised"`` (an encoder from the observed prefix and the last frame to the posterior).
+        intention: ``"amortised"`` (default: an encoder from the observed prefix and the last
+            frame to the posterior, also the starting point of planning) or ``"free"`` (the
+            paper: one learned posterior per training sequence; planning starts at the prior).
         s0_dim: dimension of s0 (an information bottleneck when small).
         stochastic: False = the paper's deterministic ablation (s0 = mu, KL with sigma fixed to 1).
         sigma_floor: lower bound on every sigma (sigma = floor + exp(raw)).
@@ -90,7 +91,9 @@ class VPCConfig:
     Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
     ``min_zoom`` and the initial-state map (see :mod:`vpc.network`); ``observe_prefix=True`` is
     the default because two prototypes that kept the prefix only in the loss planned at chance
-    (``notes/PROTOTYPE.md``). The planning issue compares the variants and may change defaults.
+    (``notes/PROTOTYPE.md``). ``intention="amortised"`` is the default because it planned best
+    of the three variants trained with the same budget (prefix on / off with free posteriors,
+    amortised; ``bench/planning_quality.py``, README "Which variant is the default").
 
     Data-derived (filled by :meth:`with_data`): n_sequences (training sequences, one free
     posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the training data),
@@ -114,7 +117,7 @@ class VPCConfig:
     n_refs: int = 10
     min_zoom: float = 0.25
     # intention
-    intention: str = "free"
+    intention: str = "amortised"
     s0_dim: int = 16
     stochastic: bool = True
     sigma_floor: float = 0.0
