@@ -34,10 +34,15 @@ Planning learning rate. The paper does not give it; the default ``lr = 0.1`` (Ad
 Tani lab's GLean planner default (``notes/LAB_CODE.md``).
 
 Cost (``bench/plan_latency.py``, 2 CPU cores, 2 threads, T = 50, 64x64, December 2026): the full
-protocol takes 146 s (``tiny``) and 166 s (``cpu``) per episode, 2.4 GB peak memory; the
-per-step image-resolution work (STN write, upsampling, the memory module; the same for every
-preset) dominates, so the small presets barely differ. The full-graph variant is 2.3-2.6x
-slower at 2.7x the memory; the sequential loop 7x slower.
+protocol takes 112 s (``tiny``) and 122 s (``cpu``) per episode, ~0.5 GB above the process's
+baseline; the full-graph variant is 1.7-1.9x slower at ~7x the memory, the sequential loop
+8-9x slower. The selection pass keeps only the steps the loss reads (``keep_steps``), which
+cut its memory 5x; with the sub-pixel deconvolutions, matrix resampling and fused memory-module
+passes this is 1.5x faster than the first version (3.6 -> 2.4 s per epoch, measured in one
+run, same loss history). What is left is the per-step image-resolution work (STN write,
+upsampling, the memory module, the 96 rollouts' 64x64 maps; the same for every preset, so
+``tiny`` and ``cpu`` barely differ) and, in the gradient pass over the 6 winners, per-operator
+overhead. The 30 s target on 2 cores is missed by 4x.
 """
 
 from __future__ import annotations
