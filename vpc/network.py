@@ -258,15 +258,15 @@ class VPCNetwork(nn.Module):
             raise ValueError("give both teacher_frames and teacher_motor, or neither")
         if P > steps:
             raise ValueError(f"the prefix ({P} steps) is longer than the rollout ({steps} steps)")
-        kept = None
-        if keep_steps is not None:
-            kept = sorted(set(int(t) for t in keep_steps))
-            if not kept or kept[0] < 0 or kept[-1] >= steps:
-                raise ValueError(f"keep_steps must be non-empty steps in 0..{steps - 1}, got {kept}")
-            if record is None or "inputs" in record or "input_motor" in record:
-                raise ValueError("keep_steps keeps predictions only: pass a record without inputs/input_motor")
-        keep_step = (lambda t: True) if kept is None else set(kept).__contains__
         keep = lambda name: record is None or name in record  # noqa: E731
+        keep_step = lambda t: True  # noqa: E731
+        if keep_steps is not None:
+            kept = {int(t) for t in keep_steps}
+            if not kept or min(kept) < 0 or max(kept) >= steps:
+                raise ValueError(f"keep_steps must be non-empty steps in 0..{steps - 1}, got {sorted(kept)}")
+            if keep("inputs") or keep("input_motor"):
+                raise ValueError("keep_steps keeps predictions only: pass a record without inputs/input_motor")
+            keep_step = kept.__contains__
         keep_inputs = keep("inputs") or keep("input_motor")
         state = self.initial(s0)
         bg = None

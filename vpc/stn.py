@@ -40,12 +40,12 @@ def write_theta(alpha: Tensor) -> Tensor:
 
 def stn_read(x: Tensor, alpha: Tensor, size: int) -> Tensor:
     """Crop-and-resample the attention window of ``x`` ``(B, C, H, W)`` to ``(B, C, size, size)``."""
-    grid = F.affine_grid(read_theta(alpha), [x.shape[0], x.shape[1], size, size], align_corners=False)
-    return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return stn_read_many([x], alpha, size)[0]
 
 
 def stn_read_many(xs: Sequence[Tensor], alpha: Tensor, size: int) -> list[Tensor]:
-    """:func:`stn_read` of several maps ``(B, C_i, H, W)`` of one batch with one sampling grid."""
+    """:func:`stn_read` of several maps ``(B, C_i, H, W)`` of one batch with one sampling grid
+    (the grid does not depend on the channels)."""
     grid = F.affine_grid(read_theta(alpha), [xs[0].shape[0], 1, size, size], align_corners=False)
     return [F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False) for x in xs]
 
