@@ -133,6 +133,43 @@ def _eval_with_execute(vpc_eval):
     return handler
 
 
+def _train_with_probe(vpc_train):
+    def handler(args) -> int:
+        if args.probe_every and not args.probe_data:
+            raise ValueError("--probe-every needs --probe-data VAL.h5 (a validation split, e.g. "
+                             "`vpc-stack collect --split test --episodes 45 --seed 2 --out data/val.h5`)")
+        if args.probe_every < 0:
+            raise ValueError(f"--probe-every must be >= 0, not {args.probe_every}")
+        if args.probe_every:
+            from executor.probe import make_probe
+
+            args.probe = make_probe(args.data, args.probe_data, episodes=args.probe_episodes)
+        return vpc_train(args)
+
+    return handler
+
+
+def _cmd_probe(args) -> int:
+    import torch
+
+    import vpc
+    from executor.probe import make_probe
+    from vpc._io import atomic_write_json
+
+    if args.threads is not None:
+        torch.set_num_threads(max(1, args.threads))
+    run = vpc.load(args.run)
+    model = run.model
+    model.eval()
+    protocol = {"restarts": args.restarts, "samples": args.samples, "epochs": args.plan_epochs}
+    row = make_probe(args.train, args.val, episodes=args.episodes, protocol=protocol, seed=args.seed)(model, 0)
+    row = {"run": str(args.run), "epoch": run.epoch, **row}
+    if args.json:
+        atomic_write_json(args.json, row)
+    print(json.dumps(row, indent=1))
+    return 0
+
+
 def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--goal", required=need_goal, default=None,
                    help="goal order, base first: RGB RBG GRB GBR BRG BGR")
@@ -169,7 +206,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     from vpc.cli import add_eval_parser, add_plan_parser, add_train_parser
 
-    add_train_parser(sub)
+    t = add_train_parser(sub)  # vpc's train gains the planning-quality probe (it needs the FK: lives here)
+    t.add_argument("--probe-every", type=int, default=0, metavar="N",
+                   help="run the planning-quality probe every N epochs (and after the last); rows in RUN/probe.jsonl")
+    t.add_argument("--probe-data", default=None, metavar="VAL.h5", help="validation split for the probe")
+    t.add_argument("--probe-episodes", type=int, default=20, metavar="K",
+                   help="training and validation episodes the probe plans (default 20)")
+    t.set_defaults(func=_train_with_probe(t.get_default("func")))
     add_plan_parser(sub)
     e = add_eval_parser(sub)  # vpc's eval gains --execute (it needs the simulator: lives here)
     e.add_argument("--execute", action="store_true",
@@ -190,6 +233,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_args(d, need_goal=False)
     d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     d.set_defaults(func=_cmd_demo, seed=0)
+
+    pr = sub.add_parser("probe", help="planning quality of a trained run (own intention, prefix swap, cheap ER)")
+    pr.add_argument("--run", required=True, help="run directory")
+    pr.add_argument("--train", required=True, help="the run's training split (.h5)")
+    pr.add_argument("--val", default=None, help="validation split (.h5)")
+    pr.add_argument("--episodes", type=int, default=20, help="episodes per split (default 20)")
+    pr.add_argument("--restarts", type=int, default=1, help="cheap error regression: restarts (default 1)")
+    pr.add_argument("--samples", type=int, default=8, help="... samples per epoch (default 8)")
+    pr.add_argument("--plan-epochs", type=int, default=10, help="... epochs (default 10; 0 = none)")
+    pr.add_argument("--seed", type=int, default=0)
+    pr.add_argument("--threads", type=int, default=None, help="torch threads")
+    pr.add_argument("--json", default=None, help="also write the row to this file")
+    pr.set_defaults(func=_cmd_probe)
 
     v = sub.add_parser("view", help="show a run's result in meshcat")
     v.add_argument("result_dir", help="directory written by `vpc-stack run`")

@@ -110,6 +110,8 @@ def run_train(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         checkpoint_every=args.checkpoint_every,
         threads=args.threads,
+        probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
+        probe_every=getattr(args, "probe_every", 0) or 0,
     )
     if result.metrics and not args.no_progress:
         last = result.metrics[-1]

@@ -88,6 +88,25 @@ class VPCConfig:
     Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
     (network weights only), grad_clip (global gradient-norm clip).
 
+    Training levers (issue 10; each field's paper / pre-existing behaviour is in
+    :data:`PAPER_TRAINING`, which is also what a config saved before the field existed reads as):
+        motor_weight: lambda_m in L = L_v + lambda_m L_m + beta KL (paper: 1). L_v sums 2 x 3 x 64 x 64
+            squared pixel errors per step, L_m 8 per-joint KLs, so unweighted the vision term's
+            gradient is ~100x the motor term's (measured, ``../shared/notes/LEADS.md``).
+        layout_weight: weight of an auxiliary loss that reads the goal-ordered initial block
+            positions (base, middle, top; xy, standardised) linearly off the intention's mean
+            (:class:`vpc.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
+            parameters: where to pick and where to place, independent of the colours.
+        optimizer: ``"adam"`` (paper: Adam with L2 weight decay in the gradient) or ``"adamw"``
+            (decoupled weight decay, which clipping cannot inflate relative to the gradient).
+        warmup_updates: linear learning-rate warm-up over this many updates (0: none).
+        feedback_grad: backpropagate through the model's own predictions fed back as the next
+            input (paper, as far as it says) or detach them (False).
+        teacher_weight_start, teacher_anneal_epochs: the closed-loop blend's target weight starts
+            at ``teacher_weight_start`` and falls linearly to ``teacher_weight`` over that many
+            epochs (0 epochs: fixed ``teacher_weight``, the paper).
+        autocast_bf16: run the training forward/backward under CPU/CUDA bfloat16 autocast.
+
     Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
     ``min_zoom`` and the initial-state map (see :mod:`vpc.network`); ``observe_prefix=True`` is
     the default because two prototypes that kept the prefix only in the loss planned at chance
@@ -135,6 +154,15 @@ class VPCConfig:
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
     grad_clip: float = 0.2
+    # training levers (issue 10; see PAPER_TRAINING)
+    motor_weight: float = 1.0
+    layout_weight: float = 0.0
+    optimizer: str = "adam"
+    warmup_updates: int = 0
+    feedback_grad: bool = True
+    teacher_weight_start: float = 0.1
+    teacher_anneal_epochs: int = 0
+    autocast_bf16: bool = False
     # data-derived
     n_sequences: int = 0
     seq_len: int = 50
@@ -165,6 +193,14 @@ class VPCConfig:
             problems.append(f"motor_range needs {self.n_joints} [lo, hi] pairs")
         if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
             problems.append(f"motor_sigma needs {self.n_joints} values")
+        if self.optimizer not in ("adam", "adamw"):
+            problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
+        if self.motor_weight <= 0 or self.layout_weight < 0:
+            problems.append("need motor_weight > 0 and layout_weight >= 0")
+        if not 0.0 <= self.teacher_weight_start <= 1.0:
+            problems.append("teacher_weight_start must be in [0, 1]")
+        if self.warmup_updates < 0 or self.teacher_anneal_epochs < 0:
+            problems.append("warmup_updates and teacher_anneal_epochs must be >= 0")
         if self.recurrent_kernel < 1 or self.recurrent_kernel % 2 == 0:
             problems.append("recurrent_kernel must be odd")
         if problems:
@@ -185,7 +221,18 @@ class VPCConfig:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
+        if "n_sequences" in d:  # a saved config: fields it predates had their paper values
+            paper = {**PAPER_TRAINING, "teacher_weight_start": d.get("teacher_weight", 0.1)}
+            d = {**{k: v for k, v in paper.items() if k not in d}, **d}
         return cls(**{k: _coerce(k, v) for k, v in d.items()})
+
+    def teacher_weight_at(self, epoch: int) -> float:
+        """The closed-loop blend's target weight in (0-based) ``epoch``: linear from
+        ``teacher_weight_start`` to ``teacher_weight`` over ``teacher_anneal_epochs``."""
+        if self.teacher_anneal_epochs <= 0:
+            return self.teacher_weight
+        f = min(1.0, epoch / self.teacher_anneal_epochs)
+        return self.teacher_weight_start + f * (self.teacher_weight - self.teacher_weight_start)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-friendly dict of every field."""
@@ -258,6 +305,19 @@ def _coerce(name: str, value: Any) -> Any:
             raise ConfigError(f"config field {name} needs a {type(default).__name__}, not {value!r}") from e
     return value
 
+
+#: The paper's (and this code's earlier) setting of every training lever of issue 10; a saved
+#: config that predates a field reads it from here.
+PAPER_TRAINING: dict[str, Any] = dict(
+    motor_weight=1.0,
+    layout_weight=0.0,
+    optimizer="adam",
+    warmup_updates=0,
+    feedback_grad=True,
+    teacher_weight_start=0.1,
+    teacher_anneal_epochs=0,
+    autocast_bf16=False,
+)
 
 #: Size presets. ``paper`` = the exact sizes of Jung, Matsumoto & Tani (2019).
 PRESETS: dict[str, dict[str, Any]] = {

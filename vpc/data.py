@@ -96,6 +96,10 @@ class EpisodeSet:
         names: episode group names (``"0", "1", ...``).
         attrs: the root attributes (JSON-friendly).
         fingerprint: see the module docstring.
+        success: the expert's success flag per episode.
+        blocks0: float32 ``(N, 3, 3)``, the R, G, B cube centres (m) at t = 0, or ``(0, 3, 3)``
+            when the file stores no ``blocks`` (the auxiliary layout loss and the probe's
+            grasp errors need them).
     """
 
     images: np.ndarray
@@ -106,6 +110,7 @@ class EpisodeSet:
     fingerprint: Fingerprint
     path: Path | None = None
     success: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    blocks0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3), np.float32))
 
     def __len__(self) -> int:
         return self.images.shape[0]
@@ -180,6 +185,8 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
         frames = np.zeros((N, T, S, S, 3), np.uint8)
         joints = np.empty((N, T, J), np.float32)
         goals, success = [], np.zeros(N, bool)
+        has_blocks = all("blocks" in group[name] for name in names)
+        blocks0 = np.zeros((N if has_blocks else 0, 3, 3), np.float32)
         for i, name in enumerate(names):
             ep = group[name]
             for key in ("images", "joints"):
@@ -197,6 +204,13 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
             if images:
                 frames[i] = ep["images"][()]
             joints[i] = ep["joints"][()]
+            if has_blocks:
+                b = ep["blocks"]
+                if b.ndim != 3 or b.shape[1:] != (3, 7):
+                    raise DatasetError(
+                        f"dataset {path}: episode {name} blocks have shape {b.shape}, expected (T, 3, 7)"
+                    )
+                blocks0[i] = b[0, :, :3]
             goals.append(str(_plain(ep.attrs.get("goal", ""))))
             success[i] = bool(ep.attrs.get("success", True))
     if not np.isfinite(joints).all():
@@ -214,7 +228,7 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
             "joints_sha256": hashlib.sha256(joints.tobytes()).hexdigest()[:16],
         }
     )
-    return EpisodeSet(frames, joints, goals, names, attrs, fp, path, success)
+    return EpisodeSet(frames, joints, goals, names, attrs, fp, path, success, blocks0)
 
 
 def frames_to_tensor(images: np.ndarray | Tensor) -> Tensor:

@@ -35,7 +35,7 @@ class BackgroundMemory(nn.Module):
     @staticmethod
     def update(bg: Tensor, g_b: Tensor, w: Tensor) -> Tensor:
         """bg' = (1 - g_b) * bg + g_b * w: write the new image where g_b is open."""
-        return torch.lerp(bg, w, g_b)
+        return torch.lerp(bg, w.to(bg.dtype), g_b.to(bg.dtype))  # one dtype under bf16 autocast
 
 
 @dataclass
@@ -88,12 +88,12 @@ class VisualPredictionModule(nn.Module):
         # is one fused pass (lerp / addcmul) instead of 3-4 elementwise ops.
         if self.memory is None:
             peripheral = self.up(pv)
-            w = torch.lerp(peripheral, f_w_cv, write_mask)  # (1 - m) * up(pv) + m * f_w(cv)
+            w = torch.lerp(peripheral, f_w_cv.to(peripheral.dtype), write_mask.to(peripheral.dtype))
             return VisualPrediction(w, w, peripheral, write_mask, None, None, None)
         assert g_f is not None and g_b is not None and bg is not None
         up = self.up(torch.cat([pv, g_f, g_b], 1))
         peripheral, fg, gb = up.split([3, 1, 1], 1)
-        w = torch.lerp(peripheral, f_w_cv, write_mask)
-        r = self.memory.read(bg, fg)
-        v = torch.addcmul(r, fg, w)  # r + up(g_f) * w
+        w = torch.lerp(peripheral, f_w_cv.to(peripheral.dtype), write_mask.to(peripheral.dtype))
+        r = self.memory.read(bg, fg.to(bg.dtype))
+        v = torch.addcmul(r, fg.to(r.dtype), w.to(r.dtype))  # r + up(g_f) * w
         return VisualPrediction(v, w, peripheral, write_mask, r, self.memory.update(bg, gb, w), fg)

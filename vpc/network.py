@@ -43,6 +43,7 @@ from .errors import ConfigError
 from .heads import AttentionHead, MotorHead
 from .integration import IntegrationLSTM
 from .intention import Gaussian, Intention
+from .layout import LayoutHead
 from .memory import VisualPredictionModule
 from .motor import SparseMotorEncoding, encoding_from_data
 from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
@@ -111,10 +112,11 @@ LOSS_FIELDS = ("frame", "peripheral", "motor_logp")
 class Losses(NamedTuple):
     """Batch-mean training terms (per sequence: summed over steps and pixels/joints)."""
 
-    loss: Tensor  # L_v + L_m + beta * KL
+    loss: Tensor  # L_v + lambda_m L_m + beta * KL (+ lambda_b L_b)
     vision: Tensor  # L_v
-    motor: Tensor  # L_m
+    motor: Tensor  # L_m (unweighted)
     kl: Tensor  # KL(q || p)
+    layout: Tensor | None = None  # L_b of the layout read-out (None when it is off or not given)
 
 
 class InitialState(nn.Module):
@@ -162,6 +164,7 @@ class VPCNetwork(nn.Module):
             self.dorsal.state_numel() + self.ventral.state_numel() + [config.integration_units],
         )
         self.intention = Intention(config)
+        self.layout = LayoutHead(config.s0_dim) if config.layout_weight > 0 else None
 
     @classmethod
     def for_data(cls, config: VPCConfig, joints: np.ndarray) -> VPCNetwork:
@@ -230,6 +233,7 @@ class VPCNetwork(nn.Module):
         teacher_weight: float | None = None,
         record: Collection[str] | None = None,
         keep_steps: Collection[int] | None = None,
+        detach_feedback: bool = False,
     ) -> Rollout:
         """Generate ``steps`` predicted steps from a batch of intentions ``s0`` ``(B, S)``.
 
@@ -248,6 +252,8 @@ class VPCNetwork(nn.Module):
                 pass keeps the steps its loss reads (the prefix and the goal step), which saves
                 the copies and the memory of 50 full-resolution frames per rollout. The
                 ``inputs``/``input_motor`` fields cannot be recorded with it.
+            detach_feedback: cut the gradient through the model's own predictions where they
+                are fed back as the next input (training's ``feedback_grad=False``).
         """
         B = s0.shape[0]
         w = self.config.teacher_weight if teacher_weight is None else teacher_weight
@@ -279,11 +285,15 @@ class VPCNetwork(nn.Module):
             if t < P:
                 v_in = prefix_frames[:, t].expand(B, -1, -1, -1)
                 m_in = prefix_motor[:, t].expand(B, -1, -1)
-            elif teacher_frames is not None:
-                v_in = (1 - w) * pred.frame + w * teacher_frames[:, t]
-                m_in = (1 - w) * pred.motor_logp.exp() + w * teacher_motor[:, t]
             else:
-                v_in, m_in = pred.frame, pred.motor_logp.exp()
+                own_v, own_m = pred.frame, pred.motor_logp.exp()
+                if detach_feedback:
+                    own_v, own_m = own_v.detach(), own_m.detach()
+                if teacher_frames is not None:
+                    v_in = torch.lerp(own_v, teacher_frames[:, t].to(own_v.dtype), w)  # (1 - w) own + w target
+                    m_in = torch.lerp(own_m, teacher_motor[:, t].to(own_m.dtype), w)
+                else:
+                    v_in, m_in = own_v, own_m
             if keep_inputs:
                 inputs.append(v_in)
                 input_motor.append(m_in)
@@ -320,14 +330,21 @@ class VPCNetwork(nn.Module):
         return self.rollout(s0, steps)
 
     def training_rollout(
-        self, s0: Tensor, frames: Tensor, motor: Tensor, record: Collection[str] | None = None
+        self,
+        s0: Tensor,
+        frames: Tensor,
+        motor: Tensor,
+        record: Collection[str] | None = None,
+        teacher_weight: float | None = None,
     ) -> Rollout:
         """The training rollout: observed prefix as input (if ``observe_prefix``), then the
-        0.9/0.1 closed-loop blend with the targets."""
+        closed-loop blend ``(1 - w) own + w target`` (w: ``teacher_weight``, default the config's
+        0.1); the fed-back predictions are detached unless ``config.feedback_grad``."""
         P = self.config.prefix_len if self.config.observe_prefix else 0
         prefix = (frames[:, :P], motor[:, :P]) if P else (None, None)
         return self.rollout(
-            s0, frames.shape[1], *prefix, teacher_frames=frames, teacher_motor=motor, record=record
+            s0, frames.shape[1], *prefix, teacher_frames=frames, teacher_motor=motor, record=record,
+            teacher_weight=teacher_weight, detach_feedback=not self.config.feedback_grad,
         )
 
     # ------------------------------------------------------------------ losses
@@ -372,22 +389,40 @@ class VPCNetwork(nn.Module):
         Tg = self.config.prefix_len
         return self.intention.posterior(index, frames[:, Tg - 1], frames[:, -1], motor[:, :Tg])
 
-    def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None) -> Losses:
-        """Training objective L = L_v + L_m + beta * KL(q || p) for a batch of sequences.
+    def forward(
+        self,
+        frames: Tensor,
+        motor: Tensor,
+        index: Tensor | None = None,
+        layout_xy: Tensor | None = None,
+        teacher_weight: float | None = None,
+    ) -> Losses:
+        """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b].
 
         Args:
             frames: ``(B, T, 3, H, W)`` in [-1, 1]; motor: ``(B, T, J, K)`` target codes;
             index: ``(B,)`` training-sequence indices (free posteriors).
+            layout_xy: ``(B, 3, 2)`` role-ordered initial block xy (m, :func:`vpc.layout.role_targets`)
+                for the layout read-out; needed when ``config.layout_weight > 0``.
+            teacher_weight: the closed-loop blend's target weight (default: the config's).
         """
+        cfg = self.config
         q = self.posterior(frames, motor, index)
         s0 = self.intention.sample(q)
-        ro = self.training_rollout(s0, frames, motor, record=LOSS_FIELDS)
+        ro = self.training_rollout(s0, frames, motor, record=LOSS_FIELDS, teacher_weight=teacher_weight)
         vision, motor_kl = self.step_losses(ro, frames, motor)
         k = self.loss_start
-        lv = vision[:, k:].sum(1).mean()
-        lm = motor_kl[:, k:].sum(1).mean()
+        lv = vision[:, k:].float().sum(1).mean()
+        lm = motor_kl[:, k:].float().sum(1).mean()
         kl = self.intention.kl(q).mean()
-        return Losses(lv + lm + self.config.beta * kl, lv, lm, kl)
+        loss = lv + cfg.motor_weight * lm + cfg.beta * kl
+        lb = None
+        if self.layout is not None:
+            if layout_xy is None:
+                raise ValueError("layout_weight > 0 needs layout_xy (the role-ordered initial block positions)")
+            lb = self.layout.loss(q.mu.float(), layout_xy).mean()
+            loss = loss + cfg.layout_weight * lb
+        return Losses(loss, lv, lm, kl, lb)
 
     # ------------------------------------------------------------------ conversions
     def encode_joints(self, joints: Tensor) -> Tensor:

@@ -28,7 +28,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 import torch.distributed as dist
@@ -39,10 +39,12 @@ from .checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
 from .config import VPCConfig
 from .data import EpisodeSet, Fingerprint, frames_to_tensor, read_dataset
 from .errors import ConfigError, NonFiniteLossError, RunDirError
+from .layout import role_targets
 from .motor import encoding_from_data
 from .network import VPCNetwork
 
 METRICS_NAME = "metrics.jsonl"
+PROBE_NAME = "probe.jsonl"
 CONFIG_NAME = "config.json"
 
 
@@ -57,8 +59,9 @@ class TrainResult:
     model: VPCNetwork | None = None
 
 
-def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Adam:
-    """Adam with the paper's parameter groups.
+def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Optimizer:
+    """Adam (paper: L2 weight decay added to the gradient) or AdamW (decoupled weight decay,
+    ``config.optimizer``), with the paper's parameter groups:
 
     - network weights: lr ``config.lr``, weight decay ``config.weight_decay``;
     - the shared prior: lr ``config.lr``, no weight decay;
@@ -72,7 +75,34 @@ def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Adam:
         {"params": model.intention.posterior_parameters(), "lr": config.lr_posterior, "weight_decay": 0.0,
          "name": "posteriors"},
     ]
-    return torch.optim.Adam([g for g in groups if g["params"]])
+    for g in groups:
+        g["base_lr"] = g["lr"]
+    opt = torch.optim.AdamW if config.optimizer == "adamw" else torch.optim.Adam
+    return opt([g for g in groups if g["params"]])
+
+
+def set_learning_rate(optimizer: torch.optim.Optimizer, config: VPCConfig, update: int) -> float:
+    """Linear warm-up: lr = base_lr * min(1, (update + 1) / warmup_updates); the warm-up factor."""
+    f = 1.0 if config.warmup_updates <= 0 else min(1.0, (update + 1) / config.warmup_updates)
+    for g in optimizer.param_groups:
+        g["lr"] = g.get("base_lr", g["lr"]) * f
+    return f
+
+
+def layout_targets(model: VPCNetwork, data: EpisodeSet) -> torch.Tensor | None:
+    """Role-ordered initial block xy ``(N, 3, 2)`` (m) for the layout read-out, or None when it is off.
+
+    Raises:
+        ConfigError: ``layout_weight > 0`` but the dataset stores no block poses.
+    """
+    if model.layout is None:
+        return None
+    if len(data.blocks0) != len(data):
+        raise ConfigError(
+            "layout_weight > 0 needs the episodes' block poses (episodes/<i>/blocks), which this dataset "
+            "lacks; re-collect it with `vpc-stack collect` or set layout_weight=0"
+        )
+    return torch.from_numpy(role_targets(data.blocks0, data.goals))
 
 
 def config_for_data(config: VPCConfig, data: EpisodeSet) -> VPCConfig:
@@ -164,6 +194,8 @@ def train(
     progress: bool = True,
     checkpoint_every: int = 1,
     threads: int | None = None,
+    probe: Callable[[VPCNetwork, int], dict[str, Any]] | None = None,
+    probe_every: int = 0,
 ) -> TrainResult:
     """Train (or resume training) a VPC network and write the run directory.
 
@@ -178,6 +210,10 @@ def train(
         progress: show a tqdm progress bar (rank 0).
         checkpoint_every: write the checkpoint every k epochs (and always after the last).
         threads: ``torch.set_num_threads`` (default: leave torch's choice; 1 per process under DDP on CPU).
+        probe: ``probe(model, epoch) -> row`` (e.g. :func:`executor.probe.make_probe`: planning
+            quality), called on rank 0 every ``probe_every`` epochs and after the last one, with
+            the model in eval mode; its rows (plus ``epoch`` and ``probe_seconds``) go to
+            ``RUN_DIR/probe.jsonl``, written with the checkpoint.
 
     Raises:
         DatasetError, ConfigError, RunDirError: bad input; nothing is written.
@@ -199,14 +235,21 @@ def train(
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
+    layout_all = layout_targets(model, ds)
+    if layout_all is not None:
+        model.layout.fit(layout_all)
     optimizer = make_optimizer(model, cfg)
     start = 0
     metrics: list[dict[str, Any]] = []
+    probe_rows: list[dict[str, Any]] = []
     if ck is not None:
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
+        for g in optimizer.param_groups:  # checkpoints before the warm-up had no base_lr
+            g.setdefault("base_lr", {"weights": cfg.lr, "prior": cfg.lr, "posteriors": cfg.lr_posterior}[g["name"]])
         start = int(ck["epoch"])
         metrics = _read_metrics(out / METRICS_NAME, start)
+        probe_rows = _read_metrics(out / PROBE_NAME, start)
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / CONFIG_NAME, cfg.to_dict())
@@ -234,7 +277,8 @@ def train(
     try:
         for epoch in range(start, epochs):
             try:
-                row = _train_epoch(net, model, optimizer, ds, motor_all, cfg, epoch, epochs, seed, d, dev, bar)
+                row = _train_epoch(net, model, optimizer, ds, motor_all, layout_all, cfg, epoch, epochs, seed, d,
+                                   dev, bar)
             except NonFiniteLossError as e:
                 kept = (
                     f"the last good checkpoint (epoch {saved}) is kept in {out / CHECKPOINT_NAME}"
@@ -246,6 +290,15 @@ def train(
                 ) from None
             metrics.append(row)
             done = epoch + 1
+            if probe is not None and d.main and probe_every > 0 and (done % probe_every == 0 or done == epochs):
+                t_probe = time.perf_counter()
+                model.eval()
+                prow = dict(probe(model, done))
+                model.train()
+                prow.update(epoch=done, probe_seconds=time.perf_counter() - t_probe,
+                            train_seconds=sum(r["seconds"] for r in metrics))
+                probe_rows.append(prow)
+                atomic_write_text(out / PROBE_NAME, "".join(json.dumps(r) + "\n" for r in probe_rows))
             if done % checkpoint_every == 0 or done == epochs:
                 if d.main:
                     save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, done, optimizer, seed)
@@ -264,6 +317,7 @@ def _train_epoch(
     optimizer: torch.optim.Optimizer,
     ds: EpisodeSet,
     motor_all: torch.Tensor,
+    layout_all: torch.Tensor | None,
     cfg: VPCConfig,
     epoch: int,
     epochs: int,
@@ -276,8 +330,11 @@ def _train_epoch(
     N, T, B = len(ds), ds.T, cfg.batch_size
     perm = torch.randperm(N, generator=torch.Generator().manual_seed(_epoch_seed(seed, epoch)))
     torch.manual_seed(_epoch_seed(seed, epoch, d.rank))  # the intention's noise
-    sums = torch.zeros(5, dtype=torch.float64)  # loss, vision, motor, kl, sequences
+    sums = torch.zeros(6, dtype=torch.float64)  # loss, vision, motor, kl, sequences, layout
     t0 = time.perf_counter()
+    teacher = cfg.teacher_weight_at(epoch)
+    batches = math.ceil(N / B)
+    lr_factor = 1.0
     bar.set_description(f"epoch {epoch + 1}/{epochs}")
     for b, start in enumerate(range(0, N, B)):
         batch = perm[start : start + B]
@@ -289,7 +346,10 @@ def _train_epoch(
         idx = batch.sort().values
         frames = frames_to_tensor(ds.images[idx.numpy()]).to(dev, non_blocking=True)
         motor = motor_all[idx].to(dev, non_blocking=True)
-        losses = net(frames, motor, idx.to(dev))
+        layout = None if layout_all is None else layout_all[idx].to(dev)
+        lr_factor = set_learning_rate(optimizer, cfg, epoch * batches + b)
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.autocast_bf16):
+            losses = net(frames, motor, idx.to(dev), layout, teacher)
         optimizer.zero_grad(set_to_none=True)
         losses.loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -304,8 +364,9 @@ def _train_epoch(
             )
         optimizer.step()
         n = len(idx)
+        lb = 0.0 if losses.layout is None else losses.layout.item()
         sums += torch.tensor([losses.loss.item() * n, losses.vision.item() * n, losses.motor.item() * n,
-                              losses.kl.item() * n, n], dtype=torch.float64)
+                              losses.kl.item() * n, n, lb * n], dtype=torch.float64)
         elapsed = time.perf_counter() - t0
         bar.update(1)
         bar.set_postfix(loss=f"{sums[0].item() / sums[4].item():.4g}",
@@ -316,7 +377,7 @@ def _train_epoch(
         sums = sums_dev.cpu()
     seconds = time.perf_counter() - t0
     n = max(sums[4].item(), 1.0)
-    return {
+    row = {
         "epoch": epoch + 1,
         "loss": sums[0].item() / n,
         "vision": sums[1].item() / n,
@@ -326,4 +387,10 @@ def _train_epoch(
         "seq_steps_per_s": sums[4].item() * T / max(seconds, 1e-9),
         "sequences": int(sums[4].item()),
         "processes": d.world,
+        "updates": (epoch + 1) * batches,
+        "teacher_weight": teacher,
+        "lr_factor": lr_factor,
     }
+    if layout_all is not None:
+        row["layout"] = sums[5].item() / n
+    return row

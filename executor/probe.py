@@ -1,0 +1,272 @@
+"""The planning-quality probe: is a (training) model's intention a plan that picks and places right?
+
+A run is judged by what its intentions decode to in closed loop, not by its loss (a run whose
+loss falls can still plan at chance). One probe row holds:
+
+- **motor references** (training data, no network): the per-sequence motor loss
+  ``sum_{t >= t0} KL(m~_t || m_t)`` of a constant mean code, of copying the previous step's code
+  and of the time-indexed mean code (knows t, not the episode), beside the model's own
+  closed-loop motor loss on the probed training episodes (own intention, no teacher blend);
+- ``own`` (K training episodes): the sequence's own intention (free posterior mean, or the
+  amortised encoder's output) rolled out in closed loop after its observed prefix;
+- ``swap`` (the same K): episode i's own intention after the prefix of episode j (same goal where
+  possible): ``swap_follows`` is the share whose first grasp lands nearer to j's block than to
+  where i's block stood, i.e. the plan follows the layout it sees, not the one s0 remembers;
+- ``val_start`` (K validation episodes): where planning starts (the encoder's output for an
+  amortised model, the prior mean for free posteriors), rolled out;
+- ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
+  samples x 10 epochs) from the 5 observed frames and the goal image.
+
+Per method: ``order`` (pick and place in the goal order, :func:`goal_identification`),
+``grasp_xy_cm`` / ``grasp_z_cm`` (TCP at each of the two grasp keyframes against the block the
+goal picks there, at the expert's grasp height), ``release_xy_cm`` / ``release_z_cm`` (TCP at the
+release against where the expert releases on the goal's support), ``two_grasps`` (share of plans
+with at least two grasps; errors average over the grasps that exist) and ``dtw`` (joints against
+the demonstration, :func:`vpc.metrics.joint_dtw`).
+
+    vpc-stack probe --run RUN --train data/train.h5 --val data/val.h5 [--episodes K]
+    vpc-stack train ... --probe-every N --probe-data data/val.h5      (rows in RUN/probe.jsonl)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from executor.env import CONTROL_DT
+from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
+from executor.pipeline import goal_identification, tcp_positions
+from kinematics import JointTrajectory
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE
+
+#: The cheap error-regression protocol of the probe.
+PROBE_PROTOCOL = {"restarts": 1, "samples": 8, "epochs": 10}
+
+
+# ----------------------------------------------------------------------------- one plan
+def plan_metrics(joints: np.ndarray, blocks0: np.ndarray, goal: str) -> dict[str, Any]:
+    """Task metrics of one 50-step joint plan ``(T, 8)`` against the initial blocks ``(3, 3)``.
+
+    Targets follow the expert: a grasp at the picked cube's centre less ``GRASP_BELOW_CENTRE``;
+    a release with the carried cube ``RELEASE_GAP`` above its support's top. Missing keyframes
+    give NaN errors.
+    """
+    joints = np.asarray(joints, float)
+    traj = JointTrajectory(stored_ticks(len(joints)) * CONTROL_DT, joints)
+    gi = goal_identification(traj, blocks0, goal)
+    tcp = tcp_positions(joints)
+    kfs = traj.keyframes()
+    grasps = [k.index for k in kfs if k.kind == "grasp"][:2]
+    releases = [k.index for k in kfs if k.kind == "release"]
+    pos = np.asarray(blocks0, float)[:, :3].copy()
+    gxy, gz, rxy, rz = [np.nan] * 2, [np.nan] * 2, [np.nan] * 2, [np.nan] * 2
+    for k in range(2):
+        picked, support = BLOCK_NAMES.index(goal[k + 1]), BLOCK_NAMES.index(goal[k])
+        if k < len(grasps):
+            target = pos[picked] - [0.0, 0.0, GRASP_BELOW_CENTRE]
+            gxy[k] = 100 * float(np.linalg.norm(tcp[grasps[k], :2] - target[:2]))
+            gz[k] = 100 * float(tcp[grasps[k], 2] - target[2])
+            rel = [r for r in releases if r > grasps[k]]
+            if rel:
+                at = tcp[max(rel[0] - 1, 0)]  # the last closed waypoint: where the cube is let go
+                target = pos[support] + [0.0, 0.0, BLOCK_SIZE + RELEASE_GAP - GRASP_BELOW_CENTRE]
+                rxy[k] = 100 * float(np.linalg.norm(at[:2] - target[:2]))
+                rz[k] = 100 * float(at[2] - target[2])
+        pos[picked] = pos[support] + [0.0, 0.0, BLOCK_SIZE]  # the goal's stack, whatever the plan did
+    first_grasp_xy = tcp[grasps[0], :2] if grasps else None
+    return {"order": bool(gi["order_right"]), "grasp_xy_cm": gxy, "grasp_z_cm": gz, "release_xy_cm": rxy,
+            "release_z_cm": rz, "two_grasps": len(grasps) >= 2, "first_grasp_xy": first_grasp_xy,
+            "picks": gi["picks"], "places": gi["places"]}
+
+
+def summarise(rows: list[dict[str, Any]], dtws: list[float] | None = None) -> dict[str, float]:
+    """Means over plans: order (share), two_grasps (share), |errors| (cm, NaN-skipping), DTW."""
+    out: dict[str, float] = {"n": len(rows)}
+    if not rows:
+        return out
+    out["order"] = float(np.mean([r["order"] for r in rows]))
+    out["two_grasps"] = float(np.mean([r["two_grasps"] for r in rows]))
+    for key in ("grasp_xy_cm", "grasp_z_cm", "release_xy_cm", "release_z_cm"):
+        v = np.abs(np.asarray([r[key] for r in rows], float))
+        out[key] = float(np.nanmean(v)) if np.isfinite(v).any() else None  # None: no such keyframe
+    if dtws is not None:
+        out["dtw"] = float(np.mean(dtws))
+    return out
+
+
+# ----------------------------------------------------------------------------- references
+def motor_references(model, joints: np.ndarray) -> dict[str, float]:
+    """Per-sequence motor loss of three predictors that need no network, on ``joints`` (N, T, 8):
+    the constant mean code, copy-the-previous-step, and the time-indexed mean code."""
+    import torch
+
+    with torch.no_grad():
+        m = model.encode_joints(torch.as_tensor(np.asarray(joints, np.float32))).double()  # (N, T, J, K)
+    t0 = model.loss_start
+
+    def kl(target, pred):
+        pred = pred.clamp_min(1e-12)
+        return (torch.special.xlogy(target, target) - target * pred.log()).sum((-1, -2))  # (N, T')
+
+    mean = m.mean((0, 1), keepdim=True).expand_as(m)
+    time_mean = m.mean(0, keepdim=True).expand_as(m)
+    prev = torch.cat([m[:, :1], m[:, :-1]], 1)
+    return {
+        "ref_constant": float(kl(m, mean)[:, t0:].sum(1).mean()),
+        "ref_copy_previous": float(kl(m[:, 1:], prev[:, 1:])[:, max(t0 - 1, 0):].sum(1).mean()),
+        "ref_time_mean": float(kl(m, time_mean)[:, t0:].sum(1).mean()),
+    }
+
+
+# ----------------------------------------------------------------------------- the probe
+@dataclass
+class ProbeSet:
+    """The probed episodes of one split: frames, joints, goals and initial blocks."""
+
+    images: np.ndarray
+    joints: np.ndarray
+    goals: list[str]
+    blocks0: np.ndarray
+    index: list[int] = field(default_factory=list)
+
+    @classmethod
+    def from_dataset(cls, ds, k: int) -> ProbeSet:
+        from vpc.evaluate import select_episodes
+
+        if len(ds.blocks0) != len(ds):
+            raise ValueError(f"dataset {ds.path} stores no block poses; the probe needs them (re-collect it)")
+        idx = select_episodes(ds.goals, min(k, len(ds)))
+        return cls(ds.images[idx], ds.joints[idx], [ds.goals[i] for i in idx], ds.blocks0[idx], list(idx))
+
+
+def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray):
+    """Closed-loop rollouts of intentions ``s0`` (K, S) after each episode's observed prefix:
+    decoded joints (K, T, 8) with the observed prefix as the first Tg waypoints, and the
+    per-sequence closed-loop motor loss (K,)."""
+    import torch
+
+    import vpc
+
+    cfg = model.config
+    Tg, T = cfg.prefix_len, images.shape[1]
+    with torch.no_grad():
+        frames = vpc.frames_to_tensor(images[:, :Tg])
+        motor_all = model.encode_joints(torch.as_tensor(joints))
+        ro = model.generate(torch.as_tensor(s0, dtype=torch.float32), T, frames, motor_all[:, :Tg])
+        probs = ro.motor_probs
+        q = model.decode_motor(probs).numpy().astype(np.float64)
+        kl = (torch.special.xlogy(motor_all, motor_all) - motor_all * ro.motor_logp).sum((2, 3))
+        motor_loss = kl[:, model.loss_start:].sum(1).numpy()
+    q[:, :Tg] = joints[:, :Tg]
+    return q, motor_loss
+
+
+def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.ndarray:
+    """Free posterior means (training episodes by index) or the encoder's output, (K, S)."""
+    import torch
+
+    import vpc
+
+    if not model.intention.amortised:
+        if train_index is None:
+            return np.repeat(model.intention.prior().mu.detach().numpy(), len(ps.goals), 0)
+        return model.intention.posterior_mu.detach()[train_index].numpy()
+    Tg = model.config.prefix_len
+    with torch.no_grad():
+        q = model.intention_start(
+            vpc.frames_to_tensor(ps.images[:, :Tg]),
+            model.encode_joints(torch.as_tensor(ps.joints[:, :Tg])),
+            vpc.frames_to_tensor(ps.images[:, -1]),
+        )
+    return q.mu.numpy()
+
+
+def _score(q: np.ndarray, ps: ProbeSet) -> tuple[list[dict[str, Any]], list[float]]:
+    from vpc.metrics import joint_dtw
+
+    rows = [plan_metrics(q[i], ps.blocks0[i], ps.goals[i]) for i in range(len(q))]
+    return rows, [joint_dtw(q[i], ps.joints[i]) for i in range(len(q))]
+
+
+def _swap_partner(goals: list[str]) -> list[int]:
+    """For each i, the next episode j != i with the same goal (else the next one)."""
+    n = len(goals)
+    out = []
+    for i in range(n):
+        same = [j for j in list(range(i + 1, n)) + list(range(i)) if goals[j] == goals[i]]
+        out.append(same[0] if same else (i + 1) % n)
+    return out
+
+
+def probe(
+    model,
+    train: ProbeSet,
+    val: ProbeSet | None = None,
+    *,
+    references: dict[str, float] | None = None,
+    protocol: dict[str, int] | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """One probe row (see the module docstring); flat keys ``<method>_<metric>``."""
+    import vpc
+
+    t0 = time.perf_counter()
+    row: dict[str, Any] = dict(references or {})
+    own = _own_intentions(model, train, train.index)
+    q, motor = _rollout_joints(model, own, train.images, train.joints)
+    rows, dtws = _score(q, train)
+    row["motor_own_closed_loop"] = float(motor.mean())
+    row.update({f"own_{k}": v for k, v in summarise(rows, dtws).items()})
+    # prefix swap: i's intention after j's prefix
+    partner = _swap_partner(train.goals)  # (an amortised s0 was read from i's frames: it holds i's layout)
+    qs, _ = _rollout_joints(model, own, train.images[partner], train.joints[partner])
+    follows = []
+    for i, j in enumerate(partner):
+        m = plan_metrics(qs[i], train.blocks0[j], train.goals[i])
+        g = m["first_grasp_xy"]
+        if g is None:
+            follows.append(False)
+            continue
+        b = "RGB".index(train.goals[i][1])
+        follows.append(bool(np.linalg.norm(g - train.blocks0[j, b, :2]) < np.linalg.norm(g - train.blocks0[i, b, :2])))
+    row["swap_follows"] = float(np.mean(follows))
+    if val is not None:
+        start = _own_intentions(model, val, None)
+        qv, _ = _rollout_joints(model, start, val.images, val.joints)
+        rows, dtws = _score(qv, val)
+        row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws).items()})
+        p = dict(PROBE_PROTOCOL if protocol is None else protocol)
+        if p.get("epochs", 0) > 0:
+            Tg = model.config.prefix_len
+            plans = vpc.plan_batch(model, list(val.images[:, :Tg]), list(val.joints[:, :Tg]), list(val.images[:, -1]),
+                                   seed=seed, **p)
+            qe = np.stack([pl.joints for pl in plans]).astype(np.float64)
+            rows, dtws = _score(qe, val)
+            row.update({f"val_er_{k}": v for k, v in summarise(rows, dtws).items()})
+            row["val_er_protocol"] = p
+    row["probe_wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def make_probe(
+    train_ds, val_ds=None, *, episodes: int = 20, protocol: dict[str, int] | None = None, seed: int = 0
+) -> Callable[[Any, int], dict[str, Any]]:
+    """A ``probe(model, epoch) -> row`` callback for :func:`vpc.train.train` (``probe=...``)."""
+    import vpc
+
+    train_ds = vpc.read_dataset(train_ds) if not hasattr(train_ds, "joints") else train_ds
+    val_ds = vpc.read_dataset(val_ds) if val_ds is not None and not hasattr(val_ds, "joints") else val_ds
+    tr = ProbeSet.from_dataset(train_ds, episodes)
+    va = ProbeSet.from_dataset(val_ds, episodes) if val_ds is not None else None
+    cache: dict[str, Any] = {}
+
+    def run(model, epoch: int) -> dict[str, Any]:
+        if "refs" not in cache:
+            cache["refs"] = motor_references(model, train_ds.joints)
+        return probe(model, tr, va, references=cache["refs"], protocol=protocol, seed=seed)
+
+    return run

@@ -1,0 +1,55 @@
+"""The planning-quality probe (issue 10): task metrics of a plan, references, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import vpc
+from executor.cli import main
+from executor.probe import ProbeSet, motor_references, plan_metrics, summarise
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_demonstrations_score_as_perfect_plans(tiny_run):
+    ds = vpc.read_dataset(tiny_run.parent / "train.h5")
+    ps = ProbeSet.from_dataset(ds, 2)
+    rows = [plan_metrics(ps.joints[i], ps.blocks0[i], ps.goals[i]) for i in range(2)]
+    s = summarise(rows)
+    assert s["order"] == 1.0 and s["two_grasps"] == 1.0
+    assert s["grasp_xy_cm"] < 0.5 and s["grasp_z_cm"] < 0.5 and s["release_xy_cm"] < 2.0
+    # the same joints against another layout: the grasps miss it
+    wrong = plan_metrics(ps.joints[0], ps.blocks0[0] + [0.1, 0.0, 0.0], ps.goals[0])
+    assert np.nanmin(wrong["grasp_xy_cm"]) > 9.0
+
+
+def test_motor_references(tiny_run):
+    ds = vpc.read_dataset(tiny_run.parent / "train.h5")
+    model = vpc.load(tiny_run).model
+    refs = motor_references(model, ds.joints)
+    assert 0 <= refs["ref_time_mean"] < refs["ref_constant"]
+    assert refs["ref_copy_previous"] > 0
+
+
+def test_probe_cli_and_train_flag(tiny_run, tmp_path, capsys):
+    data = str(tiny_run.parent / "train.h5")
+    out = tmp_path / "probe.json"
+    rc = main(["probe", "--run", str(tiny_run), "--train", data, "--val", data, "--episodes", "2",
+               "--plan-epochs", "1", "--samples", "2", "--json", str(out)])
+    assert rc == 0
+    row = json.loads(out.read_text())
+    for key in ("ref_time_mean", "motor_own_closed_loop", "own_order", "own_grasp_xy_cm", "own_dtw",
+                "swap_follows", "val_start_order", "val_er_order", "val_er_dtw"):
+        assert key in row, key
+    rc = main(["train", "--data", data, "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "r"),
+               "--probe-every", "1"])
+    assert rc == 2 and "--probe-data" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    rc = main(["train", "--data", data, "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "r"),
+               "--probe-every", "1", "--probe-data", data, "--probe-episodes", "2", "--no-progress"])
+    assert rc == 0
+    rows = (tmp_path / "r" / "probe.jsonl").read_text().splitlines()
+    assert len(rows) == 1 and json.loads(rows[0])["epoch"] == 1

@@ -1,0 +1,138 @@
+"""The training levers of issue 10: each is a config field whose paper setting stays available."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import vpc
+from vpc.config import PAPER_TRAINING, VPCConfig
+from vpc.errors import ConfigError
+from vpc.layout import role_targets
+from vpc.synthetic import write_synthetic_dataset
+from vpc.train import config_for_data, layout_targets, make_optimizer, set_learning_rate, train
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    path = write_synthetic_dataset(tmp_path_factory.mktemp("levers") / "train.h5", n_episodes=4, T=8, seed=1)
+    return vpc.read_dataset(path)
+
+
+def _model(data, **kw):
+    torch.manual_seed(0)
+    return vpc.VPCNetwork(config_for_data(VPCConfig.from_preset("tiny", **kw), data))
+
+
+def _batch(model, data, n=2):
+    frames = vpc.frames_to_tensor(data.images[:n])
+    motor = model.encode_joints(torch.from_numpy(data.joints[:n]))
+    return frames, motor, torch.arange(n)
+
+
+def test_saved_config_without_the_new_fields_reads_as_the_paper(data):
+    model = _model(data)
+    d = model.config.to_dict()
+    for k in PAPER_TRAINING:
+        d.pop(k)
+    d["teacher_weight"] = 0.2
+    old = VPCConfig.from_dict(d)
+    for k, v in PAPER_TRAINING.items():
+        if k != "teacher_weight_start":
+            assert getattr(old, k) == v, k
+    assert old.teacher_weight_start == 0.2  # a fixed blend: start = end
+    assert old.teacher_weight_at(0) == old.teacher_weight_at(50) == 0.2
+
+
+def test_bad_lever_values_are_one_clear_error():
+    with pytest.raises(ConfigError, match="optimizer"):
+        VPCConfig.from_preset("tiny", optimizer="sgd")
+    with pytest.raises(ConfigError, match="motor_weight"):
+        VPCConfig.from_preset("tiny", motor_weight=0)
+
+
+def test_motor_weight_scales_only_the_motor_term(data):
+    m1 = _model(data, stochastic=False)
+    m2 = _model(data, stochastic=False, motor_weight=7.0)
+    m2.load_state_dict(m1.state_dict())
+    f, m, i = _batch(m1, data)
+    a, b = m1(f, m, i), m2(f, m, i)
+    assert torch.allclose(a.motor, b.motor) and torch.allclose(a.vision, b.vision)
+    assert torch.allclose(b.loss, b.vision + 7.0 * b.motor + m2.config.beta * b.kl, rtol=1e-5)
+
+
+def test_layout_readout_loss_and_role_order(data):
+    xy = role_targets(data.blocks0, data.goals)
+    for i, g in enumerate(data.goals):  # role r of goal g is the block named g[r]
+        for r, c in enumerate(g):
+            np.testing.assert_allclose(xy[i, r], data.blocks0[i, "RGB".index(c), :2])
+    with pytest.raises(ValueError, match="order of R, G, B"):
+        role_targets(data.blocks0[:1], ["RRB"])
+    model = _model(data, layout_weight=2.0, intention="free")
+    assert model.layout is not None and _model(data).layout is None
+    f, m, i = _batch(model, data)
+    with pytest.raises(ValueError, match="layout_xy"):
+        model(f, m, i)
+    lxy = layout_targets(model, data)[:2]
+    out = model(f, m, i, layout_xy=lxy)
+    expect = out.vision + out.motor + model.config.beta * out.kl + 2.0 * out.layout
+    assert torch.allclose(out.loss, expect, rtol=1e-5)
+    out.loss.backward()
+    assert model.intention.posterior_mu.grad[:2].abs().sum() > 0  # it shapes the intention
+
+
+def test_detached_feedback_keeps_the_forward_and_cuts_the_gradient(data):
+    model = _model(data, stochastic=False)
+    f, m, _ = _batch(model, data)
+    s0 = torch.zeros(2, model.config.s0_dim, requires_grad=True)
+    grads, frames = [], []
+    for detach in (False, True):
+        ro = model.rollout(s0, f.shape[1], f[:, :2], m[:, :2], teacher_frames=f, teacher_motor=m,
+                           detach_feedback=detach)
+        loss = ro.frame[:, -1].square().sum()
+        grads.append(torch.autograd.grad(loss, s0)[0])
+        frames.append(ro.frame.detach())
+    torch.testing.assert_close(frames[0], frames[1])
+    assert not torch.allclose(grads[0], grads[1])
+
+
+def test_teacher_schedule_warmup_and_optimizer(data):
+    cfg = VPCConfig.from_preset("tiny", teacher_weight_start=0.5, teacher_anneal_epochs=4)
+    assert [round(cfg.teacher_weight_at(e), 3) for e in (0, 2, 4, 9)] == [0.5, 0.3, 0.1, 0.1]
+    model = _model(data, optimizer="adamw", warmup_updates=4, lr=1e-3)
+    opt = make_optimizer(model, model.config)
+    assert isinstance(opt, torch.optim.AdamW)
+    assert isinstance(make_optimizer(_model(data), _model(data).config), torch.optim.Adam)
+    lrs = []
+    for u in range(6):
+        set_learning_rate(opt, model.config, u)
+        lrs.append(opt.param_groups[0]["lr"])
+    np.testing.assert_allclose(lrs, [2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
+
+
+def test_bf16_autocast_trains_finite(data, tmp_path):
+    cfg = VPCConfig.from_preset("tiny", autocast_bf16=True, motor_weight=10.0, layout_weight=1.0)
+    r = train(data, tmp_path / "run", cfg, 1, progress=False)
+    row = r.metrics[-1]
+    assert all(np.isfinite(row[k]) for k in ("loss", "vision", "motor", "layout"))
+
+
+def test_probe_rows_are_written_and_resumed(data, tmp_path):
+    calls = []
+
+    def probe(model, epoch):
+        calls.append(epoch)
+        assert not model.training
+        return {"score": float(epoch)}
+
+    cfg = VPCConfig.from_preset("tiny")
+    train(data, tmp_path / "run", cfg, 2, progress=False, probe=probe, probe_every=2)
+    train(data, tmp_path / "run", cfg, 3, progress=False, probe=probe, probe_every=2, resume=True)
+    rows = [json.loads(x) for x in (tmp_path / "run" / "probe.jsonl").read_text().splitlines()]
+    assert calls == [2, 3] and [r["epoch"] for r in rows] == [2, 3]
+    assert all(r["probe_seconds"] >= 0 and r["train_seconds"] > 0 for r in rows)

@@ -1,0 +1,80 @@
+"""The layout read-out: an auxiliary loss that makes the intention carry the plan's parameters.
+
+A stacking plan is decided by three places: where the base block stands (the first place), where
+the middle block stands (the first pick) and where the top block stands (the second pick). The
+read-out is one linear map from the intention's mean to those three places, in the goal's role
+order (base, middle, top) rather than by colour, so that s0 says *where to pick and where to
+place* and the motor program it drives is the same for every colour order:
+
+    y^_i  = W mu_i + b                          (6 = 3 roles x (x, y), standardised)
+    y_i   = (xy of block goal_i[r] at t = 0 - center) / scale,   r = base, middle, top
+    L_b   = sum_r,c (y^_i - y_i)^2              (per sequence; 6 = predicting the mean)
+
+``center`` and ``scale`` are the training data's mean and standard deviation of the block xy
+(per coordinate), so that the read-out and the intention start at the right scale: an Adam step
+moves a weight by ~lr whatever its gradient, and targets in cm would need weights of ~10.
+
+and the training loss gains ``layout_weight * L_b`` (config; 0 = off, the paper). With the
+amortised intention this supervises the encoder to read the blocks from the last observed frame
+and the roles from the goal image; with free posteriors it arranges the posterior means so that
+nearby layouts get nearby intentions, which is what error regression needs to interpolate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+BLOCK_ORDER = "RGB"  # the datasets' block order (blocks[:, 0] is R)
+
+
+def role_targets(blocks0: np.ndarray, goals: list[str]) -> np.ndarray:
+    """Initial block xy (m) in the goal's role order: ``(N, 3, 2)`` from ``blocks0`` ``(N, 3, >=2)``.
+
+    Raises:
+        ValueError: a goal is not a permutation of "RGB", or the counts disagree.
+    """
+    blocks0 = np.asarray(blocks0, np.float32)
+    if len(goals) != len(blocks0):
+        raise ValueError(f"{len(goals)} goals for {len(blocks0)} block layouts")
+    out = np.empty((len(goals), 3, 2), np.float32)
+    for i, g in enumerate(goals):
+        if sorted(g) != sorted(BLOCK_ORDER):
+            raise ValueError(f"goal {g!r} of episode {i} is not an order of R, G, B")
+        out[i] = blocks0[i, [BLOCK_ORDER.index(c) for c in g], :2]
+    return out
+
+
+class LayoutHead(nn.Module):
+    """``mu (B, S) -> (B, 3, 2)``: the base, middle and top blocks' standardised xy.
+
+    ``center`` and ``scale`` (2,) are buffers (the training data's mean and std of the block xy,
+    in m; :meth:`fit`), saved with the weights.
+    """
+
+    def __init__(self, s0_dim: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(s0_dim, 6)
+        self.register_buffer("center", torch.zeros(2))
+        self.register_buffer("scale", torch.ones(2))
+
+    def fit(self, xy: Tensor) -> None:
+        """Set ``center``/``scale`` from role-ordered training xy ``(N, 3, 2)``."""
+        flat = xy.reshape(-1, 2).to(self.center)
+        self.center.copy_(flat.mean(0))
+        self.scale.copy_(flat.std(0).clamp_min(1e-3))
+
+    def forward(self, mu: Tensor) -> Tensor:
+        return self.linear(mu).view(-1, 3, 2)
+
+    def standardise(self, xy: Tensor) -> Tensor:
+        """Role-ordered xy in m ``(B, 3, 2)`` -> the read-out's units."""
+        return (xy - self.center) / self.scale
+
+    def to_metres(self, y: Tensor) -> Tensor:
+        return y * self.scale + self.center
+
+    def loss(self, mu: Tensor, xy: Tensor) -> Tensor:
+        """L_b per sequence ``(B,)``: squared standardised error summed over roles and coordinates."""
+        return ((self(mu) - self.standardise(xy)) ** 2).sum((1, 2))
