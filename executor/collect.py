@@ -11,8 +11,9 @@ scene from ``numpy.random.default_rng([seed, i, a])``. Workers therefore give th
 a serial run. Failed expert attempts are resampled and counted.
 
 Atomicity: each finished episode is written as ``<out>.parts/<i>.npz`` (temp file + rename);
-the HDF5 file is assembled into ``<out>.tmp`` and renamed onto ``<out>`` at the end. An
-interrupted run leaves only the parts directory, which ``resume=True`` continues from.
+the HDF5 file is assembled into ``<out>.<pid>.tmp`` and renamed onto ``<out>`` at the end. An
+interrupted run leaves only the parts directory, which ``resume=True`` continues from. One
+collection per output at a time: ``<out>.lock`` is held with ``fcntl.flock`` while it runs.
 """
 
 from __future__ import annotations
@@ -97,15 +98,10 @@ def root_attrs(split: str, seed: int, T: int) -> dict:
     }
 
 
-def check_output(out: Path, resume: bool, overwrite: bool) -> None:
-    if resume and overwrite:
-        raise CollectError("--resume and --overwrite exclude each other: pick one")
-    parts = Path(str(out) + ".parts")
-    if out.exists() and not (resume or overwrite):
-        raise CollectError(f"{out} exists: pass --resume to extend it or --overwrite to replace it")
-    if parts.exists() and not (resume or overwrite):
-        raise CollectError(f"{parts} holds an interrupted collection: pass --resume to continue "
-                           "it or --overwrite to start again")
+def check_target(out: Path) -> None:
+    """``out`` must be a file path in an existing, writable directory (checked before any work)."""
+    if out.is_dir():
+        raise CollectError(f"--out {out} is a directory; give a file path such as {out / 'train.h5'}")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise CollectError(f"cannot write {out}: directory {parent} does not exist")
@@ -113,12 +109,145 @@ def check_output(out: Path, resume: bool, overwrite: bool) -> None:
         raise CollectError(f"cannot write {out}: directory {parent} is not writable")
 
 
+def check_output(out: Path, resume: bool, overwrite: bool) -> None:
+    if resume and overwrite:
+        raise CollectError("--resume and --overwrite exclude each other: pick one")
+    check_target(out)
+    parts = parts_dir(out)
+    if out.exists() and not (resume or overwrite):
+        raise CollectError(f"{out} exists: pass --resume to extend it or --overwrite to replace it")
+    if parts.exists() and not (resume or overwrite):
+        raise CollectError(f"{parts} holds an interrupted collection: pass --resume to continue "
+                           "it or --overwrite to start again")
+
+
+def parts_dir(out: Path) -> Path:
+    return Path(str(out) + ".parts")
+
+
+def _part_indices(parts: Path) -> set[int]:
+    """Indices of the finished part files (``<i>.npz``; a worker's ``.tmp.npz`` does not count)."""
+    if not parts.is_dir():
+        return set()
+    return {int(p.name.split(".")[0]) for p in parts.glob("*.npz")
+            if not p.name.endswith(".tmp.npz") and p.name.split(".")[0].isdigit()}
+
+
+def _check_parts(parts: Path, manifest: dict, episodes: int) -> None:
+    """Refuse to resume parts collected with other settings, or more parts than ``episodes``.
+
+    A manifest without any part (left by a refused or killed start) commits nothing: it is
+    replaced, not obeyed.
+    """
+    mpath = parts / "manifest.json"
+    stored = _part_indices(parts)
+    if mpath.exists() and stored:
+        try:
+            old = json.loads(mpath.read_text())
+        except (OSError, ValueError) as e:
+            raise CollectError(f"cannot resume {parts}: its manifest.json is unreadable ({e}); "
+                               "pass --overwrite to start again") from e
+        diff = {k: old.get(k) for k, v in manifest.items() if old.get(k) != v}
+        if diff:
+            raise CollectError(f"cannot resume {parts}: its episodes were collected with {diff}; "
+                               "resume with those settings, or pass --overwrite to discard them")
+    beyond = sorted(i for i in stored if i >= episodes)
+    if beyond:
+        raise CollectError(f"cannot resume {parts} with --episodes {episodes}: it holds episode(s) up "
+                           f"to {beyond[-1]}; pass --episodes {beyond[-1] + 1} or more")
+
+
+def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
+    """The number of episodes of a finished ``out`` that ``--resume`` extends, after checking
+    that it is readable, of the same settings and not longer than ``episodes``."""
+    import h5py
+
+    try:
+        with h5py.File(out, "r") as f:
+            for k, v in manifest.items():
+                if k != "code_fingerprint" and f.attrs.get(k) != v:
+                    raise CollectError(f"cannot resume {out}: its {k} is {f.attrs.get(k)!r}, not {v!r}; "
+                                       f"resume with --{k} {f.attrs.get(k)} or choose another --out")
+            n = len(f["episodes"])
+    except CollectError:
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError) as e:
+        raise CollectError(f"cannot resume {out}: it is not a readable dataset ({_first_line(e)}); "
+                           "move it away, or pass --overwrite to replace it") from e
+    if n > episodes:
+        raise CollectError(f"cannot resume {out} with --episodes {episodes}: it holds {n} episodes; "
+                           f"pass --episodes {n} or more (--episodes is the total)")
+    return n
+
+
+def _first_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0] if lines else ''}".rstrip(": ")
+
+
+def _finished_to_parts(out: Path, parts: Path) -> None:
+    """The episodes of a finished ``out`` become part files (extending it with ``--resume``)."""
+    import h5py
+
+    with h5py.File(out, "r") as f:
+        for key, g in f["episodes"].items():
+            p = parts / f"{int(key)}.npz"
+            if p.exists():
+                continue
+            try:
+                ep = {"images": g["images"][()], "joints": g["joints"][()], "blocks": g["blocks"][()],
+                      "goal": g.attrs["goal"], "cells": g.attrs["cells"],
+                      "attempt": g.attrs.get("attempt", 0)}
+            except (OSError, KeyError, RuntimeError, ValueError) as e:
+                raise CollectError(f"cannot resume {out}: episode {key} is unreadable "
+                                   f"({_first_line(e)}); pass --overwrite to collect it again") from e
+            tmp = p.with_suffix(".tmp.npz")
+            np.savez(tmp, **ep, failures="[]")
+            os.replace(tmp, p)
+
+
+def _assemble(parts: Path, out: Path, attrs: dict, episodes: int) -> int:
+    """Write the part files 0..episodes-1 into ``out`` atomically; the expert's failed attempts."""
+    import h5py
+
+    from vpc._io import atomic_write
+
+    n_fail = [0]
+
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w") as f:
+            for k, v in attrs.items():
+                f.attrs[k] = v
+            eps = f.create_group("episodes")
+            for i in range(episodes):
+                with np.load(parts / f"{i}.npz") as z:
+                    g = eps.create_group(str(i))
+                    g.create_dataset("images", data=z["images"], compression="gzip", compression_opts=1)
+                    g.create_dataset("joints", data=z["joints"])
+                    g.create_dataset("blocks", data=z["blocks"])
+                    g.attrs["goal"] = str(z["goal"])
+                    g.attrs["cells"] = z["cells"]
+                    g.attrs["success"] = True
+                    g.attrs["attempt"] = int(z["attempt"])
+                    n_fail[0] += int(z["attempt"])
+            f.attrs["failed_attempts"] = n_fail[0]
+            f.attrs["episodes"] = episodes
+
+    atomic_write(out, write)
+    return n_fail[0]
+
+
 def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 50,
             workers: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True) -> dict:
-    """Collect ``episodes`` successful expert demonstrations into ``out`` (HDF5). Returns stats."""
-    import h5py
-    from tqdm import tqdm
+    """Collect ``episodes`` successful expert demonstrations into ``out`` (HDF5). Returns stats.
+
+    Everything is checked before any work; a refused call leaves the files as they were.
+    One collection at a time per ``out``: it holds an ``fcntl.flock`` lock on ``<out>.lock``
+    (released by the kernel when the process dies, so a killed run never leaves a stale lock);
+    a second one is refused with :class:`CollectError`.
+    """
+    from vpc._io import LockedError, exclusive_lock
 
     check_split(split)
     if int(episodes) < 1:
@@ -127,34 +256,41 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
         raise CollectError(f"T must be at least 10 stored steps, got {T}")
     out = Path(out)
     check_output(out, resume, overwrite)
-    parts = Path(str(out) + ".parts")
+    try:
+        with exclusive_lock(Path(str(out) + ".lock"),
+                            f"{out} is being written by another collect; wait for it or choose another --out"):
+            return _collect_locked(split, int(episodes), int(seed), out, int(T), workers, resume,
+                                   overwrite, progress)
+    except LockedError as e:
+        raise CollectError(str(e)) from None
+
+
+def _collect_locked(split: str, episodes: int, seed: int, out: Path, T: int, workers: int | None,
+                    resume: bool, overwrite: bool, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    check_output(out, resume, overwrite)  # again: another collect may have finished meanwhile
+    parts = parts_dir(out)
     attrs = root_attrs(split, seed, T)
     manifest = {k: attrs[k] for k in ("split", "seed", "T", "code_fingerprint")}
+    if resume:  # read-only checks first: a refused resume writes nothing
+        _check_parts(parts, manifest, episodes)
+        if out.exists():
+            _check_finished(out, manifest, episodes)
     if overwrite:
         shutil.rmtree(parts, ignore_errors=True)
-    parts.mkdir(exist_ok=True)
-    mpath = parts / "manifest.json"
-    if mpath.exists():
-        old = json.loads(mpath.read_text())
-        diff = {k: (old.get(k), v) for k, v in manifest.items() if old.get(k) != v}
-        if diff:
-            raise CollectError(f"cannot resume {parts}: it was collected with other settings "
-                               f"{ {k: d[0] for k, d in diff.items()} }; use --overwrite")
-    else:
-        mpath.write_text(json.dumps(manifest))
-    if resume and out.exists():  # extend a finished file: its episodes become parts
-        with h5py.File(out, "r") as f:
-            for k, v in manifest.items():
-                if k != "code_fingerprint" and f.attrs[k] != v:
-                    raise CollectError(f"cannot resume {out}: its {k} is {f.attrs[k]!r}, not {v!r}")
-            for key, g in f["episodes"].items():
-                p = parts / f"{int(key)}.npz"
-                if not p.exists():
-                    np.savez(p, images=g["images"][()], joints=g["joints"][()],
-                             blocks=g["blocks"][()], goal=g.attrs["goal"], cells=g.attrs["cells"],
-                             attempt=g.attrs.get("attempt", 0), failures="[]")
-    done = {int(p.name.split(".")[0]) for p in parts.glob("*.npz") if not p.name.endswith(".tmp.npz")}
-    todo = [i for i in range(int(episodes)) if i not in done]
+    created = not parts.exists()
+    try:
+        parts.mkdir(exist_ok=True)
+        (parts / "manifest.json").write_text(json.dumps(manifest))
+        if resume and out.exists():  # extend a finished file: its episodes become parts
+            _finished_to_parts(out, parts)
+    except BaseException:
+        if created:
+            shutil.rmtree(parts, ignore_errors=True)
+        raise
+    done = _part_indices(parts)
+    todo = [i for i in range(episodes) if i not in done]
     if workers is None:  # all cores, but a few episodes are not worth the process start-up
         workers = (os.cpu_count() or 1) if len(todo) >= 8 else 1
     workers = max(1, min(int(workers), max(len(todo), 1)))
@@ -180,29 +316,9 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
                 _account(r)
     bar.close()
     wall = time.time() - t0
-    # assemble the HDF5 file atomically
-    tmp = Path(str(out) + ".tmp")
-    n_fail_total = 0
-    with h5py.File(tmp, "w") as f:
-        for k, v in attrs.items():
-            f.attrs[k] = v
-        eps = f.create_group("episodes")
-        for i in range(int(episodes)):
-            with np.load(parts / f"{i}.npz") as z:
-                g = eps.create_group(str(i))
-                g.create_dataset("images", data=z["images"], compression="gzip", compression_opts=1)
-                g.create_dataset("joints", data=z["joints"])
-                g.create_dataset("blocks", data=z["blocks"])
-                g.attrs["goal"] = str(z["goal"])
-                g.attrs["cells"] = z["cells"]
-                g.attrs["success"] = True
-                g.attrs["attempt"] = int(z["attempt"])
-                n_fail_total += int(z["attempt"])
-        f.attrs["failed_attempts"] = n_fail_total
-        f.attrs["episodes"] = int(episodes)
-    os.replace(tmp, out)
+    n_fail_total = _assemble(parts, out, attrs, episodes)
     shutil.rmtree(parts, ignore_errors=True)
-    stats = {"episodes": int(episodes), "collected_now": len(todo), "wall_s": wall,
+    stats = {"episodes": episodes, "collected_now": len(todo), "wall_s": wall,
              "episodes_per_min": 60 * len(todo) / wall if todo else None,
              "failed_attempts": n_fail_total, "failure_reasons": failures, "out": str(out)}
     return stats
