@@ -1,4 +1,4 @@
-"""The ``vpc-stack`` command line: collect, train, plan, eval, run, view, demo."""
+"""The vpc-stack command line: collect, train, plan, eval, run, demo, probe, view."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def _cmd_collect(args) -> int:
     from executor.collect import collect
 
     stats = collect(args.split, args.episodes, args.seed, args.out, T=args.T, workers=args.workers,
-                    resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+                    resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
     reasons = stats.pop("failure_reasons")
     print(json.dumps(stats))
     if reasons:
@@ -44,7 +44,7 @@ def _run_and_save(scene, args, out) -> int:
     res = plan_then_execute(scene, goal=args.goal, model=args.run, ground=args.ground,
                             seed=args.seed, execute_infeasible=args.execute_infeasible,
                             refine=not args.no_refine, smooth=not args.no_smooth,
-                            plan_kwargs=plan_kwargs, progress=not args.quiet)
+                            plan_kwargs=plan_kwargs, progress=not args.no_progress)
     out.mkdir(parents=True, exist_ok=True)
     res.save_figures(out / "figures")
     res.save_html(out / "replay.html")
@@ -119,7 +119,7 @@ def _eval_with_execute(vpc_eval):
         from executor.evaluate import execute_episodes, executed_table
 
         doc = json.loads(open(args.json).read())
-        kw = {k: v for k, v in (("epochs", args.epochs), ("samples", args.samples),
+        kw = {k: v for k, v in (("epochs", args.plan_epochs), ("samples", args.samples),
                                 ("restarts", args.restarts), ("lr", args.lr)) if v is not None}
         grounds = {"off": [False], "on": [True], "both": [False, True]}[args.ground]
         say = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
@@ -171,6 +171,7 @@ def _cmd_probe(args) -> int:
 
 
 def _add_run_args(s, need_goal: bool) -> None:
+    from vpc.cli import add_plan_epochs_flag, add_progress_flag
     s.add_argument("--goal", required=need_goal, default=None,
                    help="goal order, base first: RGB RBG GRB GBR BRG BGR")
     s.add_argument("--run", default=None, help="run directory (default: the shipped checkpoint)")
@@ -179,32 +180,38 @@ def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--no-smooth", action="store_true", help="skip the casadi smoothing")
     s.add_argument("--execute-infeasible", action="store_true",
                    help="execute even when the kinematics report is not ok")
-    s.add_argument("--plan-epochs", type=int, default=None, help="error-regression epochs")
+    add_plan_epochs_flag(s, None, "error-regression epochs (default: the model's protocol)")
     s.add_argument("--samples", type=int, default=None, help="samples of s0 per epoch")
     s.add_argument("--restarts", type=int, default=None, help="restarts")
     s.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; "
                         "1 when other jobs share the cores)")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flag(s)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vpc.cli import (add_eval_parser, add_plan_epochs_flag, add_plan_parser, add_progress_flag,
+                         add_train_parser)
     p = OneLineParser(prog="vpc-stack", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
-    c = sub.add_parser("collect", help="collect expert demonstrations into an HDF5 split")
+    c = sub.add_parser(
+        "collect", help="collect expert demonstrations into an HDF5 split",
+        description="Run the scripted expert on sampled scenes and write its successful episodes "
+        "(frames, joints, block poses) into one HDF5 file; failed attempts are resampled. "
+        "Interrupted runs continue with --resume; one collect per --out at a time.")
     c.add_argument("--split", required=True, help="train (10x10 grid, 4 combos) or test (8x8, 6)")
-    c.add_argument("--episodes", type=int, required=True, help="number of successful episodes")
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--episodes", type=int, required=True, help="number of successful episodes (the total)")
+    c.add_argument("--seed", type=int, default=0,
+                   help="seeds every episode's scene (episode i, attempt a: rng([seed, i, a])); default 0")
     c.add_argument("--out", required=True, help="output FILE.h5")
     c.add_argument("--T", type=int, default=50, help="stored steps per episode (default 50)")
     c.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     c.add_argument("--resume", action="store_true", help="continue an interrupted collection")
     c.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flag(c)
     c.set_defaults(func=_cmd_collect)
 
-    from vpc.cli import add_eval_parser, add_plan_parser, add_train_parser
 
     t = add_train_parser(sub)  # vpc's train gains the planning-quality probe (it needs the FK: lives here)
     t.add_argument("--probe-every", type=int, default=0, metavar="N",
@@ -222,14 +229,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --execute: grounding switch (both = the ablation)")
     e.set_defaults(func=_eval_with_execute(e.get_default("func")))
 
-    r = sub.add_parser("run", help="plan with VPC and execute in MuJoCo on a sampled scene")
+    r = sub.add_parser(
+        "run", help="plan with VPC and execute in MuJoCo on a sampled scene",
+        description="Sample a scene, plan the goal stack with the VPC network from the camera image, "
+        "check and refine the plan's kinematics, execute it in MuJoCo, and write result.json, "
+        "replay.html and figures/ into --out.")
     _add_run_args(r, need_goal=True)
     r.add_argument("--split", default="test", help="scene grid: train or test (default test)")
     r.add_argument("--seed", type=int, default=0, help="scene seed (and planning seed)")
     r.add_argument("--out", required=True, help="output directory")
     r.set_defaults(func=_cmd_run)
 
-    d = sub.add_parser("demo", help="`run` on one fixed test scene with the shipped checkpoint")
+    d = sub.add_parser(
+        "demo", help="run on one fixed test scene with the shipped checkpoint",
+        description="The run subcommand on one fixed test scene (seed 3, goal GBR unless --goal) with "
+        "the shipped checkpoint unless --run; writes into --out (default out/demo).")
     _add_run_args(d, need_goal=False)
     d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     d.set_defaults(func=_cmd_demo, seed=0)
@@ -241,14 +255,17 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--episodes", type=int, default=20, help="episodes per split (default 20)")
     pr.add_argument("--restarts", type=int, default=1, help="cheap error regression: restarts (default 1)")
     pr.add_argument("--samples", type=int, default=8, help="... samples per epoch (default 8)")
-    pr.add_argument("--plan-epochs", type=int, default=10, help="... epochs (default 10; 0 = none)")
+    add_plan_epochs_flag(pr, 10, "... epochs (default 10; 0 = none)")
     pr.add_argument("--seed", type=int, default=0)
     pr.add_argument("--threads", type=int, default=None, help="torch threads")
     pr.add_argument("--json", default=None, help="also write the row to this file")
     pr.set_defaults(func=_cmd_probe)
 
-    v = sub.add_parser("view", help="show a run's result in meshcat")
-    v.add_argument("result_dir", help="directory written by `vpc-stack run`")
+    v = sub.add_parser(
+        "view", help="show a run's result in meshcat",
+        description="Point to the standalone replay page of a run/demo output directory, or with "
+        "--serve show the scene in a live meshcat server.")
+    v.add_argument("result_dir", help="directory written by vpc-stack run or demo")
     v.add_argument("--serve", action="store_true", help="start a live meshcat server on 127.0.0.1")
     v.set_defaults(func=_cmd_view)
     return p

@@ -12,12 +12,12 @@ sampling). Data-parallel: ``torchrun --nproc_per_node N -m vpc train ...``.
 Planning and the paper's evaluation::
 
     vpc-stack plan --run RUN_DIR --data FILE.h5 --episode I --out PLAN.npz [--figures DIR]
-        [--epochs E] [--samples S] [--restarts R] [--lr X] [--seed S] [--threads N]
+        [--plan-epochs E] [--samples S] [--restarts R] [--lr X] [--seed S] [--threads N]
     vpc-stack eval --run RUN_DIR [--run RUN_DIR ...] --data test.h5 [--episodes K] --json OUT.json
-        [--epochs E] [--samples S] [--restarts R] [--batch-episodes N] ...
+        [--plan-epochs E] [--samples S] [--restarts R] [--batch-episodes N] ...
 
 ``plan`` uses the episode's first Tg frames and joints as the observed prefix and its last frame
-as the goal image. Without ``--epochs/--samples/--restarts`` the paper's protocol is used
+as the goal image. Without ``--plan-epochs/--samples/--restarts`` the paper's protocol is used
 (50 x 16 x 6; 500 epochs and no sampling for a deterministic model); smaller numbers run a
 reduced protocol, which the outputs record.
 
@@ -42,7 +42,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="train the VPC network on a dataset",
         description="Train the variational predictive-coding network (Jung, Matsumoto & Tani 2019).",
     )
-    p.add_argument("--data", required=True, help="training dataset (.h5) written by `vpc-stack collect`")
+    p.add_argument("--data", required=True, help="training dataset (.h5) written by vpc-stack collect")
     p.add_argument("--preset", default="cpu", choices=list(PRESETS), help="layer sizes (default: cpu)")
     p.add_argument("--epochs", type=int, required=True, help="total number of epochs")
     p.add_argument("--out", required=True, help="run directory (checkpoint.pt, config.json, metrics.jsonl)")
@@ -72,9 +72,22 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's choice); on a machine whose cores other jobs share, "
                    "--threads 1 (or torchrun with 1 thread per process) avoids OpenMP stalls")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_flag(p)
     p.set_defaults(func=run_train)
     return p
+
+
+def add_progress_flag(p: argparse.ArgumentParser) -> None:
+    """``--no-progress`` (every subcommand's spelling; ``--quiet`` is a hidden alias)."""
+    p.add_argument("--no-progress", dest="no_progress", action="store_true", help="no progress output")
+    p.add_argument("--quiet", dest="no_progress", action="store_true", help=argparse.SUPPRESS)
+
+
+def add_plan_epochs_flag(p: Any, default: int | None, help: str) -> None:
+    """``--plan-epochs`` (error-regression epochs; ``--epochs`` is a hidden alias where it is
+    not the training epochs)."""
+    p.add_argument("--plan-epochs", dest="plan_epochs", type=int, default=default, metavar="E", help=help)
+    p.add_argument("--epochs", dest="plan_epochs", type=int, default=default, help=argparse.SUPPRESS)
 
 
 def config_from_args(args: argparse.Namespace) -> VPCConfig:
@@ -125,8 +138,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def _add_protocol_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("planning protocol (defaults: the paper's)")
-    g.add_argument("--epochs", type=int, default=None,
-                   help="error-regression epochs (paper: 50; 500 for a deterministic model)")
+    add_plan_epochs_flag(g, None, "error-regression epochs (paper: 50; 500 for a deterministic model)")
     g.add_argument("--samples", type=int, default=16, help="s0 samples per restart and epoch (paper: 16)")
     g.add_argument("--restarts", type=int, default=6, help="independent restarts (paper: 6)")
     g.add_argument("--lr", type=float, default=0.1, help="Adam learning rate of the intention (default 0.1)")
@@ -135,11 +147,11 @@ def _add_protocol_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's choice; 1 when other jobs share the cores)")
-    p.add_argument("--no-progress", action="store_true", help="no progress output")
+    add_progress_flag(p)
 
 
 def _protocol(args: argparse.Namespace) -> dict[str, Any]:
-    return {"epochs": args.epochs, "samples": args.samples, "restarts": args.restarts, "lr": args.lr,
+    return {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts, "lr": args.lr,
             "beta": args.beta, "seed": args.seed}
 
 
