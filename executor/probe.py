@@ -12,6 +12,9 @@ loss falls can still plan at chance). One probe row holds:
 - ``swap`` (the same K): episode i's own intention after the prefix of episode j (same goal where
   possible): ``swap_follows`` is the share whose first grasp lands nearer to j's block than to
   where i's block stood, i.e. the plan follows the layout it sees, not the one s0 remembers;
+  for an amortised model also ``swap_encoder_follows``: the encoder's intention for j's observed
+  prefix with i's goal image (the intention is read from the scene, so this is the swap that
+  matters for it);
 - ``val_start`` (K validation episodes): where planning starts (the encoder's output for an
   amortised model, the prior mean for free posteriors), rolled out;
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
@@ -202,6 +205,18 @@ def _swap_partner(goals: list[str]) -> list[int]:
     return out
 
 
+def _follows(q: np.ndarray, ps: ProbeSet, partner: list[int]) -> float:
+    """Share of plans q[i] (run in episode partner[i]'s scene) whose first grasp is nearer to the
+    partner's block that i's goal picks first than to where that block stood in episode i."""
+    follows = []
+    for i, j in enumerate(partner):
+        g = plan_metrics(q[i], ps.blocks0[j], ps.goals[i])["first_grasp_xy"]
+        b = "RGB".index(ps.goals[i][1])
+        follows.append(g is not None and bool(
+            np.linalg.norm(g - ps.blocks0[j, b, :2]) < np.linalg.norm(g - ps.blocks0[i, b, :2])))
+    return float(np.mean(follows))
+
+
 def probe(
     model,
     train: ProbeSet,
@@ -224,16 +239,14 @@ def probe(
     # prefix swap: i's intention after j's prefix
     partner = _swap_partner(train.goals)  # (an amortised s0 was read from i's frames: it holds i's layout)
     qs, _ = _rollout_joints(model, own, train.images[partner], train.joints[partner])
-    follows = []
-    for i, j in enumerate(partner):
-        m = plan_metrics(qs[i], train.blocks0[j], train.goals[i])
-        g = m["first_grasp_xy"]
-        if g is None:
-            follows.append(False)
-            continue
-        b = "RGB".index(train.goals[i][1])
-        follows.append(bool(np.linalg.norm(g - train.blocks0[j, b, :2]) < np.linalg.norm(g - train.blocks0[i, b, :2])))
-    row["swap_follows"] = float(np.mean(follows))
+    row["swap_follows"] = _follows(qs, train, partner)
+    if model.intention.amortised:
+        # the encoder's intention for j's scene with i's goal image: read from what it sees?
+        mixed = ProbeSet(train.images[partner].copy(), train.joints[partner], train.goals, train.blocks0[partner])
+        mixed.images[:, -1] = train.images[:, -1]
+        s_mix = _own_intentions(model, mixed, None)
+        qm, _ = _rollout_joints(model, s_mix, mixed.images, mixed.joints)
+        row["swap_encoder_follows"] = _follows(qm, train, partner)
     if val is not None:
         start = _own_intentions(model, val, None)
         qv, _ = _rollout_joints(model, start, val.images, val.joints)
