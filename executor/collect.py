@@ -162,6 +162,8 @@ def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
     that it is readable, of the same settings and not longer than ``episodes``."""
     import h5py
 
+    from vpc.errors import first_line
+
     try:
         with h5py.File(out, "r") as f:
             for k, v in manifest.items():
@@ -172,7 +174,7 @@ def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
     except CollectError:
         raise
     except (OSError, KeyError, RuntimeError, ValueError) as e:
-        raise CollectError(f"cannot resume {out}: it is not a readable dataset ({_first_line(e)}); "
+        raise CollectError(f"cannot resume {out}: it is not a readable dataset ({first_line(e)}); "
                            "move it away, or pass --overwrite to replace it") from e
     if n > episodes:
         raise CollectError(f"cannot resume {out} with --episodes {episodes}: it holds {n} episodes; "
@@ -180,14 +182,11 @@ def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
     return n
 
 
-def _first_line(e: BaseException) -> str:
-    lines = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {lines[0] if lines else ''}".rstrip(": ")
-
-
 def _finished_to_parts(out: Path, parts: Path) -> None:
     """The episodes of a finished ``out`` become part files (extending it with ``--resume``)."""
     import h5py
+
+    from vpc.errors import first_line
 
     with h5py.File(out, "r") as f:
         for key, g in f["episodes"].items():
@@ -200,7 +199,7 @@ def _finished_to_parts(out: Path, parts: Path) -> None:
                       "attempt": g.attrs.get("attempt", 0)}
             except (OSError, KeyError, RuntimeError, ValueError) as e:
                 raise CollectError(f"cannot resume {out}: episode {key} is unreadable "
-                                   f"({_first_line(e)}); pass --overwrite to collect it again") from e
+                                   f"({first_line(e)}); pass --overwrite to collect it again") from e
             tmp = p.with_suffix(".tmp.npz")
             np.savez(tmp, **ep, failures="[]")
             os.replace(tmp, p)

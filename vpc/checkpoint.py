@@ -10,6 +10,8 @@ A checkpoint (``RUN_DIR/checkpoint.pt``) is a ``torch.save`` dict::
 
 from __future__ import annotations
 
+import pickle
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -19,7 +21,7 @@ import torch
 from ._io import atomic_write
 from .config import VPCConfig
 from .data import EpisodeSet, Fingerprint, read_dataset
-from .errors import CheckpointError, ConfigError
+from .errors import CheckpointError, ConfigError, first_line
 from .network import VPCNetwork
 
 FORMAT = "vpc-checkpoint"
@@ -63,9 +65,14 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if not p.is_file():
         raise CheckpointError(f"no checkpoint at {p}; train one first (vpc-stack train --out RUN_DIR)")
     try:
-        ck = torch.load(p, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # torch warns about pickle protocols of foreign files
+            warnings.simplefilter("ignore")
+            ck = torch.load(p, map_location=map_location, weights_only=True)
     except Exception as e:  # corrupt / truncated / not a torch file
-        raise CheckpointError(f"checkpoint {p} cannot be read ({type(e).__name__}: {e}); retrain or restore it") from e
+        raise CheckpointError(
+            f"checkpoint {p} cannot be read ({_load_failure(e)}): it is damaged or not a vpc checkpoint; "
+            "retrain it (vpc-stack train --out RUN_DIR) or restore it from a copy"
+        ) from e
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise CheckpointError(f"{p} is not a vpc checkpoint")
     if ck.get("format_version") != FORMAT_VERSION:
@@ -75,6 +82,13 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     except ConfigError as e:
         raise CheckpointError(f"checkpoint {p} has a config this code cannot rebuild: {e}") from e
     return ck
+
+
+def _load_failure(e: Exception) -> str:
+    """One short reason for a failed ``torch.load`` (torch's own message is many lines of advice)."""
+    if isinstance(e, pickle.UnpicklingError):
+        return "not a tensor-only torch file"
+    return first_line(e)[:160]
 
 
 @dataclass

@@ -23,8 +23,10 @@ too, so a refusal can name the fields that differ.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import DatasetError
+from .errors import DatasetError, first_line
 
 REQUIRED_ROOT_ATTRS = ("T", "image_size", "joint_names", "joint_ranges")
 FORMAT_FIELDS = ("T", "image_size", "joint_names", "joint_ranges")
@@ -139,6 +141,19 @@ def _plain(v: Any) -> Any:
     return v
 
 
+@contextlib.contextmanager
+def _readable(path: Path, where: str) -> Iterator[None]:
+    """Turn a low-level read error (h5py raises OSError, RuntimeError, KeyError, ... depending on
+    where a file is damaged) into one :class:`DatasetError` naming the file and ``where``."""
+    try:
+        yield
+    except DatasetError:
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError) as e:
+        raise DatasetError(f"dataset {path}: {where} cannot be read, the file is damaged ({first_line(e)}); "
+                           "re-collect it (vpc-stack collect)") from e
+
+
 def read_dataset(path: str | Path, expect_image_size: int | None = None, images: bool = True) -> EpisodeSet:
     """Read and validate a dataset file.
 
@@ -156,7 +171,7 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
         f = h5py.File(path, "r")
     except OSError as e:
         raise DatasetError(f"dataset {path} is not a readable HDF5 file ({e}); re-collect it") from e
-    with f:
+    with f, _readable(path, "its root"):
         attrs = {k: _plain(v) for k, v in f.attrs.items()}
         missing = [k for k in REQUIRED_ROOT_ATTRS if k not in attrs]
         if missing:
@@ -185,34 +200,38 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
         frames = np.zeros((N, T, S, S, 3), np.uint8)
         joints = np.empty((N, T, J), np.float32)
         goals, success = [], np.zeros(N, bool)
-        has_blocks = all("blocks" in group[name] for name in names)
+        has_blocks = True
+        for name in names:
+            with _readable(path, f"episode {name}"):
+                has_blocks = has_blocks and "blocks" in group[name]
         blocks0 = np.zeros((N if has_blocks else 0, 3, 3), np.float32)
         for i, name in enumerate(names):
-            ep = group[name]
-            for key in ("images", "joints"):
-                if key not in ep:
-                    raise DatasetError(f"dataset {path}: episode {name} lacks '{key}'")
-            if ep["images"].shape != (T, S, S, 3) or ep["images"].dtype != np.uint8:
-                raise DatasetError(
-                    f"dataset {path}: episode {name} images are {ep['images'].dtype} {ep['images'].shape}, "
-                    f"expected uint8 {(T, S, S, 3)} (root T={T}, image_size={S})"
-                )
-            if ep["joints"].shape != (T, J):
-                raise DatasetError(
-                    f"dataset {path}: episode {name} joints have shape {ep['joints'].shape}, expected {(T, J)}"
-                )
-            if images:
-                frames[i] = ep["images"][()]
-            joints[i] = ep["joints"][()]
-            if has_blocks:
-                b = ep["blocks"]
-                if b.ndim != 3 or b.shape[1:] != (3, 7):
+            with _readable(path, f"episode {name}"):
+                ep = group[name]
+                for key in ("images", "joints"):
+                    if key not in ep:
+                        raise DatasetError(f"dataset {path}: episode {name} lacks '{key}'")
+                if ep["images"].shape != (T, S, S, 3) or ep["images"].dtype != np.uint8:
                     raise DatasetError(
-                        f"dataset {path}: episode {name} blocks have shape {b.shape}, expected (T, 3, 7)"
+                        f"dataset {path}: episode {name} images are {ep['images'].dtype} {ep['images'].shape}, "
+                        f"expected uint8 {(T, S, S, 3)} (root T={T}, image_size={S})"
                     )
-                blocks0[i] = b[0, :, :3]
-            goals.append(str(_plain(ep.attrs.get("goal", ""))))
-            success[i] = bool(ep.attrs.get("success", True))
+                if ep["joints"].shape != (T, J):
+                    raise DatasetError(
+                        f"dataset {path}: episode {name} joints have shape {ep['joints'].shape}, expected {(T, J)}"
+                    )
+                if images:
+                    frames[i] = ep["images"][()]
+                joints[i] = ep["joints"][()]
+                if has_blocks:
+                    b = ep["blocks"]
+                    if b.ndim != 3 or b.shape[1:] != (3, 7):
+                        raise DatasetError(
+                            f"dataset {path}: episode {name} blocks have shape {b.shape}, expected (T, 3, 7)"
+                        )
+                    blocks0[i] = b[0, :, :3]
+                goals.append(str(_plain(ep.attrs.get("goal", ""))))
+                success[i] = bool(ep.attrs.get("success", True))
     if not np.isfinite(joints).all():
         bad = sorted({names[i] for i in np.nonzero(~np.isfinite(joints).all((1, 2)))[0]})
         raise DatasetError(f"dataset {path}: non-finite joint values in episode(s) {', '.join(bad[:5])}")
@@ -229,6 +248,26 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
         }
     )
     return EpisodeSet(frames, joints, goals, names, attrs, fp, path, success, blocks0)
+
+
+def dataset_split(path: str | Path) -> str:
+    """The ``split`` root attribute of a dataset file, cheaply ("" when it cannot be read: the
+    full read reports why)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return str(_plain(f.attrs.get("split", "")))
+    except Exception:  # noqa: BLE001 - read_dataset gives the one-line error
+        return ""
+
+
+def not_held_out(trained_on: Fingerprint, data: Fingerprint) -> str | None:
+    """Why ``data`` is no held-out test of a model trained on ``trained_on`` (None when it is)."""
+    if trained_on.digest == data.digest:
+        return "it is the run's own training data"
+    split = data.fields.get("split")
+    if split and split != "test" and split == trained_on.fields.get("split"):
+        return f"it is a {split} split, like the run's training data, not the test split"
+    return None
 
 
 def frames_to_tensor(images: np.ndarray | Tensor) -> Tensor:

@@ -29,3 +29,10 @@ class RunDirError(VPCError):
 
 class NonFiniteLossError(VPCError):
     """Training produced a NaN or infinite loss; the last good checkpoint is kept."""
+
+
+def first_line(e: BaseException) -> str:
+    """``"TypeName: first line of the message"``: a low-level error in one short line."""
+    lines = str(e).strip().strip("'\"").splitlines()
+    text = lines[0].strip() if lines else ""
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
