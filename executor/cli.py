@@ -30,15 +30,14 @@ def _cmd_collect(args) -> int:
 
 
 def _run_and_save(scene, args, out) -> int:
-    from pathlib import Path
-
     import torch
 
     from executor.pipeline import plan_then_execute
+    from vpc.cli import check_out
 
+    out = check_out(args.command, out, "--out", "dir")  # before the minutes of planning
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
-    out = Path(out)
     plan_kwargs = {k: v for k, v in (("epochs", args.plan_epochs), ("samples", args.samples),
                                      ("restarts", args.restarts)) if v is not None}
     res = plan_then_execute(scene, goal=args.goal, model=args.run, ground=args.ground,
@@ -248,7 +247,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     d.set_defaults(func=_cmd_demo, seed=0)
 
-    pr = sub.add_parser("probe", help="planning quality of a trained run (own intention, prefix swap, cheap ER)")
+    pr = sub.add_parser(
+        "probe", help="planning quality of a trained run (own intention, prefix swap, cheap ER)",
+        description="Measure how well a trained run plans: roll out its own intentions, swap prefixes, "
+        "and run a cheap error regression on validation episodes; print (and with --json write) one row.")
     pr.add_argument("--run", required=True, help="run directory")
     pr.add_argument("--train", required=True, help="the run's training split (.h5)")
     pr.add_argument("--val", default=None, help="validation split (.h5)")
@@ -256,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--restarts", type=int, default=1, help="cheap error regression: restarts (default 1)")
     pr.add_argument("--samples", type=int, default=8, help="... samples per epoch (default 8)")
     add_plan_epochs_flag(pr, 10, "... epochs (default 10; 0 = none)")
-    pr.add_argument("--seed", type=int, default=0)
+    pr.add_argument("--seed", type=int, default=0, help="seeds the error regression's samples (default 0)")
     pr.add_argument("--threads", type=int, default=None, help="torch threads")
     pr.add_argument("--json", default=None, help="also write the row to this file")
     pr.set_defaults(func=_cmd_probe)

@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from .errors import VPCError
+
 
 def _fsync_path(path: Path, directory: bool = False) -> None:
     """``fsync`` a file (or a directory, where the platform allows it)."""
@@ -149,20 +151,20 @@ def check_writable(path: str | Path, flag: str, kind: str = "file") -> bool:
     Returns whether it exists already (so that the caller can say it will be replaced).
 
     Raises:
-        ValueError: a file where a directory is wanted or the reverse, a parent that is a file,
+        VPCError: a file where a directory is wanted or the reverse, a parent that is a file,
             or a directory that is not writable; one line that names ``flag`` and the fix.
     """
     path = Path(path)
     if kind == "file" and path.is_dir():
-        raise ValueError(f"{flag} {path} is a directory; give a file path")
+        raise VPCError(f"{flag} {path} is a directory; give a file path")
     if kind == "dir" and path.exists() and not path.is_dir():
-        raise ValueError(f"{flag} {path} exists and is not a directory; remove it or choose another {flag}")
+        raise VPCError(f"{flag} {path} exists and is not a directory; remove it or choose another {flag}")
     parent = path.parent if str(path.parent) else Path(".")
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
     if not parent.is_dir():
-        raise ValueError(f"cannot write {flag} {path}: {parent} is not a directory")
+        raise VPCError(f"cannot write {flag} {path}: {parent} is not a directory")
     where = path if kind == "dir" and path.exists() else parent
     if not os.access(where, os.W_OK):
-        raise ValueError(f"cannot write {flag} {path}: {where} is not writable")
+        raise VPCError(f"cannot write {flag} {path}: {where} is not writable")
     return path.exists()

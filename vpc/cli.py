@@ -49,8 +49,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out up to --epochs")
     p.add_argument("--no-background-memory", action="store_true", help="ablation: no background memory")
     p.add_argument("--deterministic", action="store_true", help="ablation: deterministic intention (no sampling)")
-    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where to train (default cpu)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the weights, the shuffling and the noise (default 0)")
     p.add_argument(
         "--observe-prefix",
         action=argparse.BooleanOptionalAction,
@@ -107,11 +107,32 @@ def config_from_args(args: argparse.Namespace) -> VPCConfig:
     return VPCConfig.from_preset(args.preset, **overrides)
 
 
+def warn(command: str, message: str) -> None:
+    """One ``vpc-stack <command>: warning: ...`` line on stderr."""
+    print(f"vpc-stack {command}: warning: {message}", file=sys.stderr, flush=True)
+
+
+def check_out(command: str, path: str | Path, flag: str, kind: str = "file") -> Path:
+    """Check an output path before any work (see :func:`vpc._io.check_writable`); say when an
+    existing one will be replaced."""
+    from ._io import check_writable
+
+    path = Path(path)
+    if check_writable(path, flag, kind) and (kind == "file" or any(path.iterdir())):
+        what = "exists and will be replaced" if kind == "file" else "is not empty: its files will be replaced"
+        print(f"vpc-stack {command}: {flag} {path} {what}", file=sys.stderr, flush=True)
+    return path
+
+
 def run_train(args: argparse.Namespace) -> int:
     """Handler of ``vpc-stack train``: 0 on success; raises :class:`VPCError` on bad input."""
+    from .data import dataset_split
     from .train import train  # deferred: keeps `vpc-stack --help` fast
 
     config = config_from_args(args)
+    if dataset_split(args.data) == "test":
+        warn("train", f"--data {args.data} is a test split; train on the train split and keep the test "
+                      "split for eval")
     result = train(
         args.data,
         args.out,
@@ -126,7 +147,10 @@ def run_train(args: argparse.Namespace) -> int:
         probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
         probe_every=getattr(args, "probe_every", 0) or 0,
     )
-    if result.metrics and not args.no_progress:
+    if result.start_epoch >= result.epochs:
+        print(f"nothing to train: {result.run_dir} already has {result.start_epoch} epochs (--epochs is the "
+              "total; pass a larger --epochs to train more)", file=sys.stderr)
+    elif result.metrics and not args.no_progress:
         last = result.metrics[-1]
         print(
             f"done: {result.epochs} epochs, loss {last['loss']:.4g} (vision {last['vision']:.4g}, "
@@ -144,7 +168,7 @@ def _add_protocol_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--lr", type=float, default=0.1, help="Adam learning rate of the intention (default 0.1)")
     g.add_argument("--beta", type=float, default=None, help="KL weight (default: the model's)")
     g.add_argument("--seed", type=int, default=0, help="seeds the samples")
-    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where to plan (default cpu)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's choice; 1 when other jobs share the cores)")
     add_progress_flag(p)
@@ -197,8 +221,9 @@ def run_plan(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".npz":
         raise VPCError(f"--out must be a .npz file, not {out}")
-    if out.exists() and out.is_dir():
-        raise VPCError(f"--out {out} is a directory")
+    check_out("plan", out, "--out")
+    if args.figures:
+        check_out("plan", args.figures, "--figures", "dir")
     loaded = load(args.run, data=args.data, device=args.device)
     ds = read_dataset(args.data, expect_image_size=loaded.config.image_size)
     if not 0 <= args.episode < len(ds):
@@ -246,16 +271,18 @@ def run_eval(args: argparse.Namespace) -> int:
     """Handler of ``vpc-stack eval``: 0 on success; raises :class:`VPCError` on bad input."""
     from ._io import atomic_write_json
     from .checkpoint import checkpoint_path, read_checkpoint
-    from .data import read_dataset
+    from .data import Fingerprint, not_held_out, read_dataset
     from .evaluate import comparison_table, evaluate_run, select_episodes
 
     _setup(args)
-    out = Path(args.json)
-    if out.exists() and out.is_dir():
-        raise VPCError(f"--json {out} is a directory")
-    for run in args.run:  # fail on a bad run before any planning
-        read_checkpoint(checkpoint_path(run))
+    out = check_out("eval", args.json, "--json")
+    trained_on = {run: Fingerprint.from_dict(read_checkpoint(checkpoint_path(run))["fingerprint"])
+                  for run in args.run}  # fail on a bad run before any planning
     ds = read_dataset(args.data)
+    for run, fp in trained_on.items():
+        why = not_held_out(fp, ds.fingerprint)
+        if why:
+            warn("eval", f"--data {args.data} is no held-out test of {run}: {why}; its scores flatter the model")
     episodes = select_episodes(ds.goals, args.episodes)
     say = None if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
     results = [

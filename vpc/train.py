@@ -8,7 +8,8 @@
             L = sum_t L_v,t + L_m,t  +  beta KL(q || p)
             Adam step (lr 5e-4 weights + prior, 0.015 free posteriors, weight decay 1e-4 on
                 the weights), gradient norm clipped to 0.2
-        write RUN_DIR/checkpoint.pt, config.json, metrics.jsonl (atomically)
+        write RUN_DIR/metrics.jsonl, then checkpoint.pt (each atomically; the checkpoint's
+            epoch is the commit point: on resume, metrics rows after it are dropped)
 
 Reproducibility and resume: the shuffling and the noise of every epoch are seeded from
 (seed, epoch[, rank]), and the checkpoint holds the weights and the optimiser state, so
@@ -34,7 +35,7 @@ import torch
 import torch.distributed as dist
 from tqdm.auto import tqdm
 
-from ._io import atomic_write_json, atomic_write_text
+from ._io import atomic_write_json, atomic_write_text, remove_stale_tmp
 from .checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
 from .config import VPCConfig
 from .data import EpisodeSet, Fingerprint, frames_to_tensor, read_dataset
@@ -57,6 +58,7 @@ class TrainResult:
     epochs: int
     metrics: list[dict[str, Any]] = field(default_factory=list)
     model: VPCNetwork | None = None
+    start_epoch: int = 0  # epochs the run had before this call (resume)
 
 
 def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Optimizer:
@@ -152,7 +154,16 @@ def _read_metrics(path: Path, upto: int) -> list[dict[str, Any]]:
     return [r for r in rows if r.get("epoch", 0) <= upto]
 
 
-def _check_run_dir(out: Path, config: VPCConfig, fingerprint: Fingerprint, resume: bool) -> dict[str, Any] | None:
+def _check_counts(**counts: int | None) -> None:
+    """Every given count (``epochs=...``, ``threads=...``) is an int >= 1 (None: not given)."""
+    for name, v in counts.items():
+        if v is not None and (not isinstance(v, int) or v < 1):
+            raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= 1, not {v}")
+
+
+def _check_run_dir(
+    out: Path, config: VPCConfig, fingerprint: Fingerprint, resume: bool, epochs: int
+) -> dict[str, Any] | None:
     """Validate the run directory before anything is written; the checkpoint dict on resume."""
     ck_path = out / CHECKPOINT_NAME
     if out.exists() and not out.is_dir():
@@ -179,6 +190,11 @@ def _check_run_dir(out: Path, config: VPCConfig, fingerprint: Fingerprint, resum
             f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
             "pass the same --preset and flags, or choose another --out"
         )
+    if int(ck["epoch"]) > epochs:
+        raise RunDirError(
+            f"--resume: {out} already has {ck['epoch']} epochs, more than --epochs {epochs}; --epochs is the "
+            f"total, not the number to add: pass --epochs {int(ck['epoch']) + epochs} to train {epochs} more"
+        )
     return ck
 
 
@@ -203,7 +219,8 @@ def train(
         data: the training dataset (path or loaded :class:`EpisodeSet`).
         out: the run directory (``checkpoint.pt``, ``config.json``, ``metrics.jsonl``).
         config: preset sizes and flags; the data-derived fields are filled here.
-        epochs: the total number of epochs (with ``resume``: continue up to this many).
+        epochs: the total number of epochs (with ``resume``: continue up to this many; a run
+            that has as many already trains nothing, one that has more is refused).
         resume: continue the run in ``out`` (same config and data required).
         device: ``"cpu"`` or ``"cuda"``.
         seed: seeds the initial weights, the shuffling and the noise.
@@ -219,8 +236,7 @@ def train(
         DatasetError, ConfigError, RunDirError: bad input; nothing is written.
         NonFiniteLossError: a NaN/inf loss or gradient; the last good checkpoint is kept.
     """
-    if epochs < 1:
-        raise ConfigError(f"--epochs must be >= 1, not {epochs}")
+    _check_counts(epochs=epochs, checkpoint_every=checkpoint_every, threads=threads, batch_size=config.batch_size)
     d, dev = _init_distributed(device)
     if threads is not None:
         torch.set_num_threads(threads)
@@ -231,7 +247,7 @@ def train(
         raise ConfigError(f"dataset frames are {ds.image_size}x{ds.image_size}; the model needs {config.image_size}")
     cfg = config_for_data(config, ds)
     out = Path(out)
-    ck = _check_run_dir(out, cfg, ds.fingerprint, resume)
+    ck = _check_run_dir(out, cfg, ds.fingerprint, resume, epochs)
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
@@ -252,6 +268,7 @@ def train(
         probe_rows = _read_metrics(out / PROBE_NAME, start)
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
+        remove_stale_tmp(out)  # left by a kill during a write
         atomic_write_json(out / CONFIG_NAME, cfg.to_dict())
     net: torch.nn.Module = model
     if d.world > 1:
@@ -300,15 +317,15 @@ def train(
                 probe_rows.append(prow)
                 atomic_write_text(out / PROBE_NAME, "".join(json.dumps(r) + "\n" for r in probe_rows))
             if done % checkpoint_every == 0 or done == epochs:
-                if d.main:
-                    save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, done, optimizer, seed)
+                if d.main:  # metrics first: the checkpoint's epoch commits them (resume drops later rows)
                     atomic_write_text(out / METRICS_NAME, "".join(json.dumps(r) + "\n" for r in metrics))
+                    save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, done, optimizer, seed)
                 saved = done
     finally:
         bar.close()
         if d.world > 1 and dist.is_initialized():
             dist.barrier()
-    return TrainResult(out, cfg, epochs, metrics, model)
+    return TrainResult(out, cfg, epochs, metrics, model, start)
 
 
 def _train_epoch(

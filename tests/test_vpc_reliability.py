@@ -1,0 +1,178 @@
+"""train, datasets and checkpoints under faults and bad input (issue 13, items 3, 7, 9-13)."""
+
+import argparse
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import pytest
+
+import vpc
+from vpc.checkpoint import read_checkpoint
+from vpc.cli import add_train_parser
+from vpc.data import read_dataset
+from vpc.errors import CheckpointError, ConfigError, DatasetError, RunDirError
+from vpc.synthetic import write_synthetic_dataset
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_synthetic_dataset(tmp_path_factory.mktemp("data") / "train.h5", n_episodes=4, T=10, seed=0)
+
+
+def cli(*argv):
+    p = argparse.ArgumentParser(prog="vpc-stack")
+    add_train_parser(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(["train", "--no-progress", *map(str, argv)])
+    return args.func(args)
+
+
+def tiny(**kw):
+    return vpc.VPCConfig.from_preset("tiny", **{"batch_size": 2, "intention": "free", **kw})
+
+
+def epochs_of(run):
+    return [json.loads(line)["epoch"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def damaged_copies(src, dst):
+    """Copies of ``src`` with 64 bytes overwritten at every ~1000th offset (same size)."""
+    data = src.read_bytes()
+    for off in range(0, len(data), 997):
+        b = bytearray(data)
+        b[off : off + 64] = bytes((i * 37 + 11) % 256 for i in range(64))
+        dst.write_bytes(bytes(b))
+        yield off
+
+
+def test_a_damaged_dataset_is_one_error_naming_the_file(dataset, tmp_path):
+    """Item 3: h5py raises OSError, RuntimeError or KeyError depending on where the bytes land."""
+    mid = tmp_path / "mid.h5"
+    refused, episode_level = 0, None
+    for off in damaged_copies(dataset, mid):
+        try:
+            read_dataset(mid)
+        except DatasetError as e:
+            assert str(mid) in str(e) and "\n" not in str(e), (off, e)
+            refused += 1
+            if "episode" in str(e) and episode_level is None:
+                episode_level = off
+    assert refused >= 5 and episode_level is not None
+    for _ in damaged_copies(dataset, mid):  # the CLI: exit 2, one line naming file and episode
+        if _ == episode_level:
+            break
+    r = subprocess.run([sys.executable, "-m", "executor.cli", "train", "--data", str(mid), "--preset", "tiny",
+                        "--epochs", "1", "--out", str(tmp_path / "run"), "--threads", "1"],
+                       cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True,
+                       timeout=120)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "error:" in lines[0] and str(mid) in lines[0] and "episode" in lines[0]
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("flag", ["--checkpoint-every", "--threads", "--batch-size", "--epochs"])
+def test_zero_counts_are_refused_and_write_nothing(dataset, tmp_path, flag):
+    """Item 7."""
+    argv = {"--data": dataset, "--preset": "tiny", "--epochs": 1, "--out": tmp_path / "run", flag: 0}
+    with pytest.raises(ConfigError, match=f"{flag} must be an integer >= 1, not 0"):
+        cli(*[x for kv in argv.items() for x in kv])
+    assert not (tmp_path / "run").exists()
+
+
+def kill_at_write(monkeypatch, n):
+    """Raise KeyboardInterrupt (a kill) at the n-th write of the checkpoint or the metrics."""
+    T = sys.modules["vpc.train"]  # the module (vpc.train is the function)
+    calls = []
+
+    def wrap(real):
+        def f(*a, **kw):
+            calls.append(Path(a[0]).name)
+            if len(calls) == n:
+                raise KeyboardInterrupt
+            return real(*a, **kw)
+        return f
+
+    monkeypatch.setattr(T, "save_checkpoint", wrap(T.save_checkpoint))
+    monkeypatch.setattr(T, "atomic_write_text", wrap(T.atomic_write_text))
+    return calls
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_a_kill_between_checkpoint_and_metrics_loses_no_row(dataset, tmp_path, monkeypatch, n):
+    """Item 9: epoch 1 writes twice (checkpoint, metrics); the kill lands on epoch 2's first
+    (n=3) or second (n=4) write, i.e. before or between them."""
+    run = tmp_path / "run"
+    with monkeypatch.context() as m:
+        kill_at_write(m, n)
+        with pytest.raises(KeyboardInterrupt):
+            vpc.train(dataset, run, tiny(), epochs=3, progress=False)
+    vpc.train(dataset, run, tiny(), epochs=3, resume=True, progress=False)
+    assert epochs_of(run) == [1, 2, 3] and read_checkpoint(run)["epoch"] == 3
+
+
+def test_stale_temporary_files_are_removed_and_saves_are_fsynced(dataset, tmp_path, monkeypatch):
+    """Item 10: a kill during a save leaves checkpoint.pt.<pid>.tmp; the next start removes it."""
+    run = tmp_path / "run"
+    vpc.train(dataset, run, tiny(), epochs=1, progress=False)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale = [run / f"checkpoint.pt.{dead}.tmp", run / f"metrics.jsonl.{dead}.tmp"]
+    for p in stale:
+        p.write_bytes(b"half a file")
+    mine = run / f"other.{os.getpid()}.tmp"  # a live process's file stays
+    mine.write_bytes(b"")
+    synced = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd))[1])
+    vpc.train(dataset, run, tiny(), epochs=2, resume=True, progress=False)
+    assert not any(p.exists() for p in stale) and mine.exists()
+    assert any(".tmp" in s and "checkpoint.pt" in s for s in synced), synced
+
+
+def test_training_on_a_test_split_warns(tmp_path, capsys):
+    """Item 11 (train)."""
+    test = write_synthetic_dataset(tmp_path / "test.h5", n_episodes=2, T=10, split="test")
+    assert cli("--data", test, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run", "--batch-size", 2) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "test split" in err
+
+
+def test_a_garbage_checkpoint_is_one_line_naming_the_file_and_the_fix(tmp_path):
+    """Item 12: torch's message is 6 lines of advice (weights_only=False, file an issue)."""
+    (tmp_path / "garbage.pt").write_bytes(b"garbage" * 100)
+    with open(tmp_path / "pickled.pt", "wb") as f:
+        pickle.dump({"a": object}, f, protocol=4)  # torch also warns about the protocol
+    (tmp_path / "zero.pt").write_bytes(b"")
+    for name in ("garbage.pt", "pickled.pt", "zero.pt"):
+        with pytest.raises(CheckpointError) as e:
+            read_checkpoint(tmp_path / name)
+        msg = str(e.value)
+        assert "\n" not in msg and str(tmp_path / name) in msg and "retrain" in msg, msg
+        assert "weights_only" not in msg and "issue" not in msg, msg
+    r = subprocess.run([sys.executable, "-m", "executor.cli", "plan", "--run", str(tmp_path / "pickled.pt"),
+                        "--data", "x.h5", "--episode", "0", "--out", str(tmp_path / "p.npz")],
+                       cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_resume_with_fewer_epochs_than_the_run_has(dataset, tmp_path, capsys):
+    """Item 13: --epochs is the total."""
+    run = tmp_path / "run"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", run, "--batch-size", 2)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    with pytest.raises(RunDirError, match=r"already has 3 epochs.*--epochs is the total.*--epochs 5 to train 2 more"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2, "--resume")
+    capsys.readouterr()
+    assert cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", run, "--batch-size", 2, "--resume") == 0
+    err = capsys.readouterr().err
+    assert "nothing to train" in err and "already has 3 epochs" in err
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
