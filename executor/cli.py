@@ -154,7 +154,10 @@ def _cmd_probe(args) -> int:
     import vpc
     from executor.probe import make_probe
     from vpc._io import atomic_write_json
+    from vpc.cli import check_out
 
+    if args.json:
+        check_out("probe", args.json, "--json")  # before the planning
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
     run = vpc.load(args.run)
