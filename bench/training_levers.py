@@ -1,0 +1,96 @@
+"""The training-lever table of issue 10 from run directories (their metrics.jsonl and probe.jsonl).
+
+    python bench/training_levers.py runs/sweep/*/ [--epoch 100] [--markdown]
+
+One row per run at its last probed epoch (or ``--epoch``): what it changes from the defaults
+(config.json against the cpu preset), updates, epoch wall time, the teacher-blended training
+motor loss, the closed-loop motor loss of its own intentions against the three references
+(time-indexed mean, copy-previous, constant), and the probe's planning numbers: own-intention
+plans on training episodes (order right, grasp xy / z error, DTW), the prefix swaps, and
+validation plans from where planning starts and after the probe's cheap error regression.
+The runs of one comparison share data, seed and budget (updates); see docs/training.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SHOWN = ("intention", "motor_weight", "layout_weight", "optimizer", "lr", "warmup_updates", "feedback_grad",
+         "teacher_weight_start", "teacher_anneal_epochs", "posterior_sigma_init", "batch_size", "autocast_bf16",
+         "n_sequences")
+
+
+def _rows(path: Path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
+
+
+def changes(run: Path) -> str:
+    from vpc.config import VPCConfig
+
+    cfg = json.loads((run / "config.json").read_text())
+    base = VPCConfig.from_preset(cfg.get("preset", "cpu")).to_dict()
+    diff = [f"{k}={cfg[k]}" for k in SHOWN if k in cfg and cfg[k] != base.get(k)]
+    return ", ".join(diff) or "defaults"
+
+
+def row_for(run: Path, epoch: int | None) -> dict | None:
+    probes = _rows(run / "probe.jsonl")
+    metrics = _rows(run / "metrics.jsonl")
+    if not probes or not metrics:
+        return None
+    p = next((r for r in probes if r["epoch"] == epoch), None) if epoch else probes[-1]
+    if p is None:
+        return None
+    m = next(r for r in metrics if r["epoch"] == p["epoch"])
+    sec = [r["seconds"] for r in metrics if r["epoch"] <= p["epoch"]]
+    return {"run": run.name, "changes": changes(run), "epoch": p["epoch"],
+            "updates": m.get("updates", None), "epoch_s": sum(sec) / len(sec), "train_min": sum(sec) / 60,
+            "motor_train": m["motor"], **{k: v for k, v in p.items() if not isinstance(v, (dict, list))}}
+
+
+def fmt(v, nd=2) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("run | changes from the cpu defaults | epoch (updates) | train min | motor train / own closed loop "
+            "(refs: time-mean / copy / const) | own: order, grasp xy / z cm, DTW | swap follows (s0 / encoder) | "
+            "val start: order, grasp xy cm, DTW | val ER: order, grasp xy cm, DTW")
+    out = [head, " | ".join(["---"] * 9)]
+    for r in rows:
+        out.append(" | ".join([
+            r["run"], r["changes"], f"{r['epoch']} ({fmt(r['updates'])})", fmt(r["train_min"], 1),
+            f"{fmt(r['motor_train'], 0)} / {fmt(r.get('motor_own_closed_loop'), 0)} "
+            f"({fmt(r.get('ref_time_mean'), 0)} / {fmt(r.get('ref_copy_previous'), 0)} / {fmt(r.get('ref_constant'), 0)})",
+            f"{fmt(r.get('own_order'))}, {fmt(r.get('own_grasp_xy_cm'), 1)} / {fmt(r.get('own_grasp_z_cm'), 1)}, "
+            f"{fmt(r.get('own_dtw'))}",
+            f"{fmt(r.get('swap_follows'))} / {fmt(r.get('swap_encoder_follows'))}",
+            f"{fmt(r.get('val_start_order'))}, {fmt(r.get('val_start_grasp_xy_cm'), 1)}, {fmt(r.get('val_start_dtw'))}",
+            f"{fmt(r.get('val_er_order'))}, {fmt(r.get('val_er_grasp_xy_cm'), 1)}, {fmt(r.get('val_er_dtw'))}",
+        ]))
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--epoch", type=int, default=None, help="the probe row of this epoch (default: the last)")
+    ap.add_argument("--json", action="store_true", help="print JSON rows instead of the markdown table")
+    a = ap.parse_args(argv)
+    rows = [r for r in (row_for(p, a.epoch) for p in a.runs) if r is not None]
+    print(json.dumps(rows, indent=1) if a.json else markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
