@@ -12,8 +12,11 @@ Stages (each timed in ``Result.timings``):
    ``goal_image`` is used.
 3. **plan**: error regression of the VPC intention (:func:`vpc.plan`); its decoded joints are
    the plan, with the observed prefix as the first Tg waypoints (the robot is really there).
-4. **ground** (optional): the plan's grasp and place keyframes are snapped to the blocks
-   localised in the first camera image (:mod:`executor.grounding`), never to simulator state.
+4. **ground** (default on): the plan's grasp and release keyframes get contact poses from the
+   blocks localised in the first camera image (:mod:`executor.grounding`, never simulator
+   state), and the motion around them is re-synthesised (:mod:`executor.contact`); the plan's
+   picks, places and timing stand. A plan whose keyframe is > 5 cm from every block is wrong,
+   not imprecise: it is left as it is and ``Result.grounding`` says so.
 5. **feasible**: :func:`kinematics.make_feasible` (refine + smooth + check) or, with
    ``refine=smooth=False``, only upsampling and :func:`kinematics.check`.
 6. **execute**: closed-loop tracking in MuJoCo (:func:`executor.track.track`) — refused for an
@@ -27,6 +30,7 @@ import json
 import os
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +39,7 @@ from executor.attention import attention_vs_tcp
 from executor.env import CONTROL_DT, Env
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from executor.goal import render_goal_image
+from executor.contact import Grounding, ground_contacts
 from executor.grounding import localise_blocks
 from executor.track import Rollout, track
 from executor.verify import Outcome, verify
@@ -200,13 +205,69 @@ def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> J
     return traj.with_q(out)
 
 
+class Execution(NamedTuple):
+    """The back half of the pipeline: a decoded plan grounded, made feasible, executed."""
+
+    planned: JointTrajectory  # after grounding (if on)
+    localised: np.ndarray | None
+    grounding: Grounding | None
+    trajectory: JointTrajectory
+    report: Report
+    rollout: Rollout | None
+    executed: bool
+    outcome: Outcome
+
+
+def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, env: Env,
+                    first_frame: np.ndarray, *, ground: bool = True, refine: bool = True,
+                    smooth: bool = True, execute_infeasible: bool = False, render_every: int = 0,
+                    prefix: int = 5, lap=None) -> Execution:
+    """Ground ``planned`` on the blocks localised in ``first_frame`` (when ``ground``), make it
+    feasible, execute it in ``env`` (reset to ``scene``) and verify against ``goal``."""
+    lap = lap or (lambda name: None)
+    localised = grounding = None
+    if ground:
+        localised = localise_blocks(first_frame)
+        planned, grounding = ground_contacts(planned, localised, prefix=prefix)
+    lap("ground")
+    traj, report = make_trajectory(planned, scene, refine=refine, smooth=smooth,
+                                   grounded=grounding is not None and grounding.applied)
+    lap("feasible")
+    rollout, executed = None, False
+    if report.ok or execute_infeasible:
+        env.reset(scene, q=traj.q[0])
+        rollout = track(env, traj, render_every=render_every)
+        executed = True
+        lap("execute")
+        outcome = verify(env.blocks(), goal, env.block_velocities()) if goal else Outcome(
+            False, "executed; no goal order given to verify against")
+        if report.ok is False:
+            outcome = Outcome(outcome.success, outcome.reason + " (executed although the "
+                              "kinematics report is NOT FEASIBLE: execute_infeasible=True)")
+        if rollout.stopped_early:
+            outcome = Outcome(False, f"stopped early: {rollout.stop_reason}; {outcome.reason}")
+    else:
+        outcome = Outcome(False, "not executed: the plan is infeasible after refinement "
+                                 f"({report.summary(max_items=1).splitlines()[0]}); pass "
+                                 "execute_infeasible=True to run it anyway")
+    if grounding is not None and grounding.wrong_plan:
+        outcome = Outcome(outcome.success, f"{outcome.reason} ({grounding.summary()})")
+    return Execution(planned, localised, grounding, traj, report, rollout, executed, outcome)
+
+
 def make_trajectory(planned: JointTrajectory, scene: Scene, refine: bool = True,
-                    smooth: bool = True) -> tuple[JointTrajectory, Report]:
+                    smooth: bool = True, grounded: bool = False) -> tuple[JointTrajectory, Report]:
     """The kinematics stage with its two switches: both on = :func:`kinematics.make_feasible`;
-    otherwise upsample to the control rate, apply the enabled stage, and check."""
+    otherwise upsample to the control rate, apply the enabled stage, and check.
+
+    ``grounded``: the plan's grasps are at localised block centres, so its closing fingers pass
+    within millimetres of the block they take; such near misses are the grasp itself, not
+    something to smooth around (``repair_margin=0``: only real contacts are repaired)."""
     import kinematics
 
     if refine and smooth:
+        if grounded:
+            return make_feasible(planned, scene, dt=CONTROL_DT, repair_margin=0.0)
         return make_feasible(planned, scene, dt=CONTROL_DT)
     traj = planned.resample(CONTROL_DT)
     if refine:
@@ -238,6 +299,7 @@ class Result:
     goal_identification: dict | None = None
     attention: dict | None = None
     localised_blocks: np.ndarray | None = None
+    grounding: Grounding | None = None
     timings: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
 
@@ -255,6 +317,7 @@ class Result:
                 k: v for k, v in self.attention.items() if not k.endswith("per_step_px")},
             "localised_blocks": None if self.localised_blocks is None else
             np.asarray(self.localised_blocks).round(4).tolist(),
+            "grounding": None if self.grounding is None else self.grounding.to_dict(),
             "plan": {"loss_final": float(np.asarray(self.plan.loss_history)[-1]),
                      "epochs": int(len(self.plan.loss_history))},
             "timings_s": {k: round(v, 3) for k, v in self.timings.items()},
@@ -331,7 +394,7 @@ class Result:
 
 def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndarray | None = None,
                       model=None, *, refine: bool = True, smooth: bool = True,
-                      ground: bool = False, seed: int = 0, execute_infeasible: bool = False,
+                      ground: bool = True, seed: int = 0, execute_infeasible: bool = False,
                       render_every: int = 10, plan_kwargs: dict | None = None,
                       progress: bool = False, env: Env | None = None, plan=None) -> Result:
     """Plan a stack with VPC and execute it in MuJoCo. See the module docstring.
@@ -343,7 +406,8 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
         model: ``(model, config)`` / a :class:`vpc.LoadedRun` / a run directory; ``None``
             loads the checkpoint shipped in the repository.
         refine, smooth: the kinematics stages (False, False: check only).
-        ground: snap grasp/place keyframes to blocks localised in the camera image.
+        ground: contact-pose grounding on blocks localised in the camera image (the default;
+            ``False`` executes the raw plan).
         execute_infeasible: execute even when the kinematics report is not ok.
         plan_kwargs: protocol overrides for :func:`vpc.plan` (epochs, samples, restarts...).
         plan: a :class:`vpc.Plan` already made by this model for this scene and goal (e.g. by
@@ -397,34 +461,15 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
     ident = goal_identification(planned, scene.blocks, goal) if goal else None
     att_px = window_pixels(torch.as_tensor(np.asarray(p.attention)), IMAGE_SIZE).numpy()[:, :2] + 0.5
     attention = attention_vs_tcp(att_px, q_plan)
-    localised = None
-    if ground:
-        localised = localise_blocks(frames[0])
-        planned = ground_plan(planned, localised)
-    lap("ground")
-    traj, report = make_trajectory(planned, scene, refine=refine, smooth=smooth)
-    lap("feasible")
-    rollout, executed = None, False
-    if report.ok or execute_infeasible:
-        env.reset(scene, q=traj.q[0])
-        rollout = track(env, traj, render_every=render_every)
-        executed = True
-        lap("execute")
-        outcome = verify(env.blocks(), goal, env.block_velocities()) if goal else Outcome(
-            False, "executed; no goal order given to verify against")
-        if report.ok is False:
-            outcome = Outcome(outcome.success, outcome.reason + " (executed although the "
-                              "kinematics report is NOT FEASIBLE: execute_infeasible=True)")
-        if rollout.stopped_early:
-            outcome = Outcome(False, f"stopped early: {rollout.stop_reason}; {outcome.reason}")
-    else:
-        outcome = Outcome(False, "not executed: the plan is infeasible after refinement "
-                                 f"({report.summary(max_items=1).splitlines()[0]}); pass "
-                                 "execute_infeasible=True to run it anyway")
+    ex = execute_planned(planned, scene, goal, env, frames[0], ground=ground, refine=refine,
+                         smooth=smooth, execute_infeasible=execute_infeasible,
+                         render_every=render_every, prefix=Tg, lap=lap)
+    planned, localised, grounding = ex.planned, ex.localised, ex.grounding
+    traj, report, rollout, executed, outcome = ex.trajectory, ex.report, ex.rollout, ex.executed, ex.outcome
     lap("verify")
     settings = {"refine": refine, "smooth": smooth, "ground": ground, "seed": seed,
                 "execute_infeasible": execute_infeasible, "plan_kwargs": plan_kwargs or {},
                 "model": {"preset": cfg.preset, "intention": cfg.intention,
                           "observe_prefix": cfg.observe_prefix}}
     return Result(scene, goal, outcome, p, traj, report, rollout, executed, frames, goal_image,
-                  planned, ident, attention, localised, timings, settings)
+                  planned, ident, attention, localised, grounding, timings, settings)

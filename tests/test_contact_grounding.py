@@ -1,0 +1,93 @@
+"""Contact-pose grounding (issue 11): perturbed expert plans stack again; wrong plans are
+reported and left alone; grounding keeps the plan's picks and places; perturbations."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from executor.contact import WRONG_PLAN_DISTANCE, find_contacts, ground_contacts, snap_yaw
+from executor.env import CONTROL_DT, Env
+from executor.expert import Expert, stored_ticks
+from executor.grounding import localise_blocks
+from executor.pipeline import execute_planned, goal_identification, observe, plan_then_execute
+from kinematics import JointTrajectory
+from kinematics.perturb import move_keyframes, perturb_plan, shift_contacts
+from robots.scene import Scene
+
+GOAL = "GBR"
+
+
+@pytest.fixture(scope="module")
+def setup():
+    scene = Scene.sample("test", seed=21)
+    env = Env()
+    demo = Expert(Env()).run(scene, GOAL, render=False)
+    frames, joints = observe(env, scene, 50, 5)
+    q = demo.joints[stored_ticks(50)].astype(float)
+    q[:5] = joints
+    return scene, env, frames, JointTrajectory(stored_ticks(50) * CONTROL_DT, q)
+
+
+def test_snap_yaw():
+    assert snap_yaw(0.3) == 0.0 and snap_yaw(1.3) == pytest.approx(np.pi / 2)
+    assert snap_yaw(-2.0) == pytest.approx(-np.pi / 2)
+
+
+def test_perturbed_plan_is_grounded_and_stacks(setup):
+    scene, env, frames, plan = setup
+    rng = np.random.default_rng([0, 21, 4])
+    bad, drawn = perturb_plan(plan, rng, xy=0.04, z=0.02, steps=2, noise=0.01)
+    assert len(bad.keyframes()) == 4 and np.abs(bad.q - plan.q).max() > 0.01
+    raw = execute_planned(bad, scene, GOAL, env, frames[0], ground=False)
+    ex = execute_planned(bad, scene, GOAL, env, frames[0], ground=True)
+    g = ex.grounding
+    assert g.applied and not g.wrong_plan, g.summary()
+    # the plan's decisions stand: the same picks and places as the raw plan's
+    gi = goal_identification(bad, scene.blocks, GOAL)
+    assert g.picks == gi["picks"] == ["B", "R"] and g.places == gi["places"] == ["G", "B"]
+    # grasps at the true block centres (localisation error only), keyframe times kept
+    for c in g.contacts:
+        if c.kind == "grasp":
+            assert np.linalg.norm(c.position[:2] - scene.blocks[c.block, :2]) < 0.01
+    assert [round(k.time, 6) for k in bad.keyframes()] == [round(c.time, 6) for c in g.contacts]
+    assert ex.report.ok and ex.outcome.success, (ex.outcome.reason, ex.report.summary())
+    assert not raw.outcome.success, raw.outcome.reason
+
+
+def test_a_wrong_plan_is_reported_and_not_fixed(setup):
+    scene, env, frames, plan = setup
+    far = shift_contacts(plan, np.tile([0.09, 0.0, 0.0], (4, 1)))  # every contact 9 cm off
+    blocks = localise_blocks(frames[0])
+    out, g = ground_contacts(far, blocks)
+    assert g.wrong_plan and not g.applied and out is far
+    assert all(c.distance > WRONG_PLAN_DISTANCE for c in g.contacts)
+    assert "wrong plan" in g.summary() and "cm from the nearest block" in g.summary()
+    # ... and the Result says so (a given plan: no planning, no model needed)
+    cfg = SimpleNamespace(seq_len=50, prefix_len=5, n_joints=8, preset="test", intention="none",
+                          observe_prefix=True)
+    p = SimpleNamespace(joints=far.q, attention=np.tile([0.5, 0.0, 0.0], (50, 1)),
+                        loss_history=[0.0])
+    res = plan_then_execute(scene, goal=GOAL, model=(None, cfg), plan=p, render_every=0, env=env)
+    j = res.to_json()
+    assert j["grounding"]["wrong_plan"] and not j["grounding"]["applied"]
+    assert "wrong plan" in res.outcome.reason and not res.outcome.success
+    assert np.allclose(res.planned.q, far.q)
+
+
+def test_only_one_contact_far_is_still_a_wrong_plan(setup):
+    scene, _, frames, plan = setup
+    shifts = np.zeros((4, 3))
+    shifts[3] = [0.0, 0.08, 0.0]  # the second release lands 8 cm beside the tower
+    far = shift_contacts(plan, shifts)
+    cs = find_contacts(far, localise_blocks(frames[0]))
+    assert [c.wrong for c in cs] == [False, False, False, True]
+    assert ground_contacts(far, localise_blocks(frames[0]))[0] is far
+
+
+def test_move_keyframes_keeps_order(setup):
+    _, _, _, plan = setup
+    k0 = [k.index for k in plan.keyframes()]
+    moved = move_keyframes(plan, [2, -2, -2, 2])
+    assert [k.index for k in moved.keyframes()] == [k0[0] + 2, k0[1] - 2, k0[2] - 2, k0[3] + 2]
+    assert [k.kind for k in moved.keyframes()] == ["grasp", "release"] * 2
