@@ -17,6 +17,8 @@ loss falls can still plan at chance). One probe row holds:
   matters for it);
 - ``val_start`` (K validation episodes): where planning starts (the encoder's output for an
   amortised model, the prior mean for free posteriors), rolled out;
+- ``*_layout_cm`` (models with the layout read-out, :mod:`vpc.layout`): the RMS distance between
+  the block places read off the intention and the true ones;
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
   samples x 10 epochs) from the 5 observed frames and the goal image.
 
@@ -205,6 +207,17 @@ def _swap_partner(goals: list[str]) -> list[int]:
     return out
 
 
+def _layout_cm(model, mu: np.ndarray, ps: ProbeSet) -> float:
+    """RMS error (cm) of the layout read-out of intentions ``mu`` against the episodes' blocks."""
+    import torch
+
+    from vpc.layout import role_targets
+
+    with torch.no_grad():
+        y = model.layout.to_metres(model.layout(torch.as_tensor(mu, dtype=torch.float32))).numpy()
+    return float(100 * np.sqrt(np.mean(np.sum((y - role_targets(ps.blocks0, ps.goals)) ** 2, -1))))
+
+
 def _follows(q: np.ndarray, ps: ProbeSet, partner: list[int]) -> float:
     """Share of plans q[i] (run in episode partner[i]'s scene) whose first grasp is nearer to the
     partner's block that i's goal picks first than to where that block stood in episode i."""
@@ -247,8 +260,12 @@ def probe(
         s_mix = _own_intentions(model, mixed, None)
         qm, _ = _rollout_joints(model, s_mix, mixed.images, mixed.joints)
         row["swap_encoder_follows"] = _follows(qm, train, partner)
+    if model.layout is not None:
+        row["own_layout_cm"] = _layout_cm(model, own, train)
     if val is not None:
         start = _own_intentions(model, val, None)
+        if model.layout is not None:
+            row["val_start_layout_cm"] = _layout_cm(model, start, val)
         qv, _ = _rollout_joints(model, start, val.images, val.joints)
         rows, dtws = _score(qv, val)
         row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws).items()})

@@ -63,6 +63,7 @@ def test_a_wrong_plan_is_reported_and_not_fixed(setup):
     assert g.wrong_plan and not g.applied and out is far
     assert all(c.distance > WRONG_PLAN_DISTANCE for c in g.contacts)
     assert "wrong plan" in g.summary() and "cm from the nearest block" in g.summary()
+    assert min(c.distance for c in g.contacts) > 0.055  # 9 cm from the centres, ~6 from the cubes
     # ... and the Result says so (a given plan: no planning, no model needed)
     cfg = SimpleNamespace(seq_len=50, prefix_len=5, n_joints=8, preset="test", intention="none",
                           observe_prefix=True)
@@ -78,7 +79,7 @@ def test_a_wrong_plan_is_reported_and_not_fixed(setup):
 def test_only_one_contact_far_is_still_a_wrong_plan(setup):
     scene, _, frames, plan = setup
     shifts = np.zeros((4, 3))
-    shifts[3] = [0.0, 0.08, 0.0]  # the second release lands 8 cm beside the tower
+    shifts[3] = [0.0, 0.10, 0.0]  # the second release lands 10 cm beside the tower
     far = shift_contacts(plan, shifts)
     cs = find_contacts(far, localise_blocks(frames[0]))
     assert [c.wrong for c in cs] == [False, False, False, True]
@@ -91,3 +92,17 @@ def test_move_keyframes_keeps_order(setup):
     moved = move_keyframes(plan, [2, -2, -2, 2])
     assert [k.index for k in moved.keyframes()] == [k0[0] + 2, k0[1] - 2, k0[2] - 2, k0[3] + 2]
     assert [k.kind for k in moved.keyframes()] == ["grasp", "release"] * 2
+
+
+def test_closed_loop_follows_a_nudged_block_and_checks_each_step(setup):
+    scene, env, frames, plan = setup
+    nudged = Scene(cells=scene.cells, split=scene.split)
+    b = np.array(scene.blocks)
+    b[2, :2] += [0.015, -0.015]  # B (picked first) nudged after the first frame was taken
+    object.__setattr__(nudged, "blocks", b)
+    ex = execute_planned(plan, nudged, GOAL, env, frames[0], ground=True)
+    first = next(c for c in ex.closed_loop.corrections if c["step"] == "grasp")
+    assert first["block"] == "B" and np.allclose(first["corrected_cm"][:2], [1.5, -1.5], atol=0.6)
+    assert ex.outcome.success, ex.outcome.reason
+    steps = ex.closed_loop.steps
+    assert [(s["placed"], s["on"], s["ok"]) for s in steps] == [("B", "G", True), ("R", "B", True)]

@@ -136,3 +136,29 @@ def test_probe_rows_are_written_and_resumed(data, tmp_path):
     rows = [json.loads(x) for x in (tmp_path / "run" / "probe.jsonl").read_text().splitlines()]
     assert calls == [2, 3] and [r["epoch"] for r in rows] == [2, 3]
     assert all(r["probe_seconds"] >= 0 and r["train_seconds"] > 0 for r in rows)
+
+
+def test_keypoint_encoder_finds_a_bright_spot_wherever_it_is(data):
+    from vpc.intention import KeypointEncoder
+
+    cfg = VPCConfig.from_preset("tiny", encoder="keypoints", encoder_channels=(4, 4))
+    enc = KeypointEncoder(cfg)
+    with torch.no_grad():  # a detector of bright pixels: every map is the image's brightness
+        enc.conv[0].weight.zero_()
+        enc.conv[0].bias.zero_()
+        enc.conv[0].weight[:, :, 2, 2] = 1.0
+        enc.conv[2].weight.zero_()
+        enc.conv[2].weight[:, :, 1, 1] = 50.0
+    for r, c in ((10, 40), (50, 12)):
+        img = -torch.ones(1, 3, 64, 64)
+        img[:, :, r - 2 : r + 2, c - 2 : c + 2] = 1.0
+        kp = enc.keypoints(img)[0].detach().view(2, -1)  # x row, y row
+        np.testing.assert_allclose(kp[0].numpy(), (c - 0.5) / 31.5 - 1.0, atol=0.05)
+        np.testing.assert_allclose(kp[1].numpy(), (r - 0.5) / 31.5 - 1.0, atol=0.05)
+    model = _model(data, encoder="keypoints", lr_encoder=3e-3, layout_weight=1.0)
+    assert isinstance(model.intention.encoder, KeypointEncoder)
+    groups = {g["name"]: g for g in make_optimizer(model, model.config).param_groups}
+    assert groups["encoder"]["lr"] == 3e-3
+    n_enc = sum(p.numel() for p in model.intention.encoder.parameters()) + sum(
+        p.numel() for p in model.layout.parameters())
+    assert sum(p.numel() for p in groups["encoder"]["params"]) == n_enc

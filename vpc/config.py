@@ -60,6 +60,9 @@ class VPCConfig:
         integration_units: units of the integration LSTM over both streams' top layers.
         head_hidden: hidden width of the attention and motor MLP heads.
         encoder_channels, encoder_hidden: the amortised intention encoder (unused if ``intention="free"``).
+        encoder: ``"conv"`` (two strided convolutions, :class:`vpc.intention.IntentionEncoder`) or
+            ``"keypoints"`` (spatial-softmax keypoints, :class:`vpc.intention.KeypointEncoder`).
+        lr_encoder: learning rate of the amortised encoder and the layout read-out (0: ``lr``).
 
     Fixed geometry:
         image_size: side of the input/predicted frames (64 in the paper and the datasets).
@@ -129,6 +132,8 @@ class VPCConfig:
     head_hidden: int = 64
     encoder_channels: tuple[int, ...] = (8, 16)
     encoder_hidden: int = 64
+    encoder: str = "conv"
+    lr_encoder: float = 0.0
     # geometry
     image_size: int = 64
     view_size: int = 32
@@ -193,6 +198,10 @@ class VPCConfig:
             problems.append(f"motor_range needs {self.n_joints} [lo, hi] pairs")
         if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
             problems.append(f"motor_sigma needs {self.n_joints} values")
+        if self.encoder not in ("conv", "keypoints"):
+            problems.append(f"encoder must be 'conv' or 'keypoints', not {self.encoder!r}")
+        if self.lr_encoder < 0:
+            problems.append("lr_encoder must be >= 0 (0: the network's lr)")
         if self.optimizer not in ("adam", "adamw"):
             problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
         if self.motor_weight <= 0 or self.layout_weight < 0:
@@ -309,6 +318,8 @@ def _coerce(name: str, value: Any) -> Any:
 #: The paper's (and this code's earlier) setting of every training lever of issue 10; a saved
 #: config that predates a field reads it from here.
 PAPER_TRAINING: dict[str, Any] = dict(
+    encoder="conv",
+    lr_encoder=0.0,
     motor_weight=1.0,
     layout_weight=0.0,
     optimizer="adam",

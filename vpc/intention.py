@@ -94,6 +94,55 @@ class IntentionEncoder(nn.Module):
         return mu, raw
 
 
+class KeypointEncoder(nn.Module):
+    """Amortised posterior through spatial-softmax keypoints (``encoder="keypoints"``).
+
+    Each frame (the last prefix frame, the goal frame) is averaged down to the view resolution
+    and passed through the same two convolutions (3 -> e1, 5x5; e1 -> K = e2, 3x3; stride 1), and
+    every one of the K maps becomes the image point it puts its mass on (a spatial soft-argmax,
+    Levine et al., JMLR 2016):
+
+        p_k(u) = softmax_u(h_k(u)),    kp_k = sum_u p_k(u) [x_u, y_u]  in [-1, 1]^2
+
+    The 2 x 2K keypoint coordinates and the prefix's sparse motor codes go through
+    Linear -> LayerNorm -> ReLU -> Linear(2 S) (last layer zero-initialised, as in
+    :class:`IntentionEncoder`). Why: the plain convolutional encoder memorised the 300 training
+    layouts (block places read back from its output at 0.6 cm on training and 10 cm on validation
+    scenes), while keypoints locate the blocks by construction, wherever they stand (2 cm on
+    validation scenes of the training combos after the same 1,500 supervised steps;
+    docs/training.md).
+    """
+
+    def __init__(self, config: VPCConfig) -> None:
+        super().__init__()
+        e1, k = config.encoder_channels
+        self.view_size = config.view_size
+        self.conv = nn.Sequential(nn.Conv2d(3, e1, 5, padding=2), nn.ReLU(), nn.Conv2d(e1, k, 3, padding=1))
+        grid = torch.linspace(-1.0, 1.0, config.view_size)
+        self.register_buffer("grid_x", grid.repeat(config.view_size), persistent=False)
+        self.register_buffer("grid_y", grid.repeat_interleave(config.view_size), persistent=False)
+        motor = config.prefix_len * config.n_joints * config.n_refs
+        self.mlp = nn.Sequential(
+            nn.Linear(4 * k + motor, config.encoder_hidden),
+            nn.LayerNorm(config.encoder_hidden),
+            nn.ReLU(),
+            nn.Linear(config.encoder_hidden, 2 * config.s0_dim),
+        )
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def keypoints(self, frame: Tensor) -> Tensor:
+        """``(B, 3, H, W)`` -> ``(B, 2K)``: the K soft-argmax points, x then y."""
+        p = self.conv(F.adaptive_avg_pool2d(frame, self.view_size)).flatten(2).softmax(-1)  # (B, K, V*V)
+        return torch.cat([p @ self.grid_x, p @ self.grid_y], -1)
+
+    def forward(self, prefix_frame: Tensor, goal_frame: Tensor, prefix_motor: Tensor) -> tuple[Tensor, Tensor]:
+        """Same interface as :class:`IntentionEncoder`."""
+        both = self.keypoints(torch.cat([prefix_frame, goal_frame], 0)).chunk(2, 0)
+        mu, raw = self.mlp(torch.cat([*both, prefix_motor.flatten(1)], -1)).chunk(2, -1)
+        return mu, raw
+
+
 class Intention(nn.Module):
     """Prior and posteriors over the initial state s0 (see the module docstring).
 
@@ -119,7 +168,7 @@ class Intention(nn.Module):
             self.register_buffer("prior_mu", torch.zeros(S))
             self.register_buffer("prior_raw", torch.full((S,), raw0))
         if self.amortised:
-            self.encoder = IntentionEncoder(config)
+            self.encoder = (KeypointEncoder if config.encoder == "keypoints" else IntentionEncoder)(config)
             self.posterior_mu = self.posterior_raw = None
         else:
             self.encoder = None

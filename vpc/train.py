@@ -66,13 +66,20 @@ def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Optimize
     ``config.optimizer``), with the paper's parameter groups:
 
     - network weights: lr ``config.lr``, weight decay ``config.weight_decay``;
+    - with ``config.lr_encoder``: the amortised encoder and the layout read-out at that lr;
     - the shared prior: lr ``config.lr``, no weight decay;
     - the free per-sequence posteriors: lr ``config.lr_posterior``, no weight decay.
     """
-    special = {id(p) for p in model.intention.prior_parameters() + model.intention.posterior_parameters()}
+    encoder = [] if model.intention.encoder is None else list(model.intention.encoder.parameters())
+    if model.layout is not None:
+        encoder += list(model.layout.parameters())
+    if not config.lr_encoder:
+        encoder = []  # one group with the weights, as before the field existed
+    special = {id(p) for p in model.intention.prior_parameters() + model.intention.posterior_parameters() + encoder}
     groups = [
         {"params": [p for p in model.parameters() if id(p) not in special], "lr": config.lr,
          "weight_decay": config.weight_decay, "name": "weights"},
+        {"params": encoder, "lr": config.lr_encoder, "weight_decay": config.weight_decay, "name": "encoder"},
         {"params": model.intention.prior_parameters(), "lr": config.lr, "weight_decay": 0.0, "name": "prior"},
         {"params": model.intention.posterior_parameters(), "lr": config.lr_posterior, "weight_decay": 0.0,
          "name": "posteriors"},
@@ -262,7 +269,8 @@ def train(
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
         for g in optimizer.param_groups:  # checkpoints before the warm-up had no base_lr
-            g.setdefault("base_lr", {"weights": cfg.lr, "prior": cfg.lr, "posteriors": cfg.lr_posterior}[g["name"]])
+            g.setdefault("base_lr", {"weights": cfg.lr, "prior": cfg.lr, "posteriors": cfg.lr_posterior,
+                                     "encoder": cfg.lr_encoder}[g["name"]])
         start = int(ck["epoch"])
         metrics = _read_metrics(out / METRICS_NAME, start)
         probe_rows = _read_metrics(out / PROBE_NAME, start)
