@@ -44,13 +44,14 @@ from kinematics.trajectory import JointTrajectory
 from robots import panda
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE
 
-WRONG_PLAN_DISTANCE = 0.05  # m, the plan's contact point to its contact pose
+WRONG_PLAN_DISTANCE = 0.05  # m, the plan's contact point from the nearest block (its volume)
 KEYFRAME_SLACK = 2  # waypoints: the plan's contact point is its lowest TCP this near a keyframe
 # where the carried cube's centre sits relative to the TCP at the release (world frame, m), by
 # the axis the fingers close along; 24 expert demonstrations per row (train split, seeds
 # 500-523): fingers along world y (yaw 0): x +1.0 +- 0.5 cm; along world x (yaw 90):
-# y -0.6 +- 0.6 cm; height +0.37 cm either way
-IN_HAND_OFFSET = {0: np.array([0.010, 0.0, 0.004]), 1: np.array([0.0, -0.006, 0.004])}
+# y -0.6 +- 0.6 cm; height +0.37 cm (+0.6 to +0.9 cm after a grounded grasp, which is at the
+# localised centre, 1 mm lower than the expert's tracked one). The closed loop measures it.
+IN_HAND_OFFSET = {0: np.array([0.010, 0.0, 0.007]), 1: np.array([0.0, -0.006, 0.007])}
 # segment durations (s) around a grasp and a release, and heights above the contact (m)
 DESCEND, GRASP_PRE_HOLD, GRASP_POST_HOLD, LIFT = 0.8, 0.25, 0.45, 0.6
 LOWER, RELEASE_PRE_HOLD, RELEASE_POST_HOLD, RETREAT = 0.8, 0.25, 0.35, 0.5
@@ -77,7 +78,13 @@ class Contact:
     plan_position: np.ndarray  # (3,) the plan's contact point (its lowest TCP near the keyframe)
     position: np.ndarray  # (3,) the contact TCP position
     yaw: float  # rad, finger-axis yaw (snapped to the cube's faces)
-    distance: float  # m, |plan_position - position|
+    distance: float  # m, plan_position from the cube taken (grasp) / the place on the support
+    segment: tuple[float, float] | None = None  # s, the re-synthesised segment around it
+
+    @property
+    def moved(self) -> float:
+        """How far (m) grounding moves the plan's contact point."""
+        return float(np.linalg.norm(self.plan_position - self.position))
 
     @property
     def wrong(self) -> bool:
@@ -86,6 +93,7 @@ class Contact:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "index": self.index, "time": round(self.time, 3),
                 "block": BLOCK_NAMES[self.block], "distance_cm": round(100 * self.distance, 2),
+                "moved_cm": round(100 * self.moved, 2),
                 "plan_tcp": np.round(self.plan_position, 4).tolist(),
                 "contact_tcp": np.round(self.position, 4).tolist(),
                 "yaw_deg": round(float(np.degrees(self.yaw)), 1), "wrong": self.wrong}
@@ -116,10 +124,11 @@ class Grounding:
             bad = [c for c in self.contacts if c.wrong]
             return "wrong plan, not grounded: " + "; ".join(
                 f"{c.kind} at waypoint {c.index} is {100 * c.distance:.1f} cm from the nearest "
-                f"block's contact pose (> {100 * WRONG_PLAN_DISTANCE:.0f} cm)" for c in bad)
+                f"block{'' if c.kind == 'grasp' else ' top'} (> {100 * WRONG_PLAN_DISTANCE:.0f} cm)"
+                for c in bad)
         if not self.applied:
             return "not grounded: " + ("; ".join(self.notes) or "no gripper keyframes")
-        moves = ", ".join(f"{c.kind} {BLOCK_NAMES[c.block]} {100 * c.distance:.1f} cm"
+        moves = ", ".join(f"{c.kind} {BLOCK_NAMES[c.block]} moved {100 * c.moved:.1f} cm"
                           for c in self.contacts)
         return f"grounded {len(self.contacts)} contacts ({moves})"
 
@@ -152,6 +161,11 @@ def _nearest(xy: np.ndarray, pos: np.ndarray, exclude=()) -> int:
     return int(np.argmin(d))
 
 
+def _box_distance(p: np.ndarray, centre: np.ndarray) -> float:
+    """Distance (m) of point ``p`` from an axis-aligned cube at ``centre`` (0 inside)."""
+    return float(np.linalg.norm(np.maximum(np.abs(np.asarray(p) - centre) - BLOCK_SIZE / 2, 0.0)))
+
+
 def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
     """The plan's grasp / release keyframes and their contact poses (see the module doc)."""
     robot = panda.pinocchio_panda()
@@ -174,7 +188,7 @@ def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
             yaw = snap_yaw(_yaw(T[:3, :3]))
             target = pos[b] - [0, 0, GRASP_BELOW_CENTRE]
             out.append(Contact("grasp", k.index, k.time, b, T[:3, 3].copy(), target, yaw,
-                               float(np.linalg.norm(T[:3, 3] - target))))
+                               _box_distance(T[:3, 3], pos[b])))
             carried, grasp_yaw = b, yaw
         elif carried is not None:
             T = robot.tcp_pose(traj.q[_lowest(k.index - 1, k.index - 1)])
@@ -183,7 +197,7 @@ def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
             cube = pos[s] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
             target = cube - in_hand_offset(grasp_yaw, yaw)
             out.append(Contact("release", k.index, k.time, s, T[:3, 3].copy(), target, yaw,
-                               float(np.linalg.norm(T[:3, 3] - target))))
+                               _box_distance(T[:3, 3], pos[s] + [0, 0, BLOCK_SIZE])))
             pos[carried] = pos[s] + [0, 0, BLOCK_SIZE]
             carried = None
     return out
@@ -275,6 +289,7 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
             before = (LOWER * fb, RELEASE_PRE_HOLD, float(np.clip(plan_z_before, LOWER_MIN, LOWER_MAX)))
             after = (RETREAT * fa, RELEASE_POST_HOLD, RETREAT_UP)
         segs.append(_Segment(c, before, after))
+        c.segment = (float(segs[-1].start), float(segs[-1].end))
     # knots: the plan's waypoints outside the segments, and the segments' own
     inside = np.zeros(len(times), bool)
     for s in segs:

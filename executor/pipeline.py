@@ -39,6 +39,7 @@ from executor.attention import attention_vs_tcp
 from executor.env import CONTROL_DT, Env
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from executor.goal import render_goal_image
+from executor.closed_loop import LoopLog, correction_events
 from executor.contact import Grounding, ground_contacts
 from executor.grounding import localise_blocks
 from executor.track import Rollout, track
@@ -216,14 +217,17 @@ class Execution(NamedTuple):
     rollout: Rollout | None
     executed: bool
     outcome: Outcome
+    closed_loop: LoopLog | None = None
 
 
 def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, env: Env,
                     first_frame: np.ndarray, *, ground: bool = True, refine: bool = True,
                     smooth: bool = True, execute_infeasible: bool = False, render_every: int = 0,
-                    prefix: int = 5, lap=None) -> Execution:
+                    prefix: int = 5, closed_loop: bool = True, lap=None) -> Execution:
     """Ground ``planned`` on the blocks localised in ``first_frame`` (when ``ground``), make it
-    feasible, execute it in ``env`` (reset to ``scene``) and verify against ``goal``."""
+    feasible, execute it in ``env`` (reset to ``scene``) and verify against ``goal``.
+    ``closed_loop`` (with grounding): re-localise before each descent and check each partial
+    stack (:mod:`executor.closed_loop`)."""
     lap = lap or (lambda name: None)
     localised = grounding = None
     if ground:
@@ -233,10 +237,14 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
     traj, report = make_trajectory(planned, scene, refine=refine, smooth=smooth,
                                    grounded=grounding is not None and grounding.applied)
     lap("feasible")
-    rollout, executed = None, False
+    rollout, executed, log = None, False, None
     if report.ok or execute_infeasible:
         env.reset(scene, q=traj.q[0])
-        rollout = track(env, traj, render_every=render_every)
+        events = None
+        if closed_loop and grounding is not None and grounding.applied:
+            log = LoopLog()
+            events = correction_events(grounding, traj, first_frame, log)
+        rollout = track(env, traj, render_every=render_every, events=events)
         executed = True
         lap("execute")
         outcome = verify(env.blocks(), goal, env.block_velocities()) if goal else Outcome(
@@ -246,13 +254,19 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
                               "kinematics report is NOT FEASIBLE: execute_infeasible=True)")
         if rollout.stopped_early:
             outcome = Outcome(False, f"stopped early: {rollout.stop_reason}; {outcome.reason}")
+        failed = log.failed_step if log is not None else None
+        if failed and not outcome.success:
+            outcome = Outcome(False, f"{outcome.reason}; step {failed['step']} failed: "
+                                     f"{failed['placed']} placed {failed['xy_off_cm']} cm off "
+                                     f"{failed['on']} (height {failed['height_cm']} cm, tilt "
+                                     f"{failed['tilt_deg']} deg)")
     else:
         outcome = Outcome(False, "not executed: the plan is infeasible after refinement "
                                  f"({report.summary(max_items=1).splitlines()[0]}); pass "
                                  "execute_infeasible=True to run it anyway")
     if grounding is not None and grounding.wrong_plan:
         outcome = Outcome(outcome.success, f"{outcome.reason} ({grounding.summary()})")
-    return Execution(planned, localised, grounding, traj, report, rollout, executed, outcome)
+    return Execution(planned, localised, grounding, traj, report, rollout, executed, outcome, log)
 
 
 def make_trajectory(planned: JointTrajectory, scene: Scene, refine: bool = True,

@@ -42,7 +42,7 @@ class Rollout:
 
 def track(env: Env, traj: JointTrajectory, *, settle: float = 0.5, render_every: int = 0,
           max_tracking_error: float = 0.5, max_contact_force: float = 300.0,
-          reset_scene=None) -> Rollout:
+          reset_scene=None, events: dict | None = None) -> Rollout:
     """Follow ``traj`` from the env's current state; then hold the last posture ``settle`` s.
 
     Args:
@@ -52,6 +52,9 @@ def track(env: Env, traj: JointTrajectory, *, settle: float = 0.5, render_every:
         max_tracking_error: rad; larger lag of an arm joint stops the run (the servos lag
             ~0.1 s x joint speed: kv/kp = 0.1 s, so fast wrist motions lag ~0.25 rad).
         max_contact_force: N; a larger normal force on a robot contact stops the run.
+        events: {tick: callback(env, traj, tick) -> traj}: closed-loop corrections; at that
+            tick (before its target is sent) the callback may return a corrected trajectory
+            (same time grid) that is followed from then on.
     """
     if reset_scene is not None:
         env.reset(reset_scene, q=traj.q[0])
@@ -63,6 +66,9 @@ def track(env: Env, traj: JointTrajectory, *, settle: float = 0.5, render_every:
     worst_err = worst_f = 0.0
     stopped, reason = False, ""
     for k in range(n + n_settle):
+        if events and k in events:
+            traj = events[k](env, traj, k)
+            closed = traj.gripper_closed()
         t = min(t0 + k * CONTROL_DT, float(traj.times[-1]))
         target = traj.at(t)
         i = min(int(np.searchsorted(traj.times, t, side="right")) - 1, len(traj) - 1)

@@ -10,7 +10,11 @@ from executor.contact import WRONG_PLAN_DISTANCE, find_contacts, ground_contacts
 from executor.env import CONTROL_DT, Env
 from executor.expert import Expert, stored_ticks
 from executor.grounding import localise_blocks
-from executor.pipeline import execute_planned, goal_identification, observe, plan_then_execute
+from executor.closed_loop import LoopLog, correction_events
+from executor.pipeline import (execute_planned, goal_identification, make_trajectory, observe,
+                               plan_then_execute)
+from executor.track import track
+from executor.verify import verify
 from kinematics import JointTrajectory
 from kinematics.perturb import move_keyframes, perturb_plan, shift_contacts
 from robots.scene import Scene
@@ -100,9 +104,18 @@ def test_closed_loop_follows_a_nudged_block_and_checks_each_step(setup):
     b = np.array(scene.blocks)
     b[2, :2] += [0.015, -0.015]  # B (picked first) nudged after the first frame was taken
     object.__setattr__(nudged, "blocks", b)
-    ex = execute_planned(plan, nudged, GOAL, env, frames[0], ground=True)
-    first = next(c for c in ex.closed_loop.corrections if c["step"] == "grasp")
+    grounded, g = ground_contacts(plan, localise_blocks(frames[0]))
+    traj, report = make_trajectory(grounded, scene, grounded=True)  # planned before the nudge
+    assert report.ok, report.summary()
+    env.reset(nudged, q=traj.q[0])
+    track(env, traj)  # open loop: the grasp misses the nudged block
+    assert not verify(env.blocks(), GOAL, env.block_velocities()).success
+    log = LoopLog()
+    env.reset(nudged, q=traj.q[0])
+    track(env, traj, events=correction_events(g, traj, frames[0], log))
+    first = next(c for c in log.corrections if c["step"] == "grasp")
     assert first["block"] == "B" and np.allclose(first["corrected_cm"][:2], [1.5, -1.5], atol=0.6)
-    assert ex.outcome.success, ex.outcome.reason
-    steps = ex.closed_loop.steps
+    out = verify(env.blocks(), GOAL, env.block_velocities())
+    assert out.success, (out.reason, log.to_dict())
+    steps = log.steps
     assert [(s["placed"], s["on"], s["ok"]) for s in steps] == [("B", "G", True), ("R", "B", True)]

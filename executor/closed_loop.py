@@ -1,0 +1,216 @@
+"""Closed-loop correction while a grounded plan executes (beyond open-loop tracking).
+
+Grounding (:mod:`executor.contact`) places the contacts from the first camera frame. During
+execution things drift: a block may have been nudged, and a carried cube slides along the
+finger pads while it is lifted (up to ~2 cm, in the expert's demonstrations too). So, as the
+trajectory is tracked (:func:`executor.track.track` with ``events``):
+
+* **before each grasp descent** the target block is re-localised in the current camera frame
+  (the table plane through its centre); if it moved (more than ``MIN_CORRECTION``, less than
+  ``MAX_CORRECTION``, and enough of it is seen) the rest of the segment is shifted by that
+  much;
+* **before each release lowering** the carried cube is localised in the hand
+  (:func:`executor.grounding.localise_carried`; only where the camera looks between the
+  fingers, otherwise the expected in-hand offset of grounding stands) and the lowering,
+  release and retreat are shifted so that the cube, not the TCP, lands on the support;
+* **after each release** (the end of its retreat) the partial stack is verified: is the cube
+  just placed on its support, aligned and upright? The step that failed is reported.
+
+A shift is applied by re-solving each control sample of the remaining segment for its TCP
+moved by the correction (mink IK, posture kept), blended in over ``BLEND_IN`` s and out over
+``BLEND_OUT`` s after the segment. Images only: the simulator state is read solely to judge
+the partial stacks, as :func:`executor.verify.verify` judges the final one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from executor.contact import IN_HAND_OFFSET, Grounding, _yaw, in_hand_offset
+from executor.env import CONTROL_DT, Env
+from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
+from executor.grounding import HypothesisRenderer, colour_masks
+from executor.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, _tilt_deg
+from kinematics.ik import TcpIK, se3
+from kinematics.trajectory import JointTrajectory
+from robots import panda
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE
+
+MIN_CORRECTION, MAX_CORRECTION = 0.003, 0.03  # m
+BLEND_IN, BLEND_OUT = 0.3, 0.6  # s
+MIN_PIXELS = 5  # a block seen with fewer pixels is not re-localised
+MIN_CONTRAST = 4  # px: the best hypothesis must explain the image this much better than the worst
+XY = np.eye(3)[:2]
+
+
+@dataclass
+class LoopLog:
+    """What the closed loop measured and corrected, and the partial stacks."""
+
+    corrections: list[dict] = field(default_factory=list)
+    steps: list[dict] = field(default_factory=list)
+
+    @property
+    def failed_step(self) -> dict | None:
+        return next((s for s in self.steps if not s["ok"]), None)
+
+    def to_dict(self) -> dict:
+        return {"corrections": self.corrections, "steps": self.steps}
+
+
+def _shift(traj: JointTrajectory, delta: np.ndarray, k0: int, k_full: int, k_end: int,
+           k_out: int, ik: TcpIK) -> JointTrajectory:
+    """Move the TCP of samples k0.. by ``delta`` (3,) m: ramped in to k_full, held to k_end,
+    ramped out to k_out."""
+    robot = panda.pinocchio_panda()
+    q = np.array(traj.q, float)
+    n = len(q)
+    prev = q[k0]
+    for k in range(k0, min(k_out, n)):
+        if k < k_full:
+            w = (k - k0 + 1) / max(k_full - k0, 1)
+        elif k <= k_end:
+            w = 1.0
+        else:
+            w = 1.0 - (k - k_end) / max(k_out - k_end, 1)
+        if w <= 0:
+            continue
+        T = robot.tcp_pose(q[k])
+        qi, _ = ik.solve(se3(T[:3, 3] + w * delta, T[:3, :3]), q0=prev, dt=0.1, max_iters=20,
+                         posture=q[k])
+        q[k, :7] = qi[:7]
+        prev = q[k]
+    return traj.with_q(q)
+
+
+def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: np.ndarray,
+                      log: LoopLog) -> dict:
+    """The ``events`` for :func:`executor.track.track` that close the loop (module doc).
+    ``first_frame``: the image grounding localised the blocks in."""
+    ik = TcpIK()
+    robot = panda.pinocchio_panda()
+    t0 = float(traj.times[0])
+    tick = lambda t: int(round((t - t0) / CONTROL_DT))  # noqa: E731
+    events: dict = {}
+    contacts = grounding.contacts
+    cache: list[HypothesisRenderer] = []
+
+    def renderer() -> HypothesisRenderer:
+        if not cache:
+            cache.append(HypothesisRenderer())
+        return cache[0]
+
+    support_shift: dict[int, np.ndarray] = {}  # release n -> its support's measured displacement
+
+    def _find(env, img, block, expected, axes, yaw, entry, min_px=None, span=MAX_CORRECTION):
+        """The block's centre by analysis by synthesis, or None (noted in ``entry``)."""
+        seen_px = int(colour_masks(img)[block].sum())
+        need = MIN_PIXELS if min_px is None else min_px
+        if seen_px < need:
+            entry["note"] = f"{BLOCK_NAMES[block]} hardly seen ({seen_px} px): kept"
+            log.corrections.append(entry)
+            return None
+        centre, best, worst = renderer().search(img, block, env.joints(), expected, axes, yaw,
+                                                span=span)
+        entry["pixels"], entry["mismatch_px"] = seen_px, best
+        log.corrections.append(entry)
+        if worst - best < MIN_CONTRAST:
+            entry["note"] = "the image does not tell where it is: kept"
+            return None
+        return centre
+
+    def _relocalise_support(env, img, n):
+        # the support of the release after grasp n, seen while the hand is away from it
+        if n + 1 >= len(contacts) or contacts[n + 1].kind != "release":
+            return
+        c, g = contacts[n + 1], contacts[n]
+        centre = c.position + in_hand_offset(g.yaw, c.yaw) - [0, 0, BLOCK_SIZE + RELEASE_GAP]
+        entry = {"step": "support", "block": BLOCK_NAMES[c.block]}
+        seen = _find(env, img, c.block, centre, XY, 0.0, entry)
+        if seen is None:
+            return
+        d = np.zeros(3)
+        d[:2] = seen[:2] - centre[:2]
+        entry["moved_cm"] = round(100 * float(np.linalg.norm(d)), 2)
+        if MIN_CORRECTION < np.linalg.norm(d) < MAX_CORRECTION:
+            support_shift[n + 1] = d
+            entry["corrected_cm"] = np.round(100 * d, 2).tolist()
+
+    def window(c):
+        k0, k_end = tick(c.segment[0]), tick(c.segment[1])
+        return k0, k0 + int(round(BLEND_IN / CONTROL_DT)), k_end, k_end + int(round(BLEND_OUT / CONTROL_DT))
+
+    for n, c in enumerate(contacts):
+        if c.segment is None:
+            continue
+        if c.kind == "grasp":
+            def on_descent(env: Env, tr, k, c=c, n=n):
+                img = env.render()
+                _relocalise_support(env, img, n)
+                expected = c.position + [0, 0, GRASP_BELOW_CENTRE]
+                entry = {"step": c.kind, "block": BLOCK_NAMES[c.block], "tick": k}
+                seen = _find(env, img, c.block, expected, XY, 0.0, entry)
+                if seen is None:
+                    return tr
+                d = np.zeros(3)
+                d[:2] = seen[:2] - expected[:2]
+                entry["moved_cm"] = round(100 * float(np.linalg.norm(d)), 2)
+                if MIN_CORRECTION < np.linalg.norm(d) < MAX_CORRECTION:
+                    entry["corrected_cm"] = np.round(100 * d, 2).tolist()
+                    return _shift(tr, d, *window(c), ik)
+                return tr
+
+            events[window(c)[0]] = on_descent
+        else:
+            grasp = next(g for g in reversed(contacts[:n]) if g.kind == "grasp")
+
+            def on_lower(env: Env, tr, k, c=c, grasp=grasp, n=n):
+                tr = _lower(env, tr, k, c, grasp)
+                d = support_shift.get(n)
+                return tr if d is None else _shift(tr, d, *window(c), ik)
+
+            def _lower(env: Env, tr, k, c, grasp):
+                T = robot.tcp_pose(env.joints())
+                entry = {"step": c.kind, "block": BLOCK_NAMES[grasp.block], "tick": k}
+                a = T[:3, 0].copy()
+                a[2] = 0
+                a /= np.linalg.norm(a)
+                expected = in_hand_offset(grasp.yaw, c.yaw)
+                origin = T[:3, 3] + [0, 0, expected[2]]
+                # along the free axis, and in height (the cube's height in the hand varies by
+                # a few mm, and the camera looks down obliquely: the two are confounded)
+                seen = _find(env, env.render(), grasp.block, origin, np.stack([a, [0, 0, 1.0]]),
+                             _yaw(T), entry, span=[MAX_CORRECTION, 0.01])
+                if seen is None:
+                    entry["note"] = entry.get("note", "") + " (expected in-hand offset kept)"
+                    return tr
+                measured = float((seen - T[:3, 3]) @ a)
+                slip = measured - float(expected @ a)
+                entry["in_hand_cm"] = round(100 * measured, 2)
+                d = -slip * a
+                if MIN_CORRECTION < abs(slip) < MAX_CORRECTION:
+                    entry["corrected_cm"] = np.round(100 * d, 2).tolist()
+                    return _shift(tr, d, *window(c), ik)
+                return tr
+
+            def after_release(env: Env, tr, k, c=c, grasp=grasp):
+                b = env.blocks()
+                up, down = b[grasp.block], b[c.block]
+                dxy = float(np.linalg.norm(up[:2] - down[:2]))
+                dz = float(up[2] - down[2])
+                tilt = _tilt_deg(up[3:])
+                ok = dxy <= XY_TOL and abs(dz - BLOCK_SIZE) <= Z_TOL and tilt <= TILT_TOL_DEG
+                log.steps.append({
+                    "step": len(log.steps) + 1, "placed": BLOCK_NAMES[grasp.block],
+                    "on": BLOCK_NAMES[c.block], "ok": bool(ok), "xy_off_cm": round(100 * dxy, 2),
+                    "height_cm": round(100 * dz, 2), "tilt_deg": round(tilt, 1)})
+                return tr
+
+            events[window(c)[0]] = on_lower
+            events[min(window(c)[2], len(traj) - 1)] = after_release
+    return events
+
+
+__all__ = ["LoopLog", "correction_events", "IN_HAND_OFFSET"]
