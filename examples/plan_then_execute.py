@@ -1,6 +1,10 @@
 """The Python API in a few lines: plan a stack with VPC, make it feasible, execute, verify.
 
-    python examples/plan_then_execute.py [--run RUN_DIR] [--goal BGR] [--seed 3] [--fast]
+    python examples/plan_then_execute.py [--run RUN_DIR] [--goal BGR] [--seed 3] [--fast] [--no-ground]
+
+Grounding is on by default: the plan's grasps and releases get contact poses from the blocks
+seen in the camera image, and the motion is corrected in closed loop; --no-ground executes the
+raw plan (made feasible), which measures the plan itself.
 """
 
 import argparse
@@ -13,14 +17,17 @@ ap.add_argument("--goal", default="BGR")
 ap.add_argument("--seed", type=int, default=3)
 ap.add_argument("--fast", action="store_true", help="a 2x2x1 planning protocol (smoke test)")
 ap.add_argument("--out", default="out/example")
+ap.add_argument("--no-ground", action="store_true", help="execute the raw plan (no grounding)")
 args = ap.parse_args()
 
 scene = Scene.sample(split="test", seed=args.seed)  # blocks on the 8x8 test grid
-result = plan_then_execute(scene, goal=args.goal, model=args.run,
+result = plan_then_execute(scene, goal=args.goal, model=args.run, ground=not args.no_ground,
                            plan_kwargs={"epochs": 2, "samples": 2, "restarts": 1} if args.fast else None,
                            execute_infeasible=args.fast)
 print("success:", result.outcome.success, "-", result.outcome.reason)
 print(result.report.summary(max_items=1))          # the kinematics verdict
 print("plan picks", result.goal_identification)     # which blocks the plan grasps / places on
+if result.grounding is not None:
+    print(result.grounding.summary())               # contact poses, or: a wrong plan, left alone
 result.save_figures(f"{args.out}/figures")          # mental simulation strip, attention, motor
 result.save_html(f"{args.out}/replay.html")         # meshcat replay (robot + plan ghost)

@@ -36,5 +36,5 @@ episodes = select_episodes(test.goals, None)
 protocol = {"epochs": args.plan_epochs, "samples": 4, "restarts": 2}
 print(comparison_table([evaluate_run(out / "run", test, episodes, **protocol)]))
 # ... and executed in MuJoCo: stacking success and goal identification
-# (grounds=(False, True) executes every plan with and without grounding: the ablation)
+# (each plan executed raw and with contact-pose grounding: the paired ablation)
 print(executed_table(execute_episodes(out / "run", str(out / "test.h5"), episodes, plan_kwargs=protocol)))

@@ -177,7 +177,11 @@ def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--goal", required=need_goal, default=None,
                    help="goal order, base first: RGB RBG GRB GBR BRG BGR")
     s.add_argument("--run", default=None, help="run directory (default: the shipped checkpoint)")
-    s.add_argument("--ground", action="store_true", help="snap grasps/places to blocks seen in the image")
+    s.add_argument("--no-ground", dest="ground", action="store_false",
+                   help="execute the raw plan (made feasible), without contact-pose grounding on "
+                        "the blocks seen in the image: measures the plan itself")
+    s.add_argument("--ground", dest="ground", action="store_true", help=argparse.SUPPRESS)
+    s.set_defaults(ground=True)
     s.add_argument("--no-refine", action="store_true", help="skip the mink refinement")
     s.add_argument("--no-smooth", action="store_true", help="skip the casadi smoothing")
     s.add_argument("--execute-infeasible", action="store_true",
@@ -227,8 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--execute", action="store_true",
                    help="also execute every plan in MuJoCo: success, goal identification, "
                         "attention vs TCP (written under 'executed' in the JSON)")
-    e.add_argument("--ground", choices=["off", "on", "both"], default="off",
-                   help="with --execute: grounding switch (both = the ablation)")
+    e.add_argument("--ground", choices=["off", "on", "both"], default="both",
+                   help="with --execute: grounding switch (default both: each plan executed raw "
+                        "and grounded)")
     e.set_defaults(func=_eval_with_execute(e.get_default("func")))
 
     r = sub.add_parser(

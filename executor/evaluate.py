@@ -30,11 +30,12 @@ def _aggregate(rows: list[dict]) -> dict:
             "centre_baseline_mean_px": mean("centre_baseline_mean_px")}
 
 
-def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool, ...] = (False,),
+def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool, ...] = (False, True),
                      plan_kwargs: dict | None = None, seed: int = 0, progress=None) -> list[dict]:
     """Rows and aggregates (all / seen / unseen) of executed plans for one run: one result per
-    grounding setting in ``grounds``. Each episode is planned once and that plan is executed
-    under every setting, so the grounding ablation is paired."""
+    grounding setting in ``grounds`` (default both: the raw plan and the grounded one). Each
+    episode is planned once and that plan is executed under every setting, so the grounding
+    ablation is paired."""
     import h5py
 
     model = load_model(run)
@@ -60,6 +61,8 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
                             "order_right": bool(gi.get("order_right")),
                             "attention_mean_px": res.attention["mean_px"],
                             "centre_baseline_mean_px": res.attention["centre_baseline_mean_px"],
+                            "grounding": None if res.grounding is None else res.grounding.summary(),
+                            "wrong_plan": bool(res.grounding is not None and res.grounding.wrong_plan),
                             "plan_seconds": res.timings.get("plan", 0.0),
                             "seconds": time.perf_counter() - t})
             if progress:
