@@ -88,11 +88,20 @@ def plan_metrics(joints: np.ndarray, blocks0: np.ndarray, goal: str) -> dict[str
             "picks": gi["picks"], "places": gi["places"]}
 
 
-def summarise(rows: list[dict[str, Any]], dtws: list[float] | None = None) -> dict[str, float]:
-    """Means over plans: order (share), two_grasps (share), |errors| (cm, NaN-skipping), DTW."""
+def summarise(
+    rows: list[dict[str, Any]], dtws: list[float] | None = None, seen: list[bool] | None = None
+) -> dict[str, float]:
+    """Means over plans: order (share), two_grasps (share), |errors| (cm, NaN-skipping), DTW;
+    with ``seen`` (per plan: is its goal combo one of the training combos) also ``order_seen``
+    and ``order_unseen``."""
     out: dict[str, float] = {"n": len(rows)}
     if not rows:
         return out
+    if seen is not None:
+        for name, want in (("seen", True), ("unseen", False)):
+            sel = [r["order"] for r, s in zip(rows, seen) if s == want]
+            out[f"order_{name}"] = float(np.mean(sel)) if sel else None
+            out[f"n_{name}"] = len(sel)
     out["order"] = float(np.mean([r["order"] for r in rows]))
     out["two_grasps"] = float(np.mean([r["two_grasps"] for r in rows]))
     for key in ("grasp_xy_cm", "grasp_z_cm", "release_xy_cm", "release_z_cm"):
@@ -191,6 +200,7 @@ def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.nd
 
 
 def _score(q: np.ndarray, ps: ProbeSet) -> tuple[list[dict[str, Any]], list[float]]:
+    """Per-plan task metrics and DTW against the episodes' demonstrations."""
     from vpc.metrics import joint_dtw
 
     rows = [plan_metrics(q[i], ps.blocks0[i], ps.goals[i]) for i in range(len(q))]
@@ -236,6 +246,7 @@ def probe(
     val: ProbeSet | None = None,
     *,
     references: dict[str, float] | None = None,
+    train_combos: tuple[str, ...] | None = None,
     protocol: dict[str, int] | None = None,
     seed: int = 0,
 ) -> dict[str, Any]:
@@ -268,7 +279,9 @@ def probe(
             row["val_start_layout_cm"] = _layout_cm(model, start, val)
         qv, _ = _rollout_joints(model, start, val.images, val.joints)
         rows, dtws = _score(qv, val)
-        row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws).items()})
+        combos = set(train_combos or train.goals)
+        seen = [g in combos for g in val.goals]
+        row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws, seen).items()})
         p = dict(PROBE_PROTOCOL if protocol is None else protocol)
         if p.get("epochs", 0) > 0:
             Tg = model.config.prefix_len
@@ -276,7 +289,7 @@ def probe(
                                    seed=seed, **p)
             qe = np.stack([pl.joints for pl in plans]).astype(np.float64)
             rows, dtws = _score(qe, val)
-            row.update({f"val_er_{k}": v for k, v in summarise(rows, dtws).items()})
+            row.update({f"val_er_{k}": v for k, v in summarise(rows, dtws, seen).items()})
             row["val_er_protocol"] = p
     row["probe_wall_s"] = time.perf_counter() - t0
     return row
@@ -297,6 +310,7 @@ def make_probe(
     def run(model, epoch: int) -> dict[str, Any]:
         if "refs" not in cache:
             cache["refs"] = motor_references(model, train_ds.joints)
-        return probe(model, tr, va, references=cache["refs"], protocol=protocol, seed=seed)
+        return probe(model, tr, va, references=cache["refs"], protocol=protocol, seed=seed,
+                     train_combos=tuple(sorted(set(train_ds.goals))))
 
     return run

@@ -42,7 +42,7 @@ def test_probe_cli_and_train_flag(tiny_run, tmp_path, capsys):
     assert rc == 0
     row = json.loads(out.read_text())
     for key in ("ref_time_mean", "motor_own_closed_loop", "own_order", "own_grasp_xy_cm", "own_dtw",
-                "swap_follows", "swap_encoder_follows", "val_start_order", "val_er_order", "val_er_dtw"):
+                "swap_follows", "swap_encoder_follows", "val_start_order", "val_er_order", "val_er_order_seen", "val_er_dtw"):
         assert key in row, key
     rc = main(["train", "--data", data, "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "r"),
                "--probe-every", "1"])
