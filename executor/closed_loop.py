@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from executor.contact import IN_HAND_OFFSET, Grounding, _yaw, in_hand_offset
@@ -40,8 +41,11 @@ from robots.scene import BLOCK_NAMES, BLOCK_SIZE
 
 MIN_CORRECTION, MAX_CORRECTION = 0.003, 0.03  # m
 BLEND_IN, BLEND_OUT = 0.3, 0.6  # s
-MIN_PIXELS = 5  # a block seen with fewer pixels is not re-localised
-MIN_CONTRAST = 4  # px: the best hypothesis must explain the image this much better than the worst
+# the closed loop reads the fixed camera at this resolution (a pixel is ~1 cm on the table at
+# 64 px and ~1.7 cm along the camera's depth: too coarse to tell where a cube sits in the hand)
+IMAGE_SIZE = 128
+MIN_PIXELS = 8  # a block seen with fewer pixels (at IMAGE_SIZE) is not re-localised
+MIN_CONTRAST = 16  # px: the best hypothesis must explain the image this much better than the worst
 XY = np.eye(3)[:2]
 
 
@@ -95,12 +99,20 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
     tick = lambda t: int(round((t - t0) / CONTROL_DT))  # noqa: E731
     events: dict = {}
     contacts = grounding.contacts
-    cache: list[HypothesisRenderer] = []
+    cache: dict = {}
 
     def renderer() -> HypothesisRenderer:
-        if not cache:
-            cache.append(HypothesisRenderer())
-        return cache[0]
+        if "hyp" not in cache:
+            cache["hyp"] = HypothesisRenderer(IMAGE_SIZE)
+        return cache["hyp"]
+
+    def frame(env: Env) -> np.ndarray:
+        """The current camera frame at ``IMAGE_SIZE`` (the model's frames are 64 x 64)."""
+        if "cam" not in cache:
+            cache["cam"] = mujoco.Renderer(env.model, IMAGE_SIZE, IMAGE_SIZE)
+        r = cache["cam"]
+        r.update_scene(env.data, camera=env.camera)
+        return r.render().copy()
 
     support_shift: dict[int, np.ndarray] = {}  # release n -> its support's measured displacement
 
@@ -147,7 +159,7 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
             continue
         if c.kind == "grasp":
             def on_descent(env: Env, tr, k, c=c, n=n):
-                img = env.render()
+                img = frame(env)
                 _relocalise_support(env, img, n)
                 expected = c.position + [0, 0, GRASP_BELOW_CENTRE]
                 entry = {"step": c.kind, "block": BLOCK_NAMES[c.block], "tick": k}
@@ -181,7 +193,7 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
                 origin = T[:3, 3] + [0, 0, expected[2]]
                 # along the free axis, and in height (the cube's height in the hand varies by
                 # a few mm, and the camera looks down obliquely: the two are confounded)
-                seen = _find(env, env.render(), grasp.block, origin, np.stack([a, [0, 0, 1.0]]),
+                seen = _find(env, frame(env), grasp.block, origin, np.stack([a, [0, 0, 1.0]]),
                              _yaw(T), entry, span=[MAX_CORRECTION, 0.01])
                 if seen is None:
                     entry["note"] = entry.get("note", "") + " (expected in-hand offset kept)"

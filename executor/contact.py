@@ -6,11 +6,12 @@ moments, from the blocks localised in the first camera image (:mod:`executor.gro
 never simulator state) and the scene's known geometry:
 
 * **grasp** (a close keyframe): the block taken is the localised block nearest in xy to the
-  plan's TCP there (of a stack, the top one). The contact pose is that block's centre less
+  plan's contact point (its lowest TCP within ``KEYFRAME_SLACK`` waypoints of the keyframe: a
+  decoded plan's gripper and arm can disagree by a step or two; of a stack, the top block). The contact pose is that block's centre less
   the expert's ``GRASP_BELOW_CENTRE``, pointing down, with the plan's yaw snapped to the
   cube's nearest face pair (the cubes stand axis-aligned).
 * **release** (the open keyframe after it): the support is the nearest other block to the
-  plan's TCP at its last closed waypoint. The contact pose puts the carried cube's bottom
+  plan's contact point there (lowest TCP near its last closed waypoint). The contact pose puts the carried cube's bottom
   ``RELEASE_GAP`` above the support's top (its height after earlier places), less the
   carried cube's expected offset in the hand (``IN_HAND_OFFSET``: it slides along the pads
   while lifted; measured on the expert's demonstrations).
@@ -25,10 +26,11 @@ Every knot is solved with mink IK (:class:`kinematics.ik.TcpIK`), posture toward
 Joint limits, collisions, velocities and accelerations are left to
 :func:`kinematics.make_feasible`.
 
-Grounding never changes which block is picked or what it is placed on. A keyframe more than
-``WRONG_PLAN_DISTANCE`` from its contact pose (i.e. from every block: a plan that grasps or
-places nowhere near one) is a *wrong* plan, not an imprecise one: the plan is then returned
-unchanged, and :class:`Grounding` says which keyframe was how far off.
+Grounding never changes which block is picked or what it is placed on. A plan whose contact
+point is more than ``WRONG_PLAN_DISTANCE`` from every block (from the cube it would take, or
+from the cube-sized place on top of the support it would release onto) is a *wrong* plan, not
+an imprecise one: it is returned unchanged, and :class:`Grounding` says which keyframe was how
+far off. Execution then closes the loop on the camera (:mod:`executor.closed_loop`).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ KEYFRAME_SLACK = 2  # waypoints: the plan's contact point is its lowest TCP this
 # localised centre, 1 mm lower than the expert's tracked one). The closed loop measures it.
 IN_HAND_OFFSET = {0: np.array([0.010, 0.0, 0.007]), 1: np.array([0.0, -0.006, 0.007])}
 # segment durations (s) around a grasp and a release, and heights above the contact (m)
-DESCEND, GRASP_PRE_HOLD, GRASP_POST_HOLD, LIFT = 0.8, 0.25, 0.45, 0.6
+DESCEND, GRASP_PRE_HOLD, GRASP_POST_HOLD, LIFT = 0.8, 0.25, 0.6, 1.0
 LOWER, RELEASE_PRE_HOLD, RELEASE_POST_HOLD, RETREAT = 0.8, 0.25, 0.35, 0.5
 HOVER_MIN, HOVER_MAX = 0.08, 0.15  # descent start above the grasp contact
 LIFT_MIN, LIFT_MAX = 0.12, 0.20  # lift end above the grasp contact
@@ -118,6 +120,12 @@ class Grounding:
     @property
     def places(self) -> list[str]:
         return [BLOCK_NAMES[c.block] for c in self.contacts if c.kind == "release"]
+
+    def grasp_windows(self) -> list[tuple[str, float, float]]:
+        """(obstacle, t0, t1) of each grasp in progress: the closing fingers may touch the block
+        (for :func:`kinematics.make_feasible`'s ``grasp_windows``)."""
+        return [(f"block_{BLOCK_NAMES[c.block]}", c.time - GRIPPER_RAMP / 2 - 0.1,
+                 c.time + GRIPPER_RAMP / 2) for c in self.contacts if c.kind == "grasp"]
 
     def summary(self) -> str:
         if self.wrong_plan:

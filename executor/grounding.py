@@ -55,10 +55,10 @@ class HypothesisRenderer:
     with a camera image. Handles occlusion by the hand and fingers exactly, which a colour
     centroid cannot. Reads no simulator state: only the model, the camera and the joints."""
 
-    def __init__(self):
+    def __init__(self, image_size: int = 64):
         from executor.env import Env
 
-        self.env = Env()
+        self.env = Env(image_size=image_size)
         self.env.reset(_park_scene(), settle=0.0)
 
     def mismatch(self, mask: np.ndarray, block: int, q8: np.ndarray, centre: np.ndarray,

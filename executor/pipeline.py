@@ -234,8 +234,9 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
         localised = localise_blocks(first_frame)
         planned, grounding = ground_contacts(planned, localised, prefix=prefix)
     lap("ground")
-    traj, report = make_trajectory(planned, scene, refine=refine, smooth=smooth,
-                                   grounded=grounding is not None and grounding.applied)
+    applied = grounding is not None and grounding.applied
+    traj, report = make_trajectory(planned, scene, refine=refine, smooth=smooth, grounded=applied,
+                                   grounding=grounding if applied else None)
     lap("feasible")
     rollout, executed, log = None, False, None
     if report.ok or execute_infeasible:
@@ -270,18 +271,22 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
 
 
 def make_trajectory(planned: JointTrajectory, scene: Scene, refine: bool = True,
-                    smooth: bool = True, grounded: bool = False) -> tuple[JointTrajectory, Report]:
+                    smooth: bool = True, grounded: bool = False,
+                    grounding: Grounding | None = None) -> tuple[JointTrajectory, Report]:
     """The kinematics stage with its two switches: both on = :func:`kinematics.make_feasible`;
     otherwise upsample to the control rate, apply the enabled stage, and check.
 
     ``grounded``: the plan's grasps are at localised block centres, so its closing fingers pass
     within millimetres of the block they take; such near misses are the grasp itself, not
-    something to smooth around (``repair_margin=0``: only real contacts are repaired)."""
+    something to smooth around (``repair_margin=0``: only real contacts are repaired), and
+    with ``grounding`` the finger contacts of its grasps in progress are exempt."""
     import kinematics
 
     if refine and smooth:
         if grounded:
-            return make_feasible(planned, scene, dt=CONTROL_DT, repair_margin=0.0)
+            windows = None if grounding is None else grounding.grasp_windows()
+            return make_feasible(planned, scene, dt=CONTROL_DT, repair_margin=0.0,
+                                 grasp_windows=windows)
         return make_feasible(planned, scene, dt=CONTROL_DT)
     traj = planned.resample(CONTROL_DT)
     if refine:

@@ -66,6 +66,22 @@ def _with_margin(report: Report, min_distance: float) -> Report:
     return replace(report, ok=not keep, violations=keep)
 
 
+def _exempt(report: Report, windows) -> Report:
+    """Drop finger-pad collisions with a block during a grasp in progress: ``windows`` are
+    (obstacle name, t0, t1); a closing hand is *meant* to touch the block it takes, and a
+    plan's gripper channel shows the fingers half-closed there while the real command
+    (binary, at the keyframe) has them open."""
+    if not windows:
+        return report
+    def exempt(v):
+        return (v.pair is not None and v.kind.endswith("collision") and "finger" in v.pair[0]
+                and any(v.pair[1] == name and t0 <= v.time <= t1 for name, t0, t1 in windows))
+    keep = tuple(v for v in report.violations if not exempt(v))
+    if len(keep) == len(report.violations):
+        return report
+    return replace(report, ok=not keep, violations=keep)
+
+
 def _input_keyframe_pins(traj: JointTrajectory, r_in: Report, up: JointTrajectory,
                          refined: JointTrajectory) -> list[tuple[float, np.ndarray]]:
     """Arm-joint pins at the input's own waypoints on both sides of each of its gripper
@@ -130,6 +146,7 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
                   max_rounds: int = 4, repair_margin: float = 0.003,
                   cut_margin: float = 0.006, cut_neighbours: int = 2,
                   refine_kw: dict | None = None, smooth_kw: dict | None = None,
+                  grasp_windows: list[tuple[str, float, float]] | None = None,
                   ) -> tuple[JointTrajectory, Report]:
     """Turn a (decoded) joint plan into a feasible trajectory at the control rate.
 
@@ -150,6 +167,9 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
         cut_margin: clearance (m) the linearised collision constraints ask for.
         cut_neighbours: samples on each side of an offending one that get the cut too.
         refine_kw, smooth_kw: keyword arguments for :func:`refine` / :func:`smooth`.
+        grasp_windows: (obstacle, t0, t1): finger contacts with that block (e.g. "block_G")
+            between t0 and t1 are a grasp in progress, not collisions (a grounded plan's grasp
+            is at the localised block centre, a few mm of localisation error from the real one).
 
     Returns:
         (trajectory on the ``dt`` grid, final report). ``report.ok`` tells whether it may be
@@ -159,11 +179,11 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     refine_kw, smooth_kw = dict(refine_kw or {}), dict(smooth_kw or {})
     world = build_collision_world()
     notes = []
-    r_in = check(traj, scene, world=world)
+    r_in = _exempt(check(traj, scene, world=world), grasp_windows)
     verdict = "feasible" if r_in.ok else ", ".join(f"{n} {k}" for k, n in r_in.counts().items())
     notes.append(f"input ({len(traj)} waypoints): {verdict}")
     up = traj if traj.is_uniform(dt) else traj.resample(dt)
-    r_up = check(up, scene, world=world) if up is not traj else r_in
+    r_up = _exempt(check(up, scene, world=world), grasp_windows) if up is not traj else r_in
     bad = r_up.infeasible_poses()
     refined = refine(up, scene, r_up, world=world, **refine_kw)
     notes.append(f"resampled to {len(up)} samples at dt={dt:g} s; refined {len(bad)} "
@@ -179,12 +199,12 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
                                                     else ""))
         if not info.success:
             out = refined
-            report = check(out, scene, world=world)
+            report = _exempt(check(out, scene, world=world), grasp_windows)
             notes.append("smoothing failed: returning the refined, unsmoothed trajectory")
             break
         out = smoothed
         # near misses (closer than repair_margin) count too: the linearisation is approximate
-        report = check(out, scene, world=world, min_distance=repair_margin)
+        report = _exempt(check(out, scene, world=world, min_distance=repair_margin), grasp_windows)
         if report.ok or rnd == max_rounds - 1:
             break
         if any(v.kind in ("joint_limit",) for v in report.violations):
