@@ -1,0 +1,109 @@
+"""Can the amortised encoder read the block layout from a scene it has not seen? (issue 10)
+
+The intention encoder alone is trained, supervised, to give the layout read-out
+(:mod:`vpc.layout`: the base, middle and top blocks' xy from the last observed frame, the goal
+image and the observed joints), with no network around it. Then the read-out's RMS error (cm)
+is measured on training scenes and on validation scenes (test grid, another seed), the latter
+split into the training combos and the unseen ones (BRG, BGR: no block was ever the base
+there, so the roles cannot be read right; expect chance).
+
+    python bench/layout_encoder.py --train data/train.h5 --val data/val.h5 [--steps 1500] [--lr 2e-3]
+
+Measured (2026-12-15, 2-core machine shared with two training jobs, one thread each, seed 0,
+300 training episodes, batch 20, AdamW lr 2e-3; in the prototype of this bench, before it was
+written with the repository's classes): the convolutional encoder fits the training scenes
+(0.8 cm) and reads validation scenes at ~10 cm, no better than the mean layout: it memorised the
+300 layouts. The keypoint encoder reads validation scenes of the training combos at 2.1 cm
+(1.3 / 2.4 / 2.5 cm for base / middle / top) after 1,500 steps. Unseen combos: 15.5 cm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SEEN = ("RGB", "RBG", "GRB", "GBR")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", default="data/train.h5")
+    ap.add_argument("--val", default="data/val.h5")
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--batch", type=int, default=20)
+    ap.add_argument("--encoders", nargs="+", default=["conv", "keypoints"])
+    ap.add_argument("--channels", default="16,16", help="encoder_channels of the keypoint encoder")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+
+    import torch
+    from tqdm.auto import tqdm
+
+    import vpc
+    from vpc.config import VPCConfig
+    from vpc.layout import role_targets
+    from vpc.train import config_for_data
+
+    torch.set_num_threads(a.threads)
+    tr, va = vpc.read_dataset(a.train), vpc.read_dataset(a.val)
+    results = []
+    for kind in a.encoders:
+        torch.manual_seed(a.seed)
+        extra = {"encoder_channels": [int(x) for x in a.channels.split(",")]} if kind == "keypoints" else {}
+        cfg = config_for_data(VPCConfig.from_preset("cpu", encoder=kind, layout_weight=1.0, **extra), tr)
+        model = vpc.VPCNetwork(cfg)
+        enc, head = model.intention.encoder, model.layout
+        Tg = cfg.prefix_len
+
+        def inputs(ds):
+            return (vpc.frames_to_tensor(ds.images[:, Tg - 1]), vpc.frames_to_tensor(ds.images[:, -1]),
+                    model.encode_joints(torch.from_numpy(ds.joints[:, :Tg])),
+                    torch.from_numpy(role_targets(ds.blocks0, ds.goals)))
+
+        xt, xv = inputs(tr), inputs(va)
+        head.fit(xt[3])
+        opt = torch.optim.AdamW(list(enc.parameters()) + list(head.parameters()), lr=a.lr)
+        gen = torch.Generator().manual_seed(a.seed)
+        t0 = time.perf_counter()
+        for _ in tqdm(range(a.steps), desc=kind, unit="step"):
+            idx = torch.randint(0, len(tr), (a.batch,), generator=gen)
+            mu, _ = enc(xt[0][idx], xt[1][idx], xt[2][idx])
+            loss = head.loss(mu, xt[3][idx]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        wall = time.perf_counter() - t0
+
+        def rms(x, sel=None):
+            with torch.no_grad():
+                err = ((head.to_metres(head(enc(x[0], x[1], x[2])[0])) - x[3]) ** 2).sum(-1)  # (N, 3) m^2
+            if sel is not None:
+                err = err[sel]
+            return 100 * err.mean().sqrt().item(), (100 * err.mean(0).sqrt()).tolist()
+
+        seen = torch.tensor([g in SEEN for g in va.goals])
+        row = {"encoder": kind, "steps": a.steps, "lr": a.lr, "wall_s": wall, "train_cm": rms(xt)[0],
+               "val_seen_cm": rms(xv, seen)[0], "val_seen_per_role_cm": rms(xv, seen)[1],
+               "val_unseen_cm": rms(xv, ~seen)[0] if (~seen).any() else None,
+               "mean_layout_val_seen_cm": 100 * float(((xt[3].mean(0) - xv[3][seen]) ** 2).sum(-1).mean().sqrt())}
+        results.append(row)
+        print(json.dumps(row), flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=1))
+    for r in results:
+        print(f"{r['encoder']}: train {r['train_cm']:.2f} cm, validation (training combos) {r['val_seen_cm']:.2f} cm "
+              f"(mean layout {r['mean_layout_val_seen_cm']:.2f}), unseen combos {r['val_unseen_cm']:.2f} cm")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
