@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from executor.contact import IN_HAND_OFFSET, Grounding, _yaw, in_hand_offset
+from executor.contact import IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding, _yaw, in_hand_offset
 from executor.env import CONTROL_DT, Env
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
 from executor.grounding import HypothesisRenderer, colour_masks
@@ -220,7 +220,31 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
                     "height_cm": round(100 * dz, 2), "tilt_deg": round(tilt, 1)})
                 return tr
 
+            def on_arrival(env: Env, tr, k, c=c, grasp=grasp, n=n):
+                # the last look before letting go: the cube just above its support
+                T = robot.tcp_pose(env.joints())
+                entry = {"step": "before release", "block": BLOCK_NAMES[grasp.block], "tick": k}
+                a = T[:3, 0].copy()
+                a[2] = 0
+                a /= np.linalg.norm(a)
+                expected = in_hand_offset(grasp.yaw, c.yaw)
+                seen = _find(env, frame(env), grasp.block, T[:3, 3] + [0, 0, expected[2]],
+                             np.stack([a, [0, 0, 1.0]]), _yaw(T), entry, span=[0.015, 0.005])
+                if seen is None:
+                    return tr
+                support = c.position + expected - [0, 0, BLOCK_SIZE + RELEASE_GAP]
+                support = support + support_shift.get(n, np.zeros(3))
+                e = float((support - seen) @ a)  # along the free axis; the fingers centre the rest
+                entry["off_cm"] = round(100 * e, 2)
+                if MIN_CORRECTION < abs(e) < MAX_CORRECTION:
+                    entry["corrected_cm"] = np.round(100 * e * a, 2).tolist()
+                    _, _, k_end, k_out = window(c)
+                    k_full = k + max(int(round(0.6 * RELEASE_PRE_HOLD_S / CONTROL_DT)), 1)
+                    return _shift(tr, e * a, k, k_full, k_end, k_out, ik)
+                return tr
+
             events[window(c)[0]] = on_lower
+            events[tick(c.time - RELEASE_PRE_HOLD_S)] = on_arrival
             events[min(window(c)[2], len(traj) - 1)] = after_release
     return events
 

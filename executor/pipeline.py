@@ -142,6 +142,10 @@ def goal_identification(traj: JointTrajectory, blocks: np.ndarray, goal: str) ->
 def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> JointTrajectory:
     """Snap the plan's grasps and places, in xy, to block positions (3, 3) localised in the image.
 
+    The earlier, xy-only grounding (kept for comparison; the pipeline grounds with
+    :func:`executor.contact.ground_contacts`, which also sets heights and re-synthesises the
+    motion around the contacts).
+
     Anchors: at each grasp keyframe the TCP goes over the nearest localised block. At the last
     closed waypoint before each release the plan's own aim is kept, shifted by the mean grasp
     correction (a plan that is off as a whole stays consistent), unless it then still misses
