@@ -9,12 +9,18 @@ there, so the roles cannot be read right; expect chance).
 
     python bench/layout_encoder.py --train data/train.h5 --val data/val.h5 [--steps 1500] [--lr 2e-3]
 
-Measured (2026-12-15, 2-core machine shared with two training jobs, one thread each, seed 0,
-300 training episodes, batch 20, AdamW lr 2e-3; in the prototype of this bench, before it was
-written with the repository's classes): the convolutional encoder fits the training scenes
-(0.8 cm) and reads validation scenes at ~10 cm, no better than the mean layout: it memorised the
-300 layouts. The keypoint encoder reads validation scenes of the training combos at 2.1 cm
-(1.3 / 2.4 / 2.5 cm for base / middle / top) after 1,500 steps. Unseen combos: 15.5 cm.
+Measured (2026-12-15, 2-core machine shared with two training jobs, one thread, seed 0, 300
+training episodes, 45 validation episodes of `collect --split test --seed 2`, batch 20, AdamW
+lr 2e-3, 1,500 steps; `runs/layout_encoder.json`), RMS distance of the read places:
+
+    encoder    train    validation, training combos (per role: base / middle / top)   unseen combos   wall
+    conv       0.60 cm  10.64 cm (2.66 / 12.76 / 13.04)                               7.21 cm         27 s
+    keypoints  0.89 cm   1.26 cm (0.96 /  1.32 /  1.46)                               16.12 cm        82 s
+    (predicting the training mean layout: 14.37 cm)
+
+The convolutional encoder memorised the 300 training layouts (only the base, which the goal
+image shows as the stack's place, transfers); the keypoint encoder reads new scenes. Neither
+reads the roles of unseen combos (no block was ever the base there).
 """
 
 from __future__ import annotations
