@@ -9,12 +9,22 @@ trajectory is tracked (:func:`executor.track.track` with ``events``):
   (the table plane through its centre); if it moved (more than ``MIN_CORRECTION``, less than
   ``MAX_CORRECTION``, and enough of it is seen) the rest of the segment is shifted by that
   much;
-* **before each release lowering** the carried cube is localised in the hand
-  (:func:`executor.grounding.localise_carried`; only where the camera looks between the
-  fingers, otherwise the expected in-hand offset of grounding stands) and the lowering,
-  release and retreat are shifted so that the cube, not the TCP, lands on the support;
+* **before each release lowering** the carried cube is localised in the hand (along the
+  pads' free axis and in height) and the lowering, release and retreat are shifted so that
+  the cube, not the TCP, lands on the support; the support (re-localised at the grasp descent
+  before, while the hand is away from it) moves them too;
+* **on arrival above the support** (the pre-release hold) the cube in the hand is looked at
+  once more, against the support's (re-localised) position, and what is left along the free
+  axis is corrected before the gripper opens (the cube still slides while it is lowered);
 * **after each release** (the end of its retreat) the partial stack is verified: is the cube
   just placed on its support, aligned and upright? The step that failed is reported.
+
+Localisation in the closed loop is analysis by synthesis
+(:class:`executor.grounding.HypothesisRenderer`): the scene model is rendered with the robot
+at its measured joints and the cube at hypothesised positions, and the one whose pixels match
+the camera frame (read at ``IMAGE_SIZE`` = 128 px) best wins; occlusion by the hand and the
+fingers is modelled, not guessed. A block seen with fewer than ``MIN_PIXELS`` pixels, or an
+image that does not tell hypotheses apart, leaves the plan as it is (and the log says so).
 
 A shift is applied by re-solving each control sample of the remaining segment for its TCP
 moved by the correction (mink IK, posture kept), blended in over ``BLEND_IN`` s and out over
