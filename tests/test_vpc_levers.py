@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import vpc
-from vpc.config import PAPER_TRAINING, VPCConfig
+from vpc.config import PAPER_RECIPE, PAPER_TRAINING, VPCConfig
 from vpc.errors import ConfigError
 from vpc.layout import role_targets
 from vpc.synthetic import write_synthetic_dataset
@@ -57,8 +57,8 @@ def test_bad_lever_values_are_one_clear_error():
 
 
 def test_motor_weight_scales_only_the_motor_term(data):
-    m1 = _model(data, stochastic=False)
-    m2 = _model(data, stochastic=False, motor_weight=7.0)
+    m1 = _model(data, stochastic=False, motor_weight=1.0, layout_weight=0.0)
+    m2 = _model(data, stochastic=False, motor_weight=7.0, layout_weight=0.0)
     m2.load_state_dict(m1.state_dict())
     f, m, i = _batch(m1, data)
     a, b = m1(f, m, i), m2(f, m, i)
@@ -73,8 +73,8 @@ def test_layout_readout_loss_and_role_order(data):
             np.testing.assert_allclose(xy[i, r], data.blocks0[i, "RGB".index(c), :2])
     with pytest.raises(ValueError, match="order of R, G, B"):
         role_targets(data.blocks0[:1], ["RRB"])
-    model = _model(data, layout_weight=2.0, intention="free")
-    assert model.layout is not None and _model(data).layout is None
+    model = _model(data, layout_weight=2.0, intention="free", motor_weight=1.0)
+    assert model.layout is not None and _model(data, layout_weight=0.0).layout is None
     f, m, i = _batch(model, data)
     with pytest.raises(ValueError, match="layout_xy"):
         model(f, m, i)
@@ -87,7 +87,7 @@ def test_layout_readout_loss_and_role_order(data):
 
 
 def test_detached_feedback_keeps_the_forward_and_cuts_the_gradient(data):
-    model = _model(data, stochastic=False)
+    model = _model(data, stochastic=False, layout_weight=0.0)
     f, m, _ = _batch(model, data)
     s0 = torch.zeros(2, model.config.s0_dim, requires_grad=True)
     grads, frames = [], []
@@ -107,7 +107,8 @@ def test_teacher_schedule_warmup_and_optimizer(data):
     model = _model(data, optimizer="adamw", warmup_updates=4, lr=1e-3)
     opt = make_optimizer(model, model.config)
     assert isinstance(opt, torch.optim.AdamW)
-    assert isinstance(make_optimizer(_model(data), _model(data).config), torch.optim.Adam)
+    paper = _model(data, **PAPER_RECIPE)
+    assert type(make_optimizer(paper, paper.config)) is torch.optim.Adam
     lrs = []
     for u in range(6):
         set_learning_rate(opt, model.config, u)

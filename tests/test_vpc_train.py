@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import vpc
+from vpc.config import PAPER_RECIPE
 from vpc.checkpoint import read_checkpoint
 from vpc.cli import add_train_parser
 from vpc.errors import CheckpointError, ConfigError, DatasetError, NonFiniteLossError, RunDirError
@@ -44,14 +45,24 @@ def tiny(**kw):
 def test_training_halves_the_loss(dataset, tmp_path):
     """Tiny preset, 4 synthetic episodes, 16 epochs x 2 updates; lr 2e-3 (4x the paper's, so that
     it fits a unit test; the slow test below uses the paper's)."""
-    result = vpc.train(dataset, tmp_path / "run", tiny(lr=2e-3), epochs=16, progress=False)
+    result = vpc.train(dataset, tmp_path / "run", tiny(**{**PAPER_RECIPE, "lr": 2e-3}), epochs=16, progress=False)
     losses = [m["loss"] for m in result.metrics]
     assert losses[-1] <= 0.5 * losses[0], losses
 
 
+def test_the_default_recipe_learns_the_motor_term(dataset, tmp_path):
+    """The default recipe (motor weight, layout read-out, AdamW, lr 2e-3 with warm-up): the motor
+    loss and the layout read-out's loss fall within 16 epochs x 2 updates (warm-up shortened to 4)."""
+    result = vpc.train(dataset, tmp_path / "run", tiny(warmup_updates=4), epochs=16, progress=False)
+    motor = [m["motor"] for m in result.metrics]
+    layout = [m["layout"] for m in result.metrics]
+    assert motor[-1] <= 0.7 * motor[0], motor
+    assert layout[-1] <= 0.7 * layout[0], layout
+
+
 @pytest.mark.slow
 def test_training_halves_the_loss_with_the_paper_hyperparameters(dataset, tmp_path):
-    result = vpc.train(dataset, tmp_path / "run", tiny(), epochs=40, progress=False)
+    result = vpc.train(dataset, tmp_path / "run", tiny(**PAPER_RECIPE), epochs=40, progress=False)
     losses = [m["loss"] for m in result.metrics]
     assert losses[-1] <= 0.5 * losses[0], losses
 

@@ -66,6 +66,9 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--sigma-floor", type=float, default=None, help="lower bound on the intention's sigma")
     p.add_argument("--beta", type=float, default=None, help="KL weight (paper: 1e-5)")
     p.add_argument("--batch-size", type=int, default=None, help="sequences per batch (preset's by default)")
+    p.add_argument("--paper-training", action="store_true",
+                   help="the paper's training settings (Adam + L2, lr 5e-4, no motor weight, no layout read-out, "
+                        "posterior sigma 1) instead of the recipe that learnt (docs/training.md)")
     p.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE", default=[],
                    help="override any config field, e.g. --set lr_posterior=0.03 (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="write the checkpoint every K epochs")
@@ -92,7 +95,10 @@ def add_plan_epochs_flag(p: Any, default: int | None, help: str) -> None:
 
 def config_from_args(args: argparse.Namespace) -> VPCConfig:
     """The config a ``train`` command line asks for (before the data-derived fields)."""
-    overrides: dict[str, Any] = parse_overrides(args.overrides)
+    from .config import PAPER_RECIPE
+
+    overrides: dict[str, Any] = {**(PAPER_RECIPE if getattr(args, "paper_training", False) else {}),
+                                 **parse_overrides(args.overrides)}
     flags = {
         "background_memory": False if args.no_background_memory else None,
         "stochastic": False if args.deterministic else None,

@@ -92,7 +92,10 @@ class VPCConfig:
     (network weights only), grad_clip (global gradient-norm clip).
 
     Training levers (issue 10; each field's paper / pre-existing behaviour is in
-    :data:`PAPER_TRAINING`, which is also what a config saved before the field existed reads as):
+    :data:`PAPER_TRAINING`, which is also what a config saved before the field existed reads as).
+    The defaults are the recipe that learnt in the comparison of docs/training.md (motor weight
+    100, layout read-out 1000, AdamW, lr 2e-3 with a 40-update warm-up, posterior sigma 0.1);
+    :data:`PAPER_RECIPE` (``vpc-stack train --paper-training``) restores the paper's:
         motor_weight: lambda_m in L = L_v + lambda_m L_m + beta KL (paper: 1). L_v sums 2 x 3 x 64 x 64
             squared pixel errors per step, L_m 8 per-joint KLs, so unweighted the vision term's
             gradient is ~100x the motor term's (measured, ``../shared/notes/LEADS.md``).
@@ -145,7 +148,7 @@ class VPCConfig:
     s0_dim: int = 16
     stochastic: bool = True
     sigma_floor: float = 0.0
-    posterior_sigma_init: float = 1.0
+    posterior_sigma_init: float = 0.1
     learn_prior: bool = True
     beta: float = 1e-5
     # behaviour
@@ -155,15 +158,15 @@ class VPCConfig:
     teacher_weight: float = 0.1
     # training
     batch_size: int = 20
-    lr: float = 5e-4
+    lr: float = 2e-3
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
     grad_clip: float = 0.2
     # training levers (issue 10; see PAPER_TRAINING)
-    motor_weight: float = 1.0
-    layout_weight: float = 0.0
-    optimizer: str = "adam"
-    warmup_updates: int = 0
+    motor_weight: float = 100.0
+    layout_weight: float = 1000.0
+    optimizer: str = "adamw"
+    warmup_updates: int = 40
     feedback_grad: bool = True
     teacher_weight_start: float = 0.1
     teacher_anneal_epochs: int = 0
@@ -316,7 +319,8 @@ def _coerce(name: str, value: Any) -> Any:
 
 
 #: The paper's (and this code's earlier) setting of every training lever of issue 10; a saved
-#: config that predates a field reads it from here.
+#: config that predates a field reads it from here, and ``vpc-stack train --paper-training``
+#: trains with all of them (plus the paper's lr 5e-4 and posterior sigma 1).
 PAPER_TRAINING: dict[str, Any] = dict(
     encoder="conv",
     lr_encoder=0.0,
@@ -329,6 +333,9 @@ PAPER_TRAINING: dict[str, Any] = dict(
     teacher_anneal_epochs=0,
     autocast_bf16=False,
 )
+
+#: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
+PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}
 
 #: Size presets. ``paper`` = the exact sizes of Jung, Matsumoto & Tani (2019).
 PRESETS: dict[str, dict[str, Any]] = {
