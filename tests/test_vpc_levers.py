@@ -163,3 +163,22 @@ def test_keypoint_encoder_finds_a_bright_spot_wherever_it_is(data):
     n_enc = sum(p.numel() for p in model.intention.encoder.parameters()) + sum(
         p.numel() for p in model.layout.parameters())
     assert sum(p.numel() for p in groups["encoder"]["params"]) == n_enc
+
+
+def test_layout_warm_start_lowers_the_readout_loss_before_training(data, tmp_path):
+    from vpc.train import pretrain_layout
+
+    model = _model(data, encoder="keypoints", encoder_channels=(4, 4))
+    lay = layout_targets(model, data)
+    model.layout.fit(lay)
+    with torch.no_grad():
+        f, m, _ = _batch(model, data, 4)
+        before = model.layout.loss(model.posterior(f, m).mu, lay).mean().item()
+    pretrain_layout(model, data, lay, steps=200, lr=1e-2, seed=0, progress=False)
+    with torch.no_grad():
+        after = model.layout.loss(model.posterior(f, m).mu, lay).mean().item()
+    assert after < 0.5 * before
+    with pytest.raises(ConfigError, match="amortised"):
+        pretrain_layout(_model(data, intention="free"), data, lay, 1, 1e-3, 0, False)
+    r = train(data, tmp_path / "run", VPCConfig.from_preset("tiny", layout_pretrain_steps=5), 1, progress=False)
+    assert np.isfinite(r.metrics[-1]["layout"])

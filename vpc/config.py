@@ -103,6 +103,8 @@ class VPCConfig:
             positions (base, middle, top; xy, standardised) linearly off the intention's mean
             (:class:`vpc.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
             parameters: where to pick and where to place, independent of the colours.
+        layout_pretrain_steps: supervised steps of the amortised encoder and the read-out on L_b
+            alone before the joint training (:func:`vpc.train.pretrain_layout`; 0: none).
         optimizer: ``"adam"`` (paper: Adam with L2 weight decay in the gradient) or ``"adamw"``
             (decoupled weight decay, which clipping cannot inflate relative to the gradient).
         warmup_updates: linear learning-rate warm-up over this many updates (0: none).
@@ -165,6 +167,7 @@ class VPCConfig:
     # training levers (issue 10; see PAPER_TRAINING)
     motor_weight: float = 100.0
     layout_weight: float = 1000.0
+    layout_pretrain_steps: int = 0
     optimizer: str = "adamw"
     warmup_updates: int = 40
     feedback_grad: bool = True
@@ -211,7 +214,7 @@ class VPCConfig:
             problems.append("need motor_weight > 0 and layout_weight >= 0")
         if not 0.0 <= self.teacher_weight_start <= 1.0:
             problems.append("teacher_weight_start must be in [0, 1]")
-        if self.warmup_updates < 0 or self.teacher_anneal_epochs < 0:
+        if self.warmup_updates < 0 or self.teacher_anneal_epochs < 0 or self.layout_pretrain_steps < 0:
             problems.append("warmup_updates and teacher_anneal_epochs must be >= 0")
         if self.recurrent_kernel < 1 or self.recurrent_kernel % 2 == 0:
             problems.append("recurrent_kernel must be odd")
@@ -326,6 +329,7 @@ PAPER_TRAINING: dict[str, Any] = dict(
     lr_encoder=0.0,
     motor_weight=1.0,
     layout_weight=0.0,
+    layout_pretrain_steps=0,
     optimizer="adam",
     warmup_updates=0,
     feedback_grad=True,

@@ -98,6 +98,38 @@ def set_learning_rate(optimizer: torch.optim.Optimizer, config: VPCConfig, updat
     return f
 
 
+def pretrain_layout(
+    model: VPCNetwork, data: EpisodeSet, layout_all: torch.Tensor, steps: int, lr: float, seed: int,
+    progress: bool = True,
+) -> float:
+    """Supervised warm start of the amortised encoder and the layout read-out (``layout_pretrain_steps``).
+
+    Minimises only L_b (:mod:`vpc.layout`) over random batches of the training set with its own
+    AdamW, before the joint training starts, so that the intention already holds the block
+    places when the motor pathway starts learning from it. Returns the last batch's L_b.
+    """
+    enc, head = model.intention.encoder, model.layout
+    if enc is None or head is None:
+        raise ConfigError("layout_pretrain_steps needs intention='amortised' and layout_weight > 0")
+    dev = next(model.parameters()).device
+    Tg = model.config.prefix_len
+    last = frames_to_tensor(data.images[:, Tg - 1]).to(dev)
+    goal = frames_to_tensor(data.images[:, -1]).to(dev)
+    motor = model.encode_joints(torch.from_numpy(data.joints[:, :Tg]).to(dev))
+    opt = torch.optim.AdamW(list(enc.parameters()) + list(head.parameters()), lr=lr,
+                            weight_decay=model.config.weight_decay)
+    gen = torch.Generator().manual_seed(_epoch_seed(seed, -1))
+    loss = torch.zeros(())
+    for _ in tqdm(range(steps), desc="layout warm start", unit="step", disable=not progress, dynamic_ncols=True):
+        idx = torch.randint(0, len(data), (model.config.batch_size,), generator=gen).to(dev)
+        mu, _ = enc(last[idx], goal[idx], motor[idx])
+        loss = head.loss(mu, layout_all[idx].to(dev)).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return float(loss.detach())
+
+
 def layout_targets(model: VPCNetwork, data: EpisodeSet) -> torch.Tensor | None:
     """Role-ordered initial block xy ``(N, 3, 2)`` (m) for the layout read-out, or None when it is off.
 
@@ -261,6 +293,11 @@ def train(
     layout_all = layout_targets(model, ds)
     if layout_all is not None:
         model.layout.fit(layout_all)
+    if cfg.layout_pretrain_steps > 0 and d.world > 1:
+        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
+    if ck is None and cfg.layout_pretrain_steps > 0:
+        pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.lr_encoder or cfg.lr, seed,
+                        progress and d.main)
     optimizer = make_optimizer(model, cfg)
     start = 0
     metrics: list[dict[str, Any]] = []
