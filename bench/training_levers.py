@@ -3,7 +3,7 @@
     python bench/training_levers.py runs/sweep/*/ [--epoch 100] [--markdown]
 
 One row per run at its last probed epoch (or ``--epoch``): what it changes from the defaults
-(config.json against the cpu preset), updates, epoch wall time, the teacher-blended training
+(config.json against the preset with the paper's training settings, ``PAPER_RECIPE``), updates, epoch wall time, the teacher-blended training
 motor loss, the closed-loop motor loss of its own intentions against the three references
 (time-indexed mean, copy-previous, constant), and the probe's planning numbers: own-intention
 plans on training episodes (order right, grasp xy / z error, DTW), the prefix swaps, and
@@ -21,9 +21,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SHOWN = ("intention", "motor_weight", "layout_weight", "optimizer", "lr", "warmup_updates", "feedback_grad",
-         "teacher_weight_start", "teacher_anneal_epochs", "posterior_sigma_init", "batch_size", "autocast_bf16",
-         "n_sequences")
+SHOWN = ("intention", "encoder", "motor_weight", "layout_weight", "layout_pretrain_steps", "optimizer", "lr",
+         "lr_encoder", "warmup_updates", "feedback_grad", "teacher_weight_start", "teacher_anneal_epochs",
+         "posterior_sigma_init", "batch_size", "autocast_bf16", "encoder_channels")
 
 
 def _rows(path: Path) -> list[dict]:
@@ -31,12 +31,13 @@ def _rows(path: Path) -> list[dict]:
 
 
 def changes(run: Path) -> str:
-    from vpc.config import VPCConfig
+    from vpc.config import PAPER_RECIPE, VPCConfig
 
     cfg = json.loads((run / "config.json").read_text())
-    base = VPCConfig.from_preset(cfg.get("preset", "cpu")).to_dict()
-    diff = [f"{k}={cfg[k]}" for k in SHOWN if k in cfg and cfg[k] != base.get(k)]
-    return ", ".join(diff) or "defaults"
+    base = VPCConfig.from_preset(cfg.get("preset", "cpu"), **PAPER_RECIPE).to_dict()
+    cfg = VPCConfig.from_dict(cfg).to_dict()  # fields a config predates read as the paper's
+    diff = [f"{k}={cfg[k]}" for k in SHOWN if k != "n_sequences" and cfg[k] != base.get(k)]
+    return ", ".join(diff) or "the paper's"
 
 
 def row_for(run: Path, epoch: int | None) -> dict | None:
@@ -63,7 +64,7 @@ def fmt(v, nd=2) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("run | changes from the cpu defaults | epoch (updates) | train min | motor train / own closed loop "
+    head = ("run | changes from the paper's training | epoch (updates) | train min | motor train / own closed loop "
             "(refs: time-mean / copy / const) | own: order, grasp xy / z cm, DTW | swap follows (s0 / encoder) | "
             "val start: order, grasp xy cm, DTW | val ER: order, grasp xy cm, DTW")
     out = [head, " | ".join(["---"] * 9)]
