@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch.distributions import Normal, kl_divergence
 
-from vpc.config import VPCConfig
+from vpc.config import PAPER_RECIPE, VPCConfig
 from vpc.intention import Gaussian, Intention, kl_normal
 from vpc.network import VPCNetwork
 
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(**kw):
-    cfg = VPCConfig.from_preset("tiny", **{"n_sequences": 3, "intention": "free", **kw})
+    cfg = VPCConfig.from_preset("tiny", **{**PAPER_RECIPE, "n_sequences": 3, "intention": "free", **kw})
     rng = np.random.default_rng(0)
     return VPCNetwork.for_data(cfg, rng.normal(size=(3, 7, 8)).astype(np.float32))
 
@@ -38,7 +38,7 @@ def test_kl_matches_torch_distributions():
 
 
 def test_intention_kl_against_its_prior():
-    it = Intention(VPCConfig.from_preset("tiny", n_sequences=4, s0_dim=6, intention="free"))
+    it = Intention(VPCConfig.from_preset("tiny", **PAPER_RECIPE, n_sequences=4, s0_dim=6, intention="free"))
     with torch.no_grad():
         it.prior_mu.normal_()
         it.prior_raw.normal_(0, 0.3)
@@ -52,14 +52,14 @@ def test_intention_kl_against_its_prior():
 
 
 def test_initial_prior_and_posteriors_are_zero_mean_unit_sigma():
-    it = Intention(VPCConfig.from_preset("tiny", n_sequences=4, intention="free"))
+    it = Intention(VPCConfig.from_preset("tiny", **PAPER_RECIPE, n_sequences=4, intention="free"))
     q = it.posterior(torch.arange(4))
     assert torch.equal(q.mu, torch.zeros(4, it.s0_dim)) and torch.allclose(q.sigma, torch.ones(4, it.s0_dim))
     assert torch.allclose(it.kl(q), torch.zeros(4), atol=1e-6)
 
 
 def test_sigma_floor_is_a_lower_bound():
-    it = Intention(VPCConfig.from_preset("tiny", n_sequences=2, sigma_floor=0.3, intention="free"))
+    it = Intention(VPCConfig.from_preset("tiny", **PAPER_RECIPE, n_sequences=2, sigma_floor=0.3, intention="free"))
     with torch.no_grad():
         it.posterior_raw.fill_(-50.0)
     assert torch.allclose(it.posterior(torch.arange(2)).sigma, torch.full((2, it.s0_dim), 0.3))
@@ -124,7 +124,7 @@ def test_error_regression_starts_from_the_prior_or_the_amortised_encoder():
 
 
 def test_fixed_prior_is_not_learned():
-    it = Intention(VPCConfig.from_preset("tiny", n_sequences=2, learn_prior=False, intention="free"))
+    it = Intention(VPCConfig.from_preset("tiny", **PAPER_RECIPE, n_sequences=2, learn_prior=False, intention="free"))
     assert it.prior_parameters() == [] and len(it.posterior_parameters()) == 2
     p = it.prior()
     assert torch.equal(p.mu, torch.zeros(1, it.s0_dim)) and torch.allclose(p.sigma, torch.ones(1, it.s0_dim))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from vpc.config import VPCConfig
+from vpc.config import PAPER_RECIPE, VPCConfig
 from vpc.network import VPCNetwork
 
 
@@ -13,7 +13,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def build(preset="tiny", n=3, T=8, **kw):
     torch.manual_seed(0)
-    cfg = VPCConfig.from_preset(preset, **{"intention": "free", **kw})  # the paper's intention
+    cfg = VPCConfig.from_preset(preset, **{**PAPER_RECIPE, "intention": "free", **kw})  # the paper's intention
     return VPCNetwork.for_data(cfg, np.random.default_rng(0).normal(size=(n, T, 8)).astype(np.float32))
 
 

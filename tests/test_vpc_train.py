@@ -70,10 +70,11 @@ def test_training_halves_the_loss_with_the_paper_hyperparameters(dataset, tmp_pa
 def test_run_directory_contents(dataset, tmp_path):
     run = tmp_path / "run"
     assert cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2,
-               "--no-background-memory", "--deterministic", "--seed", 3) == 0
+               "--no-background-memory", "--deterministic", "--seed", 3, "--paper-training") == 0
     assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "metrics.jsonl"]
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["background_memory"] is False and cfg["stochastic"] is False and cfg["preset"] == "tiny"
+    assert cfg["motor_weight"] == 1.0 and cfg["layout_weight"] == 0.0 and cfg["optimizer"] == "adam"
     assert cfg["n_sequences"] == 4 and cfg["seq_len"] == 10 and len(cfg["motor_range"]) == 8
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2]
