@@ -104,7 +104,10 @@ class VPCConfig:
             (:class:`vpc.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
             parameters: where to pick and where to place, independent of the colours.
         layout_pretrain_steps: supervised steps of the amortised encoder and the read-out on L_b
-            alone before the joint training (:func:`vpc.train.pretrain_layout`; 0: none).
+            alone before the joint training (:func:`vpc.train.pretrain_layout`; 0: none), at
+            ``layout_pretrain_lr``. With a tiny ``lr_encoder`` after it, the encoder stays the
+            layout reader it was warm-started as (joint training otherwise turns it back into a
+            per-episode code: docs/training.md).
         optimizer: ``"adam"`` (paper: Adam with L2 weight decay in the gradient) or ``"adamw"``
             (decoupled weight decay, which clipping cannot inflate relative to the gradient).
         warmup_updates: linear learning-rate warm-up over this many updates (0: none).
@@ -168,6 +171,7 @@ class VPCConfig:
     motor_weight: float = 100.0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = 0
+    layout_pretrain_lr: float = 2e-3
     optimizer: str = "adamw"
     warmup_updates: int = 40
     feedback_grad: bool = True
@@ -330,6 +334,7 @@ PAPER_TRAINING: dict[str, Any] = dict(
     motor_weight=1.0,
     layout_weight=0.0,
     layout_pretrain_steps=0,
+    layout_pretrain_lr=2e-3,
     optimizer="adam",
     warmup_updates=0,
     feedback_grad=True,

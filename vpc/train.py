@@ -296,7 +296,7 @@ def train(
     if cfg.layout_pretrain_steps > 0 and d.world > 1:
         raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
     if ck is None and cfg.layout_pretrain_steps > 0:
-        pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.lr_encoder or cfg.lr, seed,
+        pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, seed,
                         progress and d.main)
     optimizer = make_optimizer(model, cfg)
     start = 0
