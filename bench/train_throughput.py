@@ -8,6 +8,7 @@ batches of the preset's batch size and T = 50 steps, and projects the time of 10
     .venv/bin/python bench/train_throughput.py                 # tiny, cpu, paper on 2 threads
     .venv/bin/python bench/train_throughput.py --device cuda   # on a GPU
     .venv/bin/python bench/train_throughput.py --presets cpu --threads 1 2
+    .venv/bin/python bench/train_throughput.py --presets cpu --ddp 0 --bf16   # fp32 vs bf16 autocast
 
 The machine's cores may be shared: the load average is printed with the numbers.
 """
@@ -30,12 +31,13 @@ EPISODES, STEPS, EPOCHS = 300, 50, 100
 
 
 def measure(
-    preset: str, threads: int, device: str, T: int, iters: int, batch: int | None = None, world: int = 1
+    preset: str, threads: int, device: str, T: int, iters: int, batch: int | None = None, world: int = 1,
+    bf16: bool = False,
 ) -> dict:
     """Time ``iters`` training steps; with ``world`` > 1 this is one DDP rank of ``batch / world``."""
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    cfg = VPCConfig.from_preset(preset, **({} if batch is None else {"batch_size": batch}))
+    cfg = VPCConfig.from_preset(preset, autocast_bf16=bf16, **({} if batch is None else {"batch_size": batch}))
     joints = np.random.default_rng(0).normal(size=(EPISODES, T, cfg.n_joints)).astype(np.float32)
     model = VPCNetwork.for_data(cfg, joints).to(device)
     opt = make_optimizer(model, model.config)
@@ -45,9 +47,11 @@ def measure(
     frames = (torch.rand(B, T, 3, cfg.image_size, cfg.image_size) * 2 - 1).to(device)
     motor = model.encode_joints(torch.from_numpy(joints[:B]).to(device))
     idx = torch.arange(B, device=device)
+    layout = None if model.layout is None else torch.zeros(B, 3, 2, device=device)  # the read-out's targets
 
     def step(f, m):
-        loss = net(f, m, idx).loss
+        with torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
+            loss = net(f, m, idx, layout).loss
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -70,6 +74,7 @@ def measure(
         "threads": threads,
         "processes": world,
         "device": device,
+        "bf16": bf16,
         "seconds_per_batch": min(times),
         "seq_steps_per_s": rate,
         "projected_minutes_100_epochs": EPOCHS * EPISODES * STEPS / rate / 60,
@@ -119,6 +124,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=STEPS, help="sequence length T of the timed batches")
     ap.add_argument("--iters", type=int, default=3, help="timed batches per preset (best is reported)")
     ap.add_argument("--paper-iters", type=int, default=1, help="timed batches for the paper preset on CPU")
+    ap.add_argument("--bf16", action="store_true",
+                    help="also time each preset under bfloat16 autocast (autocast_bf16), in the same run")
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args()
 
@@ -133,7 +140,7 @@ def main() -> None:
         rows.append(r)
         m = r["projected_minutes_100_epochs"]
         span = f"{m:.0f} min" if m < 120 else f"{m / 60:.1f} h"
-        layout = f"{r['processes']}p x {r['threads']}t"
+        layout = f"{r['processes']}p x {r['threads']}t" + (" bf16" if r.get("bf16") else "")
         print(f"{r['preset']:<6} {r['parameters']:>11,} {r['batch']:>5} {r['T']:>3} {layout:>10} "
               f"{r['seconds_per_batch']:>8.2f} {r['seq_steps_per_s']:>12.0f} {span:>11}", flush=True)
 
@@ -141,6 +148,8 @@ def main() -> None:
         for threads in args.threads:
             iters = args.paper_iters if (preset == "paper" and args.device == "cpu") else args.iters
             show(measure(preset, threads, args.device, args.steps, iters))
+            if args.bf16:
+                show(measure(preset, threads, args.device, args.steps, iters, bf16=True))
         if preset == "cpu" and args.device == "cpu" and args.ddp > 1:
             show(measure_ddp(preset, args.ddp, args.steps, args.iters))
     if args.json:

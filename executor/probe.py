@@ -217,15 +217,19 @@ def _swap_partner(goals: list[str]) -> list[int]:
     return out
 
 
-def _layout_cm(model, mu: np.ndarray, ps: ProbeSet) -> float:
-    """RMS error (cm) of the layout read-out of intentions ``mu`` against the episodes' blocks."""
+def _layout_cm(model, mu: np.ndarray, ps: ProbeSet, sel: list[bool] | None = None) -> float | None:
+    """RMS error (cm) of the layout read-out of intentions ``mu`` against the episodes' blocks
+    (only the episodes where ``sel`` is true, if given)."""
     import torch
 
     from vpc.layout import role_targets
 
     with torch.no_grad():
         y = model.layout.to_metres(model.layout(torch.as_tensor(mu, dtype=torch.float32))).numpy()
-    return float(100 * np.sqrt(np.mean(np.sum((y - role_targets(ps.blocks0, ps.goals)) ** 2, -1))))
+    err = np.sum((y - role_targets(ps.blocks0, ps.goals)) ** 2, -1)  # (K, 3)
+    if sel is not None:
+        err = err[np.asarray(sel, bool)]
+    return float(100 * np.sqrt(np.mean(err))) if len(err) else None
 
 
 def _follows(q: np.ndarray, ps: ProbeSet, partner: list[int]) -> float:
@@ -275,12 +279,13 @@ def probe(
         row["own_layout_cm"] = _layout_cm(model, own, train)
     if val is not None:
         start = _own_intentions(model, val, None)
-        if model.layout is not None:
-            row["val_start_layout_cm"] = _layout_cm(model, start, val)
-        qv, _ = _rollout_joints(model, start, val.images, val.joints)
-        rows, dtws = _score(qv, val)
         combos = set(train_combos or train.goals)
         seen = [g in combos for g in val.goals]
+        if model.layout is not None:
+            row["val_start_layout_cm"] = _layout_cm(model, start, val)
+            row["val_start_layout_cm_seen"] = _layout_cm(model, start, val, seen)
+        qv, _ = _rollout_joints(model, start, val.images, val.joints)
+        rows, dtws = _score(qv, val)
         row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws, seen).items()})
         p = dict(PROBE_PROTOCOL if protocol is None else protocol)
         if p.get("epochs", 0) > 0:
