@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for kind in a.encoders:
         torch.manual_seed(a.seed)
-        extra = {"encoder_channels": [int(x) for x in a.channels.split(",")]} if kind == "keypoints" else {}
+        extra = {"encoder_channels": [int(x) for x in a.channels.split(",")]} if kind in ("keypoints", "roles") else {}
         cfg = config_for_data(VPCConfig.from_preset("cpu", encoder=kind, layout_weight=1.0, **extra), tr)
         model = vpc.VPCNetwork(cfg)
         enc, head = model.intention.encoder, model.layout

@@ -165,6 +165,51 @@ def test_keypoint_encoder_finds_a_bright_spot_wherever_it_is(data):
     assert sum(p.numel() for p in groups["encoder"]["params"]) == n_enc
 
 
+def test_role_encoder_treats_every_feature_channel_alike(data):
+    """The role attention names no channel: a blue detector is scored like a red one, which is
+    what lets the roles of the unseen colour orders (blue as the base) be read."""
+    from vpc.role_encoder import RoleEncoder
+
+    cfg = config_for_data(VPCConfig.from_preset("tiny", encoder="roles", encoder_channels=(4, 5)), data)
+    torch.manual_seed(0)
+    enc = RoleEncoder(cfg)
+    for p in enc.mlp[-1].parameters():  # the zero-initialised output layer, made non-trivial
+        torch.nn.init.normal_(p)
+    frames = vpc.frames_to_tensor(data.images[:3])
+    prefix, goal = frames[:, cfg.prefix_len - 1], frames[:, -1]
+    motor = vpc.VPCNetwork(cfg).encode_joints(torch.from_numpy(data.joints[:3, : cfg.prefix_len]))
+    with torch.no_grad():
+        mu, raw = enc(prefix, goal, motor)
+        perm = torch.tensor([3, 0, 4, 1, 2])
+        enc.conv[-1].weight.copy_(enc.conv[-1].weight[perm])
+        enc.conv[-1].bias.copy_(enc.conv[-1].bias[perm])
+        mu_p, raw_p = enc(prefix, goal, motor)
+    torch.testing.assert_close(mu_p, mu, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(raw_p, raw, rtol=1e-5, atol=1e-5)
+    places, a = enc.roles(prefix, goal)
+    assert places.shape == (3, 3, 2) and a.shape == (3, 3, 5)
+    torch.testing.assert_close(a.sum(-1), torch.ones(3, 3))
+    with torch.no_grad():  # a red detector finds the red spot, wherever it is
+        enc.conv[0].weight.zero_()
+        enc.conv[0].bias.zero_()
+        enc.conv[0].weight[:, 0] = 1.0
+        enc.conv[2].weight.zero_()
+        enc.conv[2].bias.zero_()
+        enc.conv[2].weight[:, :, 0, 0] = 20.0
+    for r, c in ((10, 40), (50, 12)):
+        img = torch.zeros(1, 3, cfg.image_size, cfg.image_size)
+        img[:, 0, r - 2 : r + 2, c - 2 : c + 2] = 1.0
+        m, s = (t.detach() for t in enc.points(img))
+        n = cfg.image_size
+        np.testing.assert_allclose(m[0, :, 0].numpy(), (c - 0.5) / ((n - 1) / 2) - 1.0, atol=0.02)
+        np.testing.assert_allclose(m[0, :, 1].numpy(), (r - 0.5) / ((n - 1) / 2) - 1.0, atol=0.02)
+        assert (s < 0.1).all()
+    model = _model(data, encoder="roles", encoder_channels=(4, 4))
+    assert isinstance(model.intention.encoder, RoleEncoder)
+    with pytest.raises(ConfigError, match="roles"):
+        VPCConfig.from_preset("tiny", encoder="slots")
+
+
 def test_layout_warm_start_lowers_the_readout_loss_before_training(data, tmp_path):
     from vpc.train import pretrain_layout
 

@@ -60,8 +60,9 @@ class VPCConfig:
         integration_units: units of the integration LSTM over both streams' top layers.
         head_hidden: hidden width of the attention and motor MLP heads.
         encoder_channels, encoder_hidden: the amortised intention encoder (unused if ``intention="free"``).
-        encoder: ``"conv"`` (two strided convolutions, :class:`vpc.intention.IntentionEncoder`) or
-            ``"keypoints"`` (spatial-softmax keypoints, :class:`vpc.intention.KeypointEncoder`).
+        encoder: ``"conv"`` (two strided convolutions, :class:`vpc.intention.IntentionEncoder`),
+            ``"keypoints"`` (spatial-softmax keypoints, :class:`vpc.intention.KeypointEncoder`) or
+            ``"roles"`` (keypoints with channel-symmetric role attention, :class:`vpc.role_encoder.RoleEncoder`).
         lr_encoder: learning rate of the amortised encoder and the layout read-out (0: ``lr``).
 
     Fixed geometry:
@@ -208,8 +209,8 @@ class VPCConfig:
             problems.append(f"motor_range needs {self.n_joints} [lo, hi] pairs")
         if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
             problems.append(f"motor_sigma needs {self.n_joints} values")
-        if self.encoder not in ("conv", "keypoints"):
-            problems.append(f"encoder must be 'conv' or 'keypoints', not {self.encoder!r}")
+        if self.encoder not in ("conv", "keypoints", "roles"):
+            problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
         if self.lr_encoder < 0:
             problems.append("lr_encoder must be >= 0 (0: the network's lr)")
         if self.optimizer not in ("adam", "adamw"):

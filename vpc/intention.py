@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .config import VPCConfig
+from .role_encoder import RoleEncoder
 
 
 def kl_normal(mu_q: Tensor, sigma_q: Tensor, mu_p: Tensor, sigma_p: Tensor) -> Tensor:
@@ -143,6 +144,10 @@ class KeypointEncoder(nn.Module):
         return mu, raw
 
 
+def _encoder_classes() -> dict[str, type[nn.Module]]:
+    return {"conv": IntentionEncoder, "keypoints": KeypointEncoder, "roles": RoleEncoder}
+
+
 class Intention(nn.Module):
     """Prior and posteriors over the initial state s0 (see the module docstring).
 
@@ -168,7 +173,7 @@ class Intention(nn.Module):
             self.register_buffer("prior_mu", torch.zeros(S))
             self.register_buffer("prior_raw", torch.full((S,), raw0))
         if self.amortised:
-            self.encoder = (KeypointEncoder if config.encoder == "keypoints" else IntentionEncoder)(config)
+            self.encoder = _encoder_classes()[config.encoder](config)
             self.posterior_mu = self.posterior_raw = None
         else:
             self.encoder = None
