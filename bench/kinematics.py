@@ -42,7 +42,7 @@ def main() -> None:
     import pinocchio as pin
 
     from kinematics import SymbolicFK, check, keyframe_shifts, make_feasible, refine, smooth
-    from kinematics.collision_model import _panda, build_collision_world
+    from kinematics.collision_model import build_collision_world
     from kinematics.smooth import sum_sq_acc
     from kinematics.synthetic import DEFECTS, pick_and_place_plan, with_defect
     from robots import panda
@@ -94,7 +94,7 @@ def main() -> None:
               f"{str(ok):>4s} {kf:16.3f} mm")
 
     # symbolic FK vs Pinocchio
-    P = _panda()
+    P = panda.pinocchio_panda()
     fk = SymbolicFK.from_pinocchio(P.model, panda.TCP_FRAME)
     data = P.model.createData()
     lo, hi = panda.joint_ranges().T

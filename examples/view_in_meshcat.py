@@ -7,10 +7,9 @@ import sys
 
 import numpy as np
 
-from executor.env import CONTROL_DT
 from executor.expert import Expert
 from executor.viewer import Viewer
-from robots.scene import Scene
+from robots.scene import CONTROL_DT, Scene
 
 out = sys.argv[1] if len(sys.argv) > 1 else "out/expert_replay.html"
 demo = Expert().run(Scene.sample("test", seed=3), "GBR", render=False)

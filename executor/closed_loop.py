@@ -40,14 +40,14 @@ import mujoco
 import numpy as np
 
 from executor.contact import IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding, _yaw, in_hand_offset
-from executor.env import CONTROL_DT, Env
+from executor.env import Env
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
 from executor.grounding import HypothesisRenderer, colour_masks
 from executor.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, _tilt_deg
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
-from robots.scene import BLOCK_NAMES, BLOCK_SIZE
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT
 
 MIN_CORRECTION, MAX_CORRECTION = 0.003, 0.03  # m
 BLEND_IN, BLEND_OUT = 0.3, 0.6  # s

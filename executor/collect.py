@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from robots import panda
-from robots.scene import (CAMERA_FOVY, CAMERA_POS, CAMERA_TARGET, COMBOS, GRID_N, IMAGE_SIZE,
-                          Scene, check_split)
+from robots.scene import (CAMERA_FOVY, CAMERA_POS, CAMERA_TARGET, COMBOS, CONTROL_DT, GRID_N,
+                          IMAGE_SIZE, Scene, check_split)
 
 DATASET_VERSION = 1
 MAX_ATTEMPTS = 20
@@ -85,7 +85,6 @@ def _collect_one(job: tuple) -> dict:
 
 def root_attrs(split: str, seed: int, T: int) -> dict:
     from executor.expert import stored_dt
-    from executor.env import CONTROL_DT
 
     return {
         "version": DATASET_VERSION, "split": split, "seed": int(seed), "grid_n": GRID_N[split],

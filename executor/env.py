@@ -1,7 +1,7 @@
 """MuJoCo simulation of the stacking scene: reset a Scene, step joint targets, render, observe.
 
 Control: position targets for the 8-vector (7 arm joints, gripper opening in metres; each
-finger gets half) at the control rate ``CONTROL_DT`` (50 Hz); physics at 2 ms.
+finger gets half) at the control rate ``robots.scene.CONTROL_DT`` (50 Hz); physics at ``PHYSICS_DT`` (2 ms).
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from robots import panda  # noqa: E402
-from robots.scene import BLOCK_NAMES, CAMERA_NAME, IMAGE_SIZE, Scene, mj_model  # noqa: E402
-
-CONTROL_DT = 0.02  # s, 50 Hz
+from robots.scene import (BLOCK_NAMES, CAMERA_NAME, CONTROL_DT, IMAGE_SIZE, Scene,  # noqa: E402,F401
+                          mj_model)
 
 
 class Env:

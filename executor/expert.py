@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from executor.env import CONTROL_DT, Env
+from executor.env import Env
 from executor.verify import Outcome, verify
 from kinematics.ik import TcpIK, se3
 from robots import panda
-from robots.scene import BLOCK_NAMES, BLOCK_SIZE, Scene, check_combo
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, Scene, check_combo
 
 # TCP heights (m, above the table top) and timings (s) of the script.
 HOVER_Z = 0.15  # above a block before descending

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from executor.env import CONTROL_DT, Env
+from executor.env import Env
 from kinematics.trajectory import JointTrajectory
 from robots import panda
+from robots.scene import CONTROL_DT
 
 
 @dataclass

@@ -17,7 +17,6 @@ Distances are signed, in metres: negative = penetration depth (EPA).
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import coal
@@ -144,9 +143,9 @@ class CollisionWorld:
         return out
 
 
-@functools.cache
-def _panda() -> panda.PinocchioPanda:
-    return panda.build_pinocchio()
+# The robot models are robots.panda's one cached copy; this name stays for the modules that
+# still import it (kinematics.feasible, kinematics.smooth): use panda.pinocchio_panda().
+_panda = panda.pinocchio_panda
 
 
 def block_pose(center: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
@@ -158,8 +157,10 @@ def block_pose(center: np.ndarray, rotation: np.ndarray | None = None) -> np.nda
 
 
 def build_collision_world() -> CollisionWorld:
-    """A fresh :class:`CollisionWorld` (robot models are built once per process and copied)."""
-    P = _panda()
+    """A fresh :class:`CollisionWorld`: the shared robot models of
+    :func:`robots.panda.pinocchio_panda` (built once per process), their collision geometry
+    copied before the table and blocks are added."""
+    P = panda.pinocchio_panda()
     model = P.model
     gm = P.collision_model.copy()
     for g in gm.geometryObjects:

@@ -11,7 +11,7 @@ import mink
 import numpy as np
 
 from robots import panda
-from robots.scene import mj_model
+from robots.scene import CONTROL_DT, mj_model
 
 
 def se3(position: np.ndarray, rotation: np.ndarray) -> mink.SE3:
@@ -55,7 +55,7 @@ class TcpIK:
             self.configuration.integrate_inplace(v, dt)
         return self.q
 
-    def solve(self, target: mink.SE3, q0: np.ndarray | None = None, dt: float = 0.02,
+    def solve(self, target: mink.SE3, q0: np.ndarray | None = None, dt: float = CONTROL_DT,
               max_iters: int = 200, tol: float = 1e-4,
               posture: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """Iterate to convergence; returns (q (8,), final position error in metres).

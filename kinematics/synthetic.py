@@ -16,7 +16,7 @@ import numpy as np
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
-from robots.scene import BLOCK_NAMES, BLOCK_SIZE, Scene
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, Scene
 
 HOVER = 0.15  # m, TCP above the table top when hovering over a block
 CARRY = 0.21  # m, TCP above the table top while carrying
@@ -54,7 +54,7 @@ def _yaw_for(target: np.ndarray, others: list[np.ndarray]) -> float:
 
 
 def pick_and_place_plan(scene: Scene, goal: str = "RGB", n_waypoints: int | None = 50,
-                        dt: float = 0.02) -> JointTrajectory:
+                        dt: float = CONTROL_DT) -> JointTrajectory:
     """Joint plan stacking the scene's blocks in ``goal`` order (base first).
 
     Args:

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robots.errors import RobotDataNotFound
+
 ARM_JOINT_NAMES: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT_NAMES: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
 JOINT_NAMES: tuple[str, ...] = ARM_JOINT_NAMES + ("gripper",)
@@ -27,10 +29,6 @@ N_JOINTS = len(JOINT_NAMES)  # 8
 GRIPPER_MAX = 0.08  # m, fully open (2 x 0.04 finger travel)
 TCP_FRAME = "panda_hand_tcp"
 HAND_FRAME = "panda_hand"
-
-
-class RobotDataNotFound(RuntimeError):
-    """example-robot-data is not installed where Python can find it."""
 
 
 @functools.cache
@@ -146,11 +144,28 @@ class PinocchioPanda:
         pin.framesForwardKinematics(self.model, data, to_finger_q(q8))
         return data.oMf[self.tcp_frame].homogeneous.copy()
 
+    def tcp_poses(self, q8s: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) world poses of the TCP for joint vectors (N, 8)."""
+        import pinocchio as pin
+
+        q9s = to_finger_q(np.atleast_2d(q8s))
+        data = self.model.createData()
+        out = np.empty((len(q9s), 4, 4))
+        for i, q9 in enumerate(q9s):
+            pin.framesForwardKinematics(self.model, data, q9)
+            out[i] = data.oMf[self.tcp_frame].homogeneous
+        return out
+
 
 @functools.cache
 def pinocchio_panda() -> PinocchioPanda:
     """A shared, cached :func:`build_pinocchio` for read-only use (FK); don't add geometry to it."""
     return build_pinocchio()
+
+
+def tcp_positions(q8s: np.ndarray) -> np.ndarray:
+    """(N, 3) world positions (m) of the TCP for joint vectors (N, 8) (the shared model's FK)."""
+    return pinocchio_panda().tcp_poses(q8s)[:, :3, 3]
 
 
 def build_pinocchio() -> PinocchioPanda:

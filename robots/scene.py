@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 
 from robots import panda
+from robots.errors import SceneError
 
 BLOCK_NAMES: tuple[str, ...] = ("R", "G", "B")
 BLOCK_COLORS = {"R": (0.85, 0.1, 0.1, 1.0), "G": (0.1, 0.75, 0.15, 1.0), "B": (0.1, 0.2, 0.9, 1.0)}
@@ -40,9 +41,12 @@ CAMERA_TARGET = np.array([0.40, 0.0, 0.16])
 CAMERA_FOVY = 42.0  # degrees
 IMAGE_SIZE = 64
 
-
-class SceneError(ValueError):
-    """A scene that cannot be built (unknown split, bad positions...)."""
+# Simulation and control clocks: MuJoCo integrates at PHYSICS_DT; the robot's position
+# actuators get a new joint target every CONTROL_DT (50 Hz, 10 physics steps). Every joint
+# trajectory the executor tracks, the expert records and the kinematics stage makes feasible
+# runs on the CONTROL_DT grid.
+PHYSICS_DT = 0.002  # s
+CONTROL_DT = 0.02  # s, 50 Hz
 
 
 def check_split(split: str) -> str:
@@ -149,7 +153,7 @@ def _robot_spec():
     spec.meshdir = str(panda.description_dir() / "meshes" / "collision")
     for m in spec.meshes:
         m.file = m.file.replace("\\", "/").rsplit("/", 1)[-1]
-    spec.option.timestep = 0.002
+    spec.option.timestep = PHYSICS_DT
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10

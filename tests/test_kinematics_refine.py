@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from kinematics import check, refine
-from kinematics.collision_model import _panda
 from kinematics.synthetic import pick_and_place_plan, with_defect
+from robots import panda
 from robots.scene import Scene
 
 
@@ -52,7 +52,7 @@ def test_joint_limit_repair_keeps_the_tcp_close(plan, scene):
     up = bad.resample(0.02)
     out = refine(up, scene)
     i = int(np.argmin(np.abs(up.times - bad.times[k])))
-    pm = _panda()
+    pm = panda.pinocchio_panda()
     d = np.linalg.norm(pm.tcp_pose(out.q[i])[:3, 3] - pm.tcp_pose(up.q[i])[:3, 3])
     print(f"\nTCP moved {1000 * d:.1f} mm at the defect")
     assert out.q[i, 5] <= 3.7525 and d < 0.05
