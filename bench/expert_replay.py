@@ -58,7 +58,7 @@ def main() -> int:
                "seconds": time.perf_counter() - t0, "failures": [r for r in rows if not r["replay_success"]]}
     print(json.dumps(summary))
     if a.json:
-        from vpc._io import atomic_write_json
+        from vpc.files import atomic_write_json
 
         atomic_write_json(a.json, {**summary, "rows": rows})
     return 0

@@ -109,7 +109,7 @@ def main() -> int:
     gf = np.array([r["ground_feasible_s"] for r in rows if "ground_feasible_s" in r])
     summary["ground_feasible_s"] = {"median": float(np.median(gf)), "max": float(gf.max())}
     if a.json:
-        from vpc._io import atomic_write_json
+        from vpc.files import atomic_write_json
 
         atomic_write_json(a.json, {**summary, "rows": rows})
     print(f"{'L cm':>5} {'xy cm':>6} {'z cm':>5} {'steps':>5} {'noise rad':>9} {'grounded':>9} {'ungrounded':>10}")

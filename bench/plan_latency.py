@@ -132,7 +132,7 @@ def main() -> int:
     result = {"threads": args.threads, "T": args.T, "cpu_count": os.cpu_count(), "rows": rows, "summary": summary}
     if args.json:
         sys.path.insert(0, str(ROOT))
-        from vpc._io import atomic_write_json
+        from vpc.files import atomic_write_json
 
         atomic_write_json(args.json, result)
     return 0

@@ -18,7 +18,7 @@ the decoded joints against the demonstration (DTW and RMSE, :mod:`vpc.metrics`):
 
 With ``executor`` importable, the pick order of each plan is also read off its joints (the
 executor's forward kinematics and gripper keyframes against the episode's initial blocks,
-:func:`executor.pipeline.goal_identification`); the demonstrations' own pick order is the check.
+:func:`executor.evaluate.goal_identification`); the demonstrations' own pick order is the check.
 
 Work is split into (run, chunk of episodes) tasks over ``--jobs`` processes with one thread
 each; the JSON is rewritten (atomically) after every task.
@@ -73,10 +73,8 @@ def _pick_order_fn():
     """``f(joints (T, 8), blocks0 (3, >=3), goal) -> bool`` or None when executor is unavailable."""
     try:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        from executor.expert import stored_ticks
-        from executor.env import CONTROL_DT
-        from executor.pipeline import goal_identification
-        from kinematics import JointTrajectory
+        from executor.evaluate import goal_identification
+        from executor.expert import stored_trajectory
     except Exception as e:  # noqa: BLE001
         print(f"pick order: unavailable ({type(e).__name__}: {e})", file=sys.stderr)
         return None
@@ -86,9 +84,7 @@ def _pick_order_fn():
         # second release is as near to the base as to it and the tie goes to the lower index;
         # the second place therefore counts as right over either block of the stack.
         try:
-            T = len(joints)
-            traj = JointTrajectory(stored_ticks(T) * CONTROL_DT, np.asarray(joints, float))
-            g = goal_identification(traj, blocks0, goal)
+            g = goal_identification(stored_trajectory(joints), blocks0, goal)
             places = g["places"]
             return bool(g["picks"] == [goal[1], goal[2]] and len(places) == 2 and places[0] == goal[0]
                         and places[1] in (goal[0], goal[1]))
@@ -360,7 +356,7 @@ def main() -> int:
     args = ap.parse_args()
 
     import vpc
-    from vpc._io import atomic_write_json
+    from vpc.files import atomic_write_json
 
     test = vpc.read_dataset(args.test, images=False)
     train = vpc.read_dataset(args.train, images=False)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from executor.errors import ExecutorError
 from robots import panda
 from robots.camera import Camera
 
@@ -16,9 +17,7 @@ from robots.camera import Camera
 def tcp_pixels(joints: np.ndarray, camera: Camera | None = None) -> np.ndarray:
     """(T, 8) joint vectors -> (T, 2) pixel coordinates (u, v) of the TCP."""
     camera = camera or Camera.scene()
-    robot = panda.pinocchio_panda()
-    pts = np.stack([robot.tcp_pose(q)[:3, 3] for q in np.asarray(joints)])
-    return camera.project(pts)
+    return camera.project(panda.tcp_positions(joints))
 
 
 def attention_vs_tcp(attention_px: np.ndarray, joints: np.ndarray,
@@ -29,7 +28,8 @@ def attention_vs_tcp(attention_px: np.ndarray, joints: np.ndarray,
     att = np.asarray(attention_px, float)
     tcp = tcp_pixels(joints, camera)
     if att.shape != tcp.shape:
-        raise ValueError(f"attention centres {att.shape} and joints {np.shape(joints)} differ in length")
+        raise ExecutorError(f"attention centres {att.shape} and joints {np.shape(joints)} differ in "
+                            "length; pass one (u, v) centre per plan step")
     d_att = np.linalg.norm(att - tcp, axis=1)
     d_ctr = np.linalg.norm(np.full_like(tcp, camera.size / 2) - tcp, axis=1)
     return {"per_step_px": d_att.tolist(), "centre_per_step_px": d_ctr.tolist(),

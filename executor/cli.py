@@ -3,11 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import sys
+from collections.abc import Callable
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from executor.errors import ExecutorError  # noqa: E402
+
+
+def error_roots() -> tuple[type[Exception], ...]:
+    """The errors the command prints as one line (``vpc-stack CMD: error: ...``, exit code 2):
+    the root error of each package, and the file-system errors about the paths given (an
+    output that exists, an input that does not). Anything else is a bug and keeps its
+    traceback. (Imported when an error is raised: kinematics is slow to import.)"""
+    from kinematics.errors import KinematicsError
+    from robots.errors import RobotsError
+    from vpc.errors import VPCError
+
+    return (RobotsError, KinematicsError, VPCError, ExecutorError, FileExistsError,
+            FileNotFoundError, PermissionError)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -18,6 +36,12 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def _cmd_collect(args) -> int:
+    """Collect expert demonstrations into an HDF5 split.
+
+    Run the scripted expert on sampled scenes and write its successful episodes (frames,
+    joints, block poses) into one HDF5 file; failed attempts are resampled. Interrupted runs
+    continue with --resume; one collect per --out at a time.
+    """
     from executor.collect import collect
 
     stats = collect(args.split, args.episodes, args.seed, args.out, T=args.T, workers=args.workers,
@@ -61,6 +85,12 @@ def _run_and_save(scene, args, out) -> int:
 
 
 def _cmd_run(args) -> int:
+    """Plan with VPC and execute in MuJoCo on a sampled scene.
+
+    Sample a scene, plan the goal stack with the VPC network from the camera image, check
+    and refine the plan's kinematics, execute it in MuJoCo, and write result.json,
+    replay.html and figures/ into --out.
+    """
     from robots.scene import Scene
 
     return _run_and_save(Scene.sample(args.split, seed=args.seed), args, args.out)
@@ -70,6 +100,11 @@ DEMO_SCENE = {"split": "test", "seed": 3, "goal": "GBR"}
 
 
 def _cmd_demo(args) -> int:
+    """Run on one fixed test scene with the shipped checkpoint.
+
+    The run subcommand on one fixed test scene (seed 3, goal GBR unless --goal) with the
+    shipped checkpoint unless --run; writes into --out (default out/demo).
+    """
     from robots.scene import Scene
 
     args.goal = args.goal or DEMO_SCENE["goal"]
@@ -78,6 +113,11 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_view(args) -> int:
+    """Show a run's result in meshcat.
+
+    Point to the standalone replay page of a run/demo output directory, or with --serve show
+    the scene in a live meshcat server.
+    """
     import json
     import time
     from pathlib import Path
@@ -85,7 +125,7 @@ def _cmd_view(args) -> int:
     d = Path(args.result_dir)
     page = d / "replay.html"
     if not page.exists():
-        raise FileNotFoundError(f"{page} not found: run `vpc-stack run ... --out {d}` first")
+        raise ExecutorError(f"{page} not found: run `vpc-stack run ... --out {d}` first")
     if not args.serve:
         print(f"open {page.resolve().as_uri()} in a browser (standalone page), or pass --serve")
         return 0
@@ -113,7 +153,7 @@ def _eval_with_execute(vpc_eval):
         rc = vpc_eval(args)
         if rc or not args.execute:
             return rc
-        from vpc._io import atomic_write_json
+        from vpc.files import atomic_write_json
 
         from executor.evaluate import execute_episodes, executed_table
 
@@ -135,10 +175,11 @@ def _eval_with_execute(vpc_eval):
 def _train_with_probe(vpc_train):
     def handler(args) -> int:
         if args.probe_every and not args.probe_data:
-            raise ValueError("--probe-every needs --probe-data VAL.h5 (a validation split, e.g. "
+            raise ExecutorError("--probe-every needs --probe-data VAL.h5 (a validation split, e.g. "
                              "`vpc-stack collect --split test --episodes 45 --seed 2 --out data/val.h5`)")
         if args.probe_every < 0:
-            raise ValueError(f"--probe-every must be >= 0, not {args.probe_every}")
+            raise ExecutorError(f"--probe-every must be >= 0, not {args.probe_every}; pass 0 (no probe) "
+                                "or a number of epochs")
         if args.probe_every:
             from executor.probe import make_probe
 
@@ -149,11 +190,17 @@ def _train_with_probe(vpc_train):
 
 
 def _cmd_probe(args) -> int:
+    """Planning quality of a trained run (own intention, prefix swap, cheap ER).
+
+    Measure how well a trained run plans: roll out its own intentions, swap prefixes, and
+    run a cheap error regression on validation episodes; print (and with --json write) one
+    row.
+    """
     import torch
 
     import vpc
     from executor.probe import make_probe
-    from vpc._io import atomic_write_json
+    from vpc.files import atomic_write_json
     from vpc.cli import check_out
 
     if args.json:
@@ -173,7 +220,8 @@ def _cmd_probe(args) -> int:
 
 
 def _add_run_args(s, need_goal: bool) -> None:
-    from vpc.cli import add_plan_epochs_flag, add_progress_flag
+    from vpc.cli import add_progress_flag
+
     s.add_argument("--goal", required=need_goal, default=None,
                    help="goal order, base first: RGB RBG GRB GBR BRG BGR")
     s.add_argument("--run", default=None, help="run directory (default: the shipped checkpoint)")
@@ -186,26 +234,43 @@ def _add_run_args(s, need_goal: bool) -> None:
     s.add_argument("--no-smooth", action="store_true", help="skip the casadi smoothing")
     s.add_argument("--execute-infeasible", action="store_true",
                    help="execute even when the kinematics report is not ok")
-    add_plan_epochs_flag(s, None, "error-regression epochs (default: the model's protocol)")
-    s.add_argument("--samples", type=int, default=None, help="samples of s0 per epoch")
-    s.add_argument("--restarts", type=int, default=None, help="restarts")
-    s.add_argument("--threads", type=int, default=None,
-                   help="torch threads for planning (default: torch's choice, all cores; "
-                        "1 when other jobs share the cores)")
+    _add_search_flags(s, epochs=None, samples=None, restarts=None)
     add_progress_flag(s)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from vpc.cli import (add_eval_parser, add_plan_epochs_flag, add_plan_parser, add_progress_flag,
-                         add_train_parser)
-    p = OneLineParser(prog="vpc-stack", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+def _add_search_flags(s, *, epochs: int | None, samples: int | None, restarts: int | None) -> None:
+    """The error-regression flags of a subcommand that plans (run, demo, probe); a default of
+    None is the model's own planning protocol."""
+    from vpc.cli import add_plan_epochs_flag
 
-    c = sub.add_parser(
-        "collect", help="collect expert demonstrations into an HDF5 split",
-        description="Run the scripted expert on sampled scenes and write its successful episodes "
-        "(frames, joints, block poses) into one HDF5 file; failed attempts are resampled. "
-        "Interrupted runs continue with --resume; one collect per --out at a time.")
+    def default(v: int | None) -> str:
+        return "the model's protocol" if v is None else str(v)
+
+    add_plan_epochs_flag(s, epochs, f"error-regression epochs (default {default(epochs)})")
+    s.add_argument("--samples", type=int, default=samples,
+                   help=f"samples of s0 per restart and epoch (default {default(samples)})")
+    s.add_argument("--restarts", type=int, default=restarts,
+                   help=f"independent restarts (default {default(restarts)})")
+    s.add_argument("--threads", type=int, default=None,
+                   help="torch threads for planning (default: torch's choice, all cores; "
+                        "1 when other jobs share the cores)")
+
+
+def _subcommand(sub, name: str, func: Callable[[argparse.Namespace], int],
+                **defaults: Any) -> argparse.ArgumentParser:
+    """One subcommand's parser; ``func`` handles it (``args -> exit code``). The first line of
+    its docstring is the subcommand's help, the paragraph after it the description."""
+    first, _, rest = inspect.cleandoc(func.__doc__ or "").partition("\n\n")
+    s = sub.add_parser(name, help=first[:1].lower() + first[1:].rstrip("."),
+                       description=" ".join(rest.split()) or first)
+    s.set_defaults(func=func, **defaults)
+    return s
+
+
+def _add_collect_parser(sub) -> None:
+    from vpc.cli import add_progress_flag
+
+    c = _subcommand(sub, "collect", _cmd_collect)
     c.add_argument("--split", required=True, help="train (10x10 grid, 4 combos) or test (8x8, 6)")
     c.add_argument("--episodes", type=int, required=True, help="number of successful episodes (the total)")
     c.add_argument("--seed", type=int, default=0,
@@ -216,18 +281,26 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--resume", action="store_true", help="continue an interrupted collection")
     c.add_argument("--overwrite", action="store_true", help="replace an existing output")
     add_progress_flag(c)
-    c.set_defaults(func=_cmd_collect)
 
 
-    t = add_train_parser(sub)  # vpc's train gains the planning-quality probe (it needs the FK: lives here)
+def _add_train_parser(sub) -> None:
+    """vpc's train, with the planning-quality probe (it needs the FK: it lives here)."""
+    from vpc.cli import add_train_parser
+
+    t = add_train_parser(sub)
     t.add_argument("--probe-every", type=int, default=0, metavar="N",
                    help="run the planning-quality probe every N epochs (and after the last); rows in RUN/probe.jsonl")
     t.add_argument("--probe-data", default=None, metavar="VAL.h5", help="validation split for the probe")
     t.add_argument("--probe-episodes", type=int, default=20, metavar="K",
                    help="training and validation episodes the probe plans (default 20)")
     t.set_defaults(func=_train_with_probe(t.get_default("func")))
-    add_plan_parser(sub)
-    e = add_eval_parser(sub)  # vpc's eval gains --execute (it needs the simulator: lives here)
+
+
+def _add_eval_parser(sub) -> None:
+    """vpc's eval, with --execute (it needs the simulator: it lives here)."""
+    from vpc.cli import add_eval_parser
+
+    e = add_eval_parser(sub)
     e.add_argument("--execute", action="store_true",
                    help="also execute every plan in MuJoCo: success, goal identification, "
                         "attention vs TCP (written under 'executed' in the JSON)")
@@ -236,48 +309,52 @@ def build_parser() -> argparse.ArgumentParser:
                         "and grounded)")
     e.set_defaults(func=_eval_with_execute(e.get_default("func")))
 
-    r = sub.add_parser(
-        "run", help="plan with VPC and execute in MuJoCo on a sampled scene",
-        description="Sample a scene, plan the goal stack with the VPC network from the camera image, "
-        "check and refine the plan's kinematics, execute it in MuJoCo, and write result.json, "
-        "replay.html and figures/ into --out.")
+
+def _add_run_parser(sub) -> None:
+    r = _subcommand(sub, "run", _cmd_run)
     _add_run_args(r, need_goal=True)
     r.add_argument("--split", default="test", help="scene grid: train or test (default test)")
     r.add_argument("--seed", type=int, default=0, help="scene seed (and planning seed)")
     r.add_argument("--out", required=True, help="output directory")
-    r.set_defaults(func=_cmd_run)
 
-    d = sub.add_parser(
-        "demo", help="run on one fixed test scene with the shipped checkpoint",
-        description="The run subcommand on one fixed test scene (seed 3, goal GBR unless --goal) with "
-        "the shipped checkpoint unless --run; writes into --out (default out/demo).")
+
+def _add_demo_parser(sub) -> None:
+    d = _subcommand(sub, "demo", _cmd_demo, seed=0)
     _add_run_args(d, need_goal=False)
     d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
-    d.set_defaults(func=_cmd_demo, seed=0)
 
-    pr = sub.add_parser(
-        "probe", help="planning quality of a trained run (own intention, prefix swap, cheap ER)",
-        description="Measure how well a trained run plans: roll out its own intentions, swap prefixes, "
-        "and run a cheap error regression on validation episodes; print (and with --json write) one row.")
+
+def _add_probe_parser(sub) -> None:
+    pr = _subcommand(sub, "probe", _cmd_probe)
     pr.add_argument("--run", required=True, help="run directory")
     pr.add_argument("--train", required=True, help="the run's training split (.h5)")
     pr.add_argument("--val", default=None, help="validation split (.h5)")
     pr.add_argument("--episodes", type=int, default=20, help="episodes per split (default 20)")
-    pr.add_argument("--restarts", type=int, default=1, help="cheap error regression: restarts (default 1)")
-    pr.add_argument("--samples", type=int, default=8, help="... samples per epoch (default 8)")
-    add_plan_epochs_flag(pr, 10, "... epochs (default 10; 0 = none)")
+    _add_search_flags(pr, epochs=10, samples=8, restarts=1)  # the cheap error regression
     pr.add_argument("--seed", type=int, default=0, help="seeds the error regression's samples (default 0)")
-    pr.add_argument("--threads", type=int, default=None, help="torch threads")
     pr.add_argument("--json", default=None, help="also write the row to this file")
-    pr.set_defaults(func=_cmd_probe)
 
-    v = sub.add_parser(
-        "view", help="show a run's result in meshcat",
-        description="Point to the standalone replay page of a run/demo output directory, or with "
-        "--serve show the scene in a live meshcat server.")
+
+def _add_view_parser(sub) -> None:
+    v = _subcommand(sub, "view", _cmd_view)
     v.add_argument("result_dir", help="directory written by vpc-stack run or demo")
     v.add_argument("--serve", action="store_true", help="start a live meshcat server on 127.0.0.1")
-    v.set_defaults(func=_cmd_view)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole ``vpc-stack`` parser tree (vpc's train, plan and eval parsers included)."""
+    from vpc.cli import add_plan_parser
+
+    p = OneLineParser(prog="vpc-stack", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    _add_collect_parser(sub)
+    _add_train_parser(sub)
+    add_plan_parser(sub)
+    _add_eval_parser(sub)
+    _add_run_parser(sub)
+    _add_demo_parser(sub)
+    _add_probe_parser(sub)
+    _add_view_parser(sub)
     return p
 
 
@@ -286,7 +363,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileExistsError, FileNotFoundError, PermissionError) as e:
+    except Exception as e:
+        if not isinstance(e, error_roots()):
+            raise
         print(f"vpc-stack {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

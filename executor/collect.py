@@ -1,6 +1,6 @@
 """Dataset collection: run the scripted expert on sampled scenes and write the HDF5 split.
 
-Layout (DESIGN.md section 3; read by ``vpc``):
+Layout (read by :mod:`vpc.data`):
   root attrs  version, split, seed, grid_n, T, dt, image_size, joint_names, joint_ranges,
               combos, camera (JSON), control_dt, failed_attempts, code_fingerprint
   episodes/<i>/images uint8 (T, 64, 64, 3), joints float32 (T, 8), blocks float32 (T, 3, 7)
@@ -10,7 +10,7 @@ Determinism: episode ``i`` gets goal ``combos[i % len(combos)]`` and, on attempt
 scene from ``numpy.random.default_rng([seed, i, a])``. Workers therefore give the same file as
 a serial run. Failed expert attempts are resampled and counted.
 
-Atomicity: each finished episode is written as ``<out>.parts/<i>.npz`` (temp file + rename);
+Atomicity: each finished episode is written as ``<out>.parts/<i>.npz`` (:func:`vpc.files.atomic_write`);
 the HDF5 file is assembled into ``<out>.<pid>.tmp`` and renamed onto ``<out>`` at the end. An
 interrupted run leaves only the parts directory, which ``resume=True`` continues from. One
 collection per output at a time: ``<out>.lock`` is held with ``fcntl.flock`` while it runs.
@@ -28,16 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
+from executor.errors import CollectError
 from robots import panda
 from robots.scene import (CAMERA_FOVY, CAMERA_POS, CAMERA_TARGET, COMBOS, CONTROL_DT, GRID_N,
                           IMAGE_SIZE, Scene, check_split)
 
 DATASET_VERSION = 1
 MAX_ATTEMPTS = 20
-
-
-class CollectError(ValueError):
-    """Bad collection arguments or an output that cannot be written."""
 
 
 def code_fingerprint() -> str:
@@ -52,6 +49,17 @@ def code_fingerprint() -> str:
 
 def episode_seed_scene(split: str, seed: int, index: int, attempt: int) -> Scene:
     return Scene.sample(split, np.random.default_rng([seed, index, attempt]))
+
+
+def _write_part(path: Path, **arrays) -> None:
+    """One episode's part file, written atomically (a killed worker leaves no half file)."""
+    from vpc.files import atomic_write
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a path
+            np.savez(f, **arrays)
+
+    atomic_write(path, write)
 
 
 _EXPERT = None
@@ -73,14 +81,12 @@ def _collect_one(job: tuple) -> dict:
         demo = _EXPERT.run(scene, goal, T=T)
         if demo.outcome.success:
             ep = demo.downsample(T)
-            path = Path(parts_dir) / f"{index}.npz"
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, **ep, goal=goal, cells=scene.cells, attempt=attempt,
-                     failures=json.dumps(failures))
-            os.replace(tmp, path)
+            _write_part(Path(parts_dir) / f"{index}.npz", **ep, goal=goal, cells=scene.cells,
+                        attempt=attempt, failures=json.dumps(failures))
             return {"index": index, "attempt": attempt, "failures": failures}
         failures.append(demo.outcome.reason)
-    raise RuntimeError(f"episode {index}: expert failed {MAX_ATTEMPTS} times: {failures[-3:]}")
+    raise CollectError(f"episode {index}: the expert failed {MAX_ATTEMPTS} times ({failures[-3:]}); "
+                       "collect with another --seed")
 
 
 def root_attrs(split: str, seed: int, T: int) -> dict:
@@ -125,11 +131,11 @@ def parts_dir(out: Path) -> Path:
 
 
 def _part_indices(parts: Path) -> set[int]:
-    """Indices of the finished part files (``<i>.npz``; a worker's ``.tmp.npz`` does not count)."""
+    """Indices of the finished part files (``<i>.npz``; a worker's ``<i>.npz.<pid>.tmp`` does
+    not count)."""
     if not parts.is_dir():
         return set()
-    return {int(p.name.split(".")[0]) for p in parts.glob("*.npz")
-            if not p.name.endswith(".tmp.npz") and p.name.split(".")[0].isdigit()}
+    return {int(p.name.split(".")[0]) for p in parts.glob("*.npz") if p.name.split(".")[0].isdigit()}
 
 
 def _check_parts(parts: Path, manifest: dict, episodes: int) -> None:
@@ -199,16 +205,14 @@ def _finished_to_parts(out: Path, parts: Path) -> None:
             except (OSError, KeyError, RuntimeError, ValueError) as e:
                 raise CollectError(f"cannot resume {out}: episode {key} is unreadable "
                                    f"({first_line(e)}); pass --overwrite to collect it again") from e
-            tmp = p.with_suffix(".tmp.npz")
-            np.savez(tmp, **ep, failures="[]")
-            os.replace(tmp, p)
+            _write_part(p, **ep, failures="[]")
 
 
 def _assemble(parts: Path, out: Path, attrs: dict, episodes: int) -> int:
     """Write the part files 0..episodes-1 into ``out`` atomically; the expert's failed attempts."""
     import h5py
 
-    from vpc._io import atomic_write
+    from vpc.files import atomic_write
 
     n_fail = [0]
 
@@ -245,7 +249,7 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
     (released by the kernel when the process dies, so a killed run never leaves a stale lock);
     a second one is refused with :class:`CollectError`.
     """
-    from vpc._io import LockedError, exclusive_lock
+    from vpc.files import LockedError, exclusive_lock
 
     check_split(split)
     if int(episodes) < 1:

@@ -35,6 +35,7 @@ far off. Execution then closes the loop on the camera (:mod:`executor.closed_loo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -163,8 +164,10 @@ def in_hand_offset(grasp_yaw: float, release_yaw: float) -> np.ndarray:
     return off
 
 
-def _nearest(xy: np.ndarray, pos: np.ndarray, exclude=()) -> int:
-    d = np.linalg.norm(pos[:, :2] - xy, axis=1) - 1e-3 * pos[:, 2]  # of a stack, the top one
+def nearest_block(xy: np.ndarray, blocks: np.ndarray, exclude: Sequence[int] = ()) -> int:
+    """Index of the block (rows of ``blocks``, (3, >=3) centres) nearest to ``xy`` in the
+    plane, ``exclude`` left out; of a stack (the same xy), the top one."""
+    d = np.linalg.norm(blocks[:, :2] - xy, axis=1) - 1e-3 * blocks[:, 2]
     d[list(exclude)] = np.inf
     return int(np.argmin(d))
 
@@ -176,8 +179,8 @@ def _box_distance(p: np.ndarray, centre: np.ndarray) -> float:
 
 def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
     """The plan's grasp / release keyframes and their contact poses (see the module doc)."""
-    robot = panda.pinocchio_panda()
-    z = np.array([robot.tcp_pose(x)[2, 3] for x in traj.q])
+    tcp = panda.pinocchio_panda().tcp_poses(traj.q)
+    z = tcp[:, 2, 3]
     n = len(z)
 
     def _lowest(a: int, b: int) -> int:
@@ -191,16 +194,16 @@ def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
     carried, grasp_yaw = None, 0.0
     for k in traj.keyframes():
         if k.kind == "grasp":
-            T = robot.tcp_pose(traj.q[_lowest(k.index - 1, k.index)])
-            b = _nearest(T[:2, 3], pos)
+            T = tcp[_lowest(k.index - 1, k.index)]
+            b = nearest_block(T[:2, 3], pos)
             yaw = snap_yaw(_yaw(T[:3, :3]))
             target = pos[b] - [0, 0, GRASP_BELOW_CENTRE]
             out.append(Contact("grasp", k.index, k.time, b, T[:3, 3].copy(), target, yaw,
                                _box_distance(T[:3, 3], pos[b])))
             carried, grasp_yaw = b, yaw
         elif carried is not None:
-            T = robot.tcp_pose(traj.q[_lowest(k.index - 1, k.index - 1)])
-            s = _nearest(T[:2, 3], pos, exclude=[carried])
+            T = tcp[_lowest(k.index - 1, k.index - 1)]
+            s = nearest_block(T[:2, 3], pos, exclude=[carried])
             yaw = snap_yaw(_yaw(T[:3, :3]))
             cube = pos[s] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
             target = cube - in_hand_offset(grasp_yaw, yaw)
@@ -375,5 +378,82 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     return JointTrajectory(knot_t, out), info
 
 
-__all__ = ["Contact", "Grounding", "WRONG_PLAN_DISTANCE", "IN_HAND_OFFSET", "find_contacts",
-           "ground_contacts", "snap_yaw", "in_hand_offset"]
+# --------------------------------------------------------------------------- xy-only grounding
+
+RELEASE_SNAP_MIN = 0.03  # m, a place still this far off its support (after the common shift) snaps
+
+
+def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> JointTrajectory:
+    r"""Snap the plan's grasps and places, in xy, to block positions (3, 3) localised in the image.
+
+    The earlier, xy-only grounding, kept for comparison: the pipeline grounds with
+    :func:`ground_contacts`, which also sets the contact heights and re-synthesises the motion
+    around the contacts.
+
+    Anchors: at each grasp keyframe the TCP goes over the nearest localised block. At the last
+    closed waypoint before each release the plan's own aim is kept, shifted by the mean grasp
+    correction :math:`\bar d` (a plan that is off as a whole stays consistent), unless it then
+    still misses the block it is placed on (the nearest other block, which moves onto its
+    support once placed) by more than ``RELEASE_SNAP_MIN``; then it snaps onto it. The aim is
+    not snapped blindly: the cube in the hand sits up to ~2 cm off the TCP (it shifts in the
+    grip) and the demonstrations, hence the plans, compensate for that.
+
+    The xy offset :math:`\delta_i` of waypoint :math:`i` interpolates linearly between the
+    anchors' offsets :math:`d_a` at their waypoints :math:`i_a`, is :math:`0` during the
+    observed prefix and at the end (home), and :math:`\delta_i = d_a` over the waypoints of each
+    anchor's gripper phase next to it. Each waypoint is re-solved with mink IK for its planned
+    TCP pose shifted by :math:`(\delta_i, 0)` (height and orientation kept).
+    """
+    q = np.asarray(traj.q, float)
+    n = len(q)
+    tcp = panda.pinocchio_panda().tcp_poses(q)
+    pos = np.asarray(blocks, float)[:, :3].copy()
+    closed = traj.gripper_closed()
+    # pass 1: which block each grasp takes and where the plan places it
+    events, carried = [], None
+    for k in traj.keyframes():
+        if k.kind == "grasp":
+            carried = nearest_block(tcp[k.index, :2, 3], pos)
+            events.append((k.index, carried, pos[carried, :2] - tcp[k.index, :2, 3]))
+        elif carried is not None:
+            i = max(k.index - 1, 0)  # still closed, at the place height
+            support = nearest_block(tcp[i, :2, 3], pos, exclude=[carried])
+            events.append((i, None, pos[support, :2] - tcp[i, :2, 3]))
+            pos[carried] = pos[support] + [0, 0, BLOCK_SIZE]
+            carried = None
+    grasp_deltas = [d for _, b, d in events if b is not None]
+    common = np.mean(grasp_deltas, axis=0) if grasp_deltas else np.zeros(2)
+    # pass 2: grasps snap fully; a place keeps the plan's own aim (shifted by the plan's common
+    # grasp error) unless it then still misses its support by more than RELEASE_SNAP_MIN
+    anchors: list[tuple[int, np.ndarray]] = []  # (waypoint, xy offset)
+    for i, b, d in events:
+        if b is None and np.linalg.norm(d - common) <= RELEASE_SNAP_MIN:
+            d = common
+        anchors.append((i, d))
+    if not anchors:
+        return traj
+    ts = [min(prefix, anchors[0][0]) - 1, *[a for a, _ in anchors], n - 2]
+    ds = [np.zeros(2), *[d for _, d in anchors], np.zeros(2)]
+    offset = np.stack([np.interp(np.arange(n), ts, [d[j] for d in ds]) for j in range(2)], 1)
+    for a, d in anchors:
+        lo, hi = a, a
+        while lo - 1 >= 0 and closed[lo - 1] == closed[a] and a - lo < 2:
+            lo -= 1
+        while hi + 1 < n and closed[hi + 1] == closed[a] and hi - a < 1:
+            hi += 1
+        offset[lo:hi + 1] = d
+    ik = TcpIK()
+    out = q.copy()
+    ik.reset(q[0])
+    for i in range(n):
+        if np.linalg.norm(offset[i]) < 1e-4:
+            continue
+        target = tcp[i, :3, 3] + [offset[i, 0], offset[i, 1], 0.0]
+        qi, _ = ik.solve(se3(target, tcp[i, :3, :3]), q0=q[i], max_iters=100, posture=q[i])
+        out[i, :7] = qi[:7]
+    return traj.with_q(out)
+
+
+__all__ = ["Contact", "Grounding", "WRONG_PLAN_DISTANCE", "IN_HAND_OFFSET", "RELEASE_SNAP_MIN",
+           "find_contacts", "ground_contacts", "ground_plan", "nearest_block", "snap_yaw",
+           "in_hand_offset"]

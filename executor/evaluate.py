@@ -3,8 +3,8 @@
 For each run and episode: the scene (cells, split) and goal come from the dataset; the goal
 image is rendered from the goal order (:mod:`executor.goal`); the plan is made feasible,
 executed and verified. Rows hold executed success, the reason, goal identification (which
-blocks the decoded plan grasps and where it places them) and the attention-vs-TCP distances;
-aggregates are split by seen (training) and unseen goal combos.
+blocks the decoded plan grasps and where it places them, :func:`goal_identification`) and
+the attention-vs-TCP distances; aggregates are split by seen (training) and unseen goal combos.
 """
 
 from __future__ import annotations
@@ -13,11 +13,41 @@ import time
 
 import numpy as np
 
+from executor.contact import nearest_block
 from executor.env import Env
-from executor.pipeline import load_model, plan_then_execute
-from robots.scene import COMBOS, Scene
+from kinematics.trajectory import JointTrajectory
+from robots.panda import tcp_positions
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE, COMBOS, Scene
 
 SEEN = set(COMBOS["train"])
+
+
+def goal_identification(traj: JointTrajectory, blocks: np.ndarray, goal: str) -> dict:
+    """Which blocks the plan grasps (first, second) and places them on, from its TCP at the
+    gripper keyframes against the initial block positions (3, 3).
+
+    A grasp takes the block nearest to the TCP in xy; the release after it places that block
+    on the nearest other one, which from then on carries it one cube higher (so a second place
+    onto the stack goes to its top). ``picks_right``: the picks are the goal's second and third
+    blocks; ``order_right``: also the places are its first and second."""
+    kfs = traj.keyframes()
+    grasps = [k for k in kfs if k.kind == "grasp"]
+    releases = [k for k in kfs if k.kind == "release"]
+    tcp = tcp_positions(traj.q)
+    picks, places = [], []
+    pos = np.asarray(blocks, float)[:, :3].copy()
+    for g in grasps[:2]:
+        i = nearest_block(tcp[g.index, :2], pos)
+        picks.append(BLOCK_NAMES[i])
+        rel = [r for r in releases if r.index > g.index]
+        if rel:
+            j = nearest_block(tcp[rel[0].index, :2], pos, exclude=[i])
+            places.append(BLOCK_NAMES[j])
+            pos[i] = pos[j] + [0, 0, BLOCK_SIZE]
+    want_picks, want_places = [goal[1], goal[2]], [goal[0], goal[1]]
+    return {"grasps": len(grasps), "releases": len(releases), "picks": picks, "places": places,
+            "picks_right": picks == want_picks,
+            "order_right": picks == want_picks and places == want_places}
 
 
 def _aggregate(rows: list[dict]) -> dict:
@@ -37,6 +67,8 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
     episode is planned once and that plan is executed under every setting, so the grounding
     ablation is paired."""
     import h5py
+
+    from executor.pipeline import load_model, plan_then_execute  # the pipeline imports this module
 
     model = load_model(run)
     env = Env()

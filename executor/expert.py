@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from executor.env import Env
 from executor.verify import Outcome, verify
 from kinematics.ik import TcpIK, se3
+from kinematics.trajectory import JointTrajectory
 from robots import panda
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, Scene, check_combo
 
@@ -53,7 +54,19 @@ def stored_ticks(T: int = T_DEFAULT) -> np.ndarray:
 
 
 def stored_dt(T: int = T_DEFAULT) -> float:
+    """Mean seconds between two stored steps of a T-step episode."""
     return episode_ticks() * CONTROL_DT / (T - 1)
+
+
+def stored_trajectory(joints: np.ndarray, observed: np.ndarray | None = None) -> JointTrajectory:
+    """Joints at the T stored steps of an episode ((T, 8): a demonstration's or a decoded
+    plan's) as a :class:`~kinematics.JointTrajectory` on the control clock, waypoint ``t`` at
+    ``stored_ticks(T)[t] * CONTROL_DT`` s. ``observed`` (Tg, 8), the joints measured over the
+    observed prefix, replaces the first Tg waypoints (the robot really is there)."""
+    q = np.array(joints, dtype=float, copy=True)
+    if observed is not None:
+        q[:len(observed)] = observed
+    return JointTrajectory(stored_ticks(len(q)) * CONTROL_DT, q)
 
 
 def _min_jerk(s: float) -> float:

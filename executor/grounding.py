@@ -9,19 +9,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from executor.errors import LocalisationError
 from robots.camera import Camera
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, TABLE_TOP
-
-
-class LocalisationError(ValueError):
-    """A block could not be found in the image."""
 
 
 def colour_masks(image: np.ndarray, dominance: float = 1.5, min_value: int = 70) -> np.ndarray:
     """(3, H, W) boolean masks of red, green and blue pixels in an (H, W, 3) uint8 image."""
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[-1] != 3 or img.dtype != np.uint8:
-        raise ValueError(f"expected an (H, W, 3) uint8 image, got {img.shape} {img.dtype}")
+        raise LocalisationError(f"expected an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}; "
+                                "pass a camera frame such as Env.render()")
     x = img.astype(float) + 1.0
     masks = []
     for ch in range(3):

@@ -6,6 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from executor.errors import ExecutorError
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, TABLE_TOP, check_combo
 
 XY_TOL = 0.015  # m, an upper block's centre within this of the one below (xy)
@@ -49,7 +50,8 @@ def verify(blocks: np.ndarray, goal: str, velocities: np.ndarray | None = None,
     goal = check_combo(goal)
     blocks = np.asarray(blocks, dtype=float)
     if blocks.shape not in ((3, 7), (3, 3)) or not np.isfinite(blocks).all():
-        raise ValueError(f"blocks must be a finite (3, 7) or (3, 3) array, got shape {blocks.shape}")
+        raise ExecutorError(f"blocks must be a finite (3, 7) or (3, 3) array, got shape {blocks.shape}; "
+                            "pass Env.blocks() (poses) or (3, 3) positions")
     idx = [BLOCK_NAMES.index(c) for c in goal]
     pos = blocks[:, :3]
     problems = []

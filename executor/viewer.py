@@ -1,5 +1,6 @@
 """meshcat viewer: the Panda (visual meshes), the table and the cubes; animated rollouts, an
-optional ghost of the planned motion, standalone HTML export and a live server.
+optional ghost of the planned motion, standalone HTML export (:func:`save_replay` for a
+plan-then-execute result) and a live server.
 
 The meshcat wheel bundles its viewer JavaScript, so both the live server (127.0.0.1) and the
 exported page work offline. ``static_html()`` inlines everything into one file.
@@ -7,13 +8,17 @@ exported page work offline. ``static_html()`` inlines everything into one file.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from robots import panda
-from robots.scene import (BLOCK_COLORS, BLOCK_NAMES, BLOCK_SIZE, TABLE_CENTER, TABLE_HALF_SIZE)
+from robots.scene import (BLOCK_COLORS, BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, TABLE_CENTER,
+                          TABLE_HALF_SIZE)
+
+if TYPE_CHECKING:
+    from executor.pipeline import Result
 
 
 def _quat_pos_to_matrix(pose7: np.ndarray) -> np.ndarray:
@@ -125,16 +130,36 @@ class Viewer:
         return self.vis.static_html()
 
     def save_html(self, path: str | Path) -> Path:
-        """Write the standalone page atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(self.static_html())
-        os.replace(tmp, path)
-        return path
+        """Write the standalone page atomically (:func:`vpc.files.atomic_write_text`)."""
+        from vpc.files import atomic_write_text
+
+        return atomic_write_text(path, self.static_html())
 
     def close(self) -> None:
         proc = getattr(self.vis.window, "server_proc", None)
         if proc is not None:
             proc.kill()
             proc.wait()
+
+
+def save_replay(result: Result, path: str | Path) -> Path:
+    """The standalone replay page of a plan-then-execute result: the executed rollout, and the
+    plan as a translucent ghost. A plan that was not executed is shown alone, the blocks where
+    they start."""
+    v = Viewer(ghost=True)
+    try:
+        planned = result.planned
+        if result.rollout is not None:
+            times, joints, blocks = result.rollout.times, result.rollout.joints, result.rollout.blocks
+        else:
+            src = result.trajectory if result.trajectory is not None else planned
+            times = np.arange(len(src)) * CONTROL_DT if result.trajectory is not None else planned.times
+            joints = src.at(np.asarray(times) + src.times[0])
+            b = np.zeros((3, 7))
+            b[:, :3], b[:, 3] = result.scene.blocks, 1.0
+            blocks = np.repeat(b[None], len(times), axis=0)
+        ghost = planned.at(np.clip(times, 0, planned.times[-1]))
+        v.animate(times, joints, blocks, ghost_joints=ghost, fps=10)
+        return v.save_html(path)
+    finally:
+        v.close()

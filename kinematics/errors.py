@@ -1,17 +1,19 @@
-"""Exceptions of the kinematics layer.
+"""Errors raised by the kinematics package.
 
-Every error a caller can provoke with bad input is a :class:`ValueError` subclass, so
-``except ValueError`` catches them all; each message names the problem and the fix.
+The pattern of every package of the project (``robots.errors``, ``executor.errors``,
+``vpc.errors``): one root per package, a :class:`ValueError` (each is provoked by an input the
+caller can fix), and its subclasses; each message names the problem and the fix. The
+``vpc-stack`` command line prints any root's message as one line, exit code 2.
 """
 
 from __future__ import annotations
 
 
-class KinematicsError(Exception):
+class KinematicsError(ValueError):
     """Base class of all errors raised by :mod:`kinematics`."""
 
 
-class TrajectoryError(KinematicsError, ValueError):
+class TrajectoryError(KinematicsError):
     """A joint trajectory that cannot be used as given."""
 
 
@@ -27,5 +29,5 @@ class TimeOrderError(TrajectoryError):
     """``times`` is not strictly increasing."""
 
 
-class SceneMismatchError(KinematicsError, ValueError):
+class SceneMismatchError(KinematicsError):
     """A scene whose blocks/table cannot be used by the collision models."""

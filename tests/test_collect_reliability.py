@@ -59,7 +59,7 @@ def test_two_concurrent_collects_one_succeeds_and_the_file_reads_back(tmp_path):
 
 
 def test_a_held_lock_refuses_a_second_collect_before_any_work(tmp_path):
-    from vpc._io import exclusive_lock
+    from vpc.files import exclusive_lock
 
     out = tmp_path / "L.h5"
     with exclusive_lock(Path(str(out) + ".lock"), "busy"):

@@ -7,15 +7,14 @@ import numpy as np
 import pytest
 
 from executor.contact import WRONG_PLAN_DISTANCE, find_contacts, ground_contacts, snap_yaw
-from executor.env import CONTROL_DT, Env
-from executor.expert import Expert, stored_ticks
+from executor.env import Env
+from executor.evaluate import goal_identification
+from executor.expert import Expert, stored_ticks, stored_trajectory
 from executor.grounding import localise_blocks
 from executor.closed_loop import LoopLog, correction_events
-from executor.pipeline import (execute_planned, goal_identification, make_trajectory, observe,
-                               plan_then_execute)
+from executor.pipeline import execute_planned, make_trajectory, observe, plan_then_execute
 from executor.track import track
 from executor.verify import verify
-from kinematics import JointTrajectory
 from kinematics.perturb import move_keyframes, perturb_plan, shift_contacts
 from robots.scene import Scene
 
@@ -28,9 +27,7 @@ def setup():
     env = Env()
     demo = Expert(Env()).run(scene, GOAL, render=False)
     frames, joints = observe(env, scene, 50, 5)
-    q = demo.joints[stored_ticks(50)].astype(float)
-    q[:5] = joints
-    return scene, env, frames, JointTrajectory(stored_ticks(50) * CONTROL_DT, q)
+    return scene, env, frames, stored_trajectory(demo.joints[stored_ticks(50)], observed=joints)
 
 
 def test_snap_yaw():
@@ -72,7 +69,7 @@ def test_a_wrong_plan_is_reported_and_not_fixed(setup):
     cfg = SimpleNamespace(seq_len=50, prefix_len=5, n_joints=8, preset="test", intention="none",
                           observe_prefix=True)
     p = SimpleNamespace(joints=far.q, attention=np.tile([0.5, 0.0, 0.0], (50, 1)),
-                        loss_history=[0.0])
+                        attention_px=np.full((50, 2), 31.5), loss_history=[0.0])
     res = plan_then_execute(scene, goal=GOAL, model=(None, cfg), plan=p, render_every=0, env=env)
     j = res.to_json()
     assert j["grounding"]["wrong_plan"] and not j["grounding"]["applied"]

@@ -4,14 +4,15 @@ import numpy as np
 import pytest
 
 from executor.attention import attention_vs_tcp, tcp_pixels
-from executor.env import CONTROL_DT, Env
-from executor.expert import Expert, stored_ticks
+from executor.env import Env
+from executor.expert import Expert, stored_trajectory
 from executor.grounding import localise_blocks
-from executor.pipeline import (PipelineError, check_goal_image, goal_identification, ground_plan,
-                               load_model, make_trajectory, observe, tcp_positions)
+from executor.contact import ground_plan
+from executor.evaluate import goal_identification
+from executor.pipeline import PipelineError, check_goal_image, load_model, make_trajectory, observe
 from executor.track import track
 from executor.verify import verify
-from kinematics import JointTrajectory
+from robots.panda import tcp_positions
 from robots.scene import Scene
 
 
@@ -20,7 +21,7 @@ def demo():
     scene = Scene.sample("test", seed=11)
     d = Expert().run(scene, "BRG")
     ep = d.downsample(50)
-    return scene, d, JointTrajectory(stored_ticks(50) * CONTROL_DT, ep["joints"]), ep
+    return scene, d, stored_trajectory(ep["joints"]), ep
 
 
 def test_goal_identification_of_the_expert(demo):
@@ -31,7 +32,7 @@ def test_goal_identification_of_the_expert(demo):
     for goal, seed in (("GRB", 12), ("RGB", 13)):
         sc = Scene.sample("test", seed=seed)
         ep = Expert().run(sc, goal).downsample(50)
-        p = JointTrajectory(stored_ticks(50) * CONTROL_DT, ep["joints"])
+        p = stored_trajectory(ep["joints"])
         assert goal_identification(p, sc.blocks, goal)["order_right"], goal
     wrong = goal_identification(plan, scene.blocks, "BGR")
     assert not wrong["picks_right"]

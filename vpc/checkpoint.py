@@ -18,7 +18,7 @@ from typing import Any, Iterator
 
 import torch
 
-from ._io import atomic_write
+from .files import atomic_write
 from .config import VPCConfig
 from .data import EpisodeSet, Fingerprint, read_dataset
 from .errors import CheckpointError, ConfigError, first_line

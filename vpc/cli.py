@@ -119,9 +119,9 @@ def warn(command: str, message: str) -> None:
 
 
 def check_out(command: str, path: str | Path, flag: str, kind: str = "file") -> Path:
-    """Check an output path before any work (see :func:`vpc._io.check_writable`); say when an
+    """Check an output path before any work (see :func:`vpc.files.check_writable`); say when an
     existing one will be replaced."""
-    from ._io import check_writable
+    from .files import check_writable
 
     path = Path(path)
     if check_writable(path, flag, kind) and (kind == "file" or any(path.iterdir())):
@@ -275,7 +275,7 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run_eval(args: argparse.Namespace) -> int:
     """Handler of ``vpc-stack eval``: 0 on success; raises :class:`VPCError` on bad input."""
-    from ._io import atomic_write_json
+    from .files import atomic_write_json
     from .checkpoint import checkpoint_path, read_checkpoint
     from .data import Fingerprint, not_held_out, read_dataset
     from .evaluate import comparison_table, evaluate_run, select_episodes

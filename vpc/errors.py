@@ -1,7 +1,8 @@
 """Errors raised by the vpc package.
 
 Every error is a :class:`VPCError`, itself a :class:`ValueError`, so a command line can turn
-any of them into one clear line (``error: ...``) and exit code 2.
+any of them into one clear line (``error: ...``) and exit code 2: the pattern of every package
+of the project (``robots.errors``, ``kinematics.errors``, ``executor.errors``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ class CheckpointError(VPCError):
 
 class RunDirError(VPCError):
     """A run directory that cannot be used as asked (e.g. it exists and ``--resume`` was not given)."""
+
+
+class LockedError(VPCError):
+    """Another process holds the exclusive lock of an output (:func:`vpc.files.exclusive_lock`)."""
 
 
 class NonFiniteLossError(VPCError):

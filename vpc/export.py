@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from ._io import atomic_write
+from .files import atomic_write
 from .checkpoint import checkpoint_path, read_checkpoint
 
 

@@ -7,6 +7,8 @@
   over the motor probabilities (K reference points per joint) as a heat map.
 - :func:`loss_figure`: the planning loss over error-regression epochs (best and per restart).
 - :func:`save_plan_figures`: all of them into a directory.
+- :func:`pyplot`, :func:`save_png`: the backend and the atomic PNG write every figure uses
+  (the executor's figures too).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._io import atomic_write
+from .files import atomic_write
 
 if TYPE_CHECKING:
     from .planning import Plan
@@ -24,7 +26,8 @@ if TYPE_CHECKING:
 JOINT_LABELS = [f"joint {i}" for i in range(1, 8)] + ["gripper"]
 
 
-def _plt():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -33,8 +36,9 @@ def _plt():
     return plt
 
 
-def _save(fig, path: str | Path) -> Path:
-    plt = _plt()
+def save_png(fig, path: str | Path) -> Path:
+    """Write ``fig`` as a PNG atomically and close it."""
+    plt = pyplot()
 
     def write(tmp: Path) -> None:
         fig.savefig(tmp, format="png", dpi=fig.dpi, bbox_inches="tight")
@@ -60,7 +64,7 @@ def simulation_strip(
 ) -> Path:
     """The mental simulation strip (rows: peripheral, central, background memory, prediction
     with the attention window, target). ``target_frames``: uint8 ``(T, H, W, 3)`` or None."""
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.patches import Rectangle
 
     T = plan.frames.shape[0]
@@ -94,12 +98,12 @@ def simulation_strip(
             if c == 0:
                 ax.set_ylabel(name, fontsize=7)
     fig.subplots_adjust(wspace=0.05, hspace=0.08)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def attention_figure(plan: Plan, path: str | Path = "attention.png", columns: int = 10) -> Path:
     """The attention window on every shown predicted frame, plus its centre's path (pixels)."""
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.patches import Rectangle
 
     T = plan.frames.shape[0]
@@ -122,7 +126,7 @@ def attention_figure(plan: Plan, path: str | Path = "attention.png", columns: in
     ax.set_title("centre path", fontsize=7)
     ax.set_xticks([])
     ax.set_yticks([])
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def motor_figure(
@@ -134,7 +138,7 @@ def motor_figure(
     """Planned (decoded) vs. target joint trajectories, one panel per joint. With ``refs``
     ``(J, K)`` (the model's motor reference points) the motor probabilities are drawn under
     the curves as a heat map."""
-    plt = _plt()
+    plt = pyplot()
     T, J = plan.joints.shape
     cols = 4
     fig, axes = plt.subplots((J + cols - 1) // cols, cols, figsize=(3.0 * cols, 2.0 * ((J + cols - 1) // cols)),
@@ -158,12 +162,12 @@ def motor_figure(
     for k in range(J, axes.size):
         axes.flat[k].axis("off")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def loss_figure(plan: Plan, path: str | Path = "loss.png") -> Path:
     """Planning loss per epoch: the best per restart (thin) and over all restarts (thick)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4, 2.6), dpi=100)
     h = np.asarray(plan.restart_loss_history)
     if h.size:
@@ -176,7 +180,7 @@ def loss_figure(plan: Plan, path: str | Path = "loss.png") -> Path:
     ax.set_yscale("log")
     ax.tick_params(labelsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def save_plan_figures(

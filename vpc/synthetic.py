@@ -15,7 +15,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ._io import atomic_write
+from .files import atomic_write
 
 JOINT_NAMES = [f"panda_joint{i}" for i in range(1, 8)] + ["gripper"]
 #: The Panda's joint limits (rad; gripper opening in m), as the collector stores them.
