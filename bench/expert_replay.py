@@ -27,12 +27,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from tqdm import tqdm  # noqa: E402
 
 from executor.collect import episode_seed_scene  # noqa: E402
-from executor.env import CONTROL_DT, Env  # noqa: E402
+from executor.env import Env  # noqa: E402
 from executor.expert import Expert  # noqa: E402
 from executor.track import track  # noqa: E402
 from executor.verify import verify  # noqa: E402
 from kinematics.trajectory import JointTrajectory  # noqa: E402
-from robots.scene import ALL_COMBOS  # noqa: E402
+from robots.scene import ALL_COMBOS, CONTROL_DT  # noqa: E402
 
 
 def main() -> int:

@@ -37,11 +37,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from executor.collect import episode_seed_scene  # noqa: E402
-from executor.env import CONTROL_DT, Env  # noqa: E402
-from executor.expert import Expert, stored_ticks  # noqa: E402
+from executor.env import Env  # noqa: E402
+from executor.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
 from executor.pipeline import execute_planned, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
-from kinematics.trajectory import JointTrajectory  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
 
 T, TG = 50, 5
@@ -68,9 +67,7 @@ def main() -> int:
         scene = episode_seed_scene("test", a.seed, i, 0)
         demo = expert.run(scene, goal, render=False)
         frames, joints = observe(env, scene, T, TG)
-        q = demo.joints[stored_ticks(T)].astype(float)
-        q[:TG] = joints
-        plan = JointTrajectory(stored_ticks(T) * CONTROL_DT, q)
+        plan = stored_trajectory(demo.joints[stored_ticks(T)], observed=joints)
         for li, L in enumerate(levels):
             seed = [a.perturb_seed, i, li]
             p, drawn = (plan, {}) if L == 0 else perturb_plan(plan, np.random.default_rng(seed),

@@ -22,12 +22,11 @@ import numpy as np  # noqa: E402
 
 from executor.collect import episode_seed_scene  # noqa: E402
 from executor.contact import ground_contacts  # noqa: E402
-from executor.env import CONTROL_DT, Env  # noqa: E402
-from executor.expert import Expert, stored_ticks  # noqa: E402
+from executor.env import Env  # noqa: E402
+from executor.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
 from executor.grounding import localise_blocks  # noqa: E402
 from executor.pipeline import make_trajectory, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
-from kinematics.trajectory import JointTrajectory  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
 
 
@@ -44,9 +43,7 @@ def main() -> int:
         scene = episode_seed_scene("test", a.seed, i, 0)
         demo = expert.run(scene, goal, render=False)
         frames, joints = observe(env, scene, 50, 5)
-        q = demo.joints[stored_ticks(50)].astype(float)
-        q[:5] = joints
-        plan = JointTrajectory(stored_ticks(50) * CONTROL_DT, q)
+        plan = stored_trajectory(demo.joints[stored_ticks(50)], observed=joints)
         plan, _ = perturb_plan(plan, np.random.default_rng([0, i, 4]), xy=0.04, z=0.02, steps=2,
                                noise=0.01)
         blocks = localise_blocks(frames[0])

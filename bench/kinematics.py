@@ -20,10 +20,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import numpy as np  # noqa: E402
 
-try:  # the executor's control period; kinematics keeps the same constant
-    from executor.env import CONTROL_DT
-except Exception:  # noqa: BLE001 (the executor is optional here)
-    from kinematics import CONTROL_DT
+from robots.scene import CONTROL_DT  # noqa: E402
 
 
 def timed(fn, *args, **kw):

@@ -6,13 +6,13 @@ import subprocess
 import numpy as np
 import pytest
 
-from executor.env import CONTROL_DT, Env
+from executor.env import Env
 from executor.expert import Expert
 from executor.track import track
 from executor.verify import verify
 from kinematics.trajectory import JointTrajectory
 from robots import panda
-from robots.scene import Scene
+from robots.scene import CONTROL_DT, Scene
 
 
 @pytest.fixture(scope="module")
