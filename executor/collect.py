@@ -10,10 +10,11 @@ Determinism: episode ``i`` gets goal ``combos[i % len(combos)]`` and, on attempt
 scene from ``numpy.random.default_rng([seed, i, a])``. Workers therefore give the same file as
 a serial run. Failed expert attempts are resampled and counted.
 
-Atomicity: each finished episode is written as ``<out>.parts/<i>.npz`` (:func:`vpc.files.atomic_write`);
-the HDF5 file is assembled into ``<out>.<pid>.tmp`` and renamed onto ``<out>`` at the end. An
-interrupted run leaves only the parts directory, which ``resume=True`` continues from. One
-collection per output at a time: ``<out>.lock`` is held with ``fcntl.flock`` while it runs.
+Atomicity (:func:`vpc.files.atomic_write`): each finished episode is written as
+``<out>.parts/<i>.npz``; the HDF5 file is assembled into ``<out>.<pid>.tmp`` and renamed onto
+``<out>`` at the end. An interrupted run leaves only the parts directory, which
+``resume=True`` continues from. One collection per output at a time: ``<out>.lock`` is held
+with ``fcntl.flock`` while it runs.
 """
 
 from __future__ import annotations
@@ -135,7 +136,8 @@ def _part_indices(parts: Path) -> set[int]:
     not count)."""
     if not parts.is_dir():
         return set()
-    return {int(p.name.split(".")[0]) for p in parts.glob("*.npz") if p.name.split(".")[0].isdigit()}
+    stems = (p.name.split(".")[0] for p in parts.glob("*.npz"))
+    return {int(stem) for stem in stems if stem.isdigit()}
 
 
 def _check_parts(parts: Path, manifest: dict, episodes: int) -> None:

@@ -1,7 +1,8 @@
 """MuJoCo simulation of the stacking scene: reset a Scene, step joint targets, render, observe.
 
 Control: position targets for the 8-vector (7 arm joints, gripper opening in metres; each
-finger gets half) at the control rate ``robots.scene.CONTROL_DT`` (50 Hz); physics at ``PHYSICS_DT`` (2 ms).
+finger gets half) at the control rate ``robots.scene.CONTROL_DT`` (50 Hz); physics at
+``robots.scene.PHYSICS_DT`` (2 ms).
 """
 
 from __future__ import annotations

@@ -17,8 +17,8 @@ Stages (each timed in ``Result.timings``):
    follows its TCP (:mod:`executor.attention`) are recorded.
 4. **ground** (default on): the plan's grasp and release keyframes get contact poses from the
    blocks localised in the first camera image (:mod:`executor.grounding`, never simulator
-   state), and the motion around them is re-synthesised (:func:`executor.contact.ground_contacts`); the plan's
-   picks, places and timing stand. A plan whose keyframe is > 5 cm from every block is wrong,
+   state), and the motion around them is re-synthesised
+   (:func:`executor.contact.ground_contacts`); the plan's picks, places and timing stand. A plan whose keyframe is > 5 cm from every block is wrong,
    not imprecise: it is left as it is and ``Result.grounding`` says so.
 5. **feasible**: :func:`kinematics.make_feasible` (refine + smooth + check) or, with
    ``refine=smooth=False``, only upsampling and :func:`kinematics.check`.

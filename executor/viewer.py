@@ -150,10 +150,13 @@ def save_replay(result: Result, path: str | Path) -> Path:
     try:
         planned = result.planned
         if result.rollout is not None:
-            times, joints, blocks = result.rollout.times, result.rollout.joints, result.rollout.blocks
+            r = result.rollout
+            times, joints, blocks = r.times, r.joints, r.blocks
         else:
-            src = result.trajectory if result.trajectory is not None else planned
-            times = np.arange(len(src)) * CONTROL_DT if result.trajectory is not None else planned.times
+            if result.trajectory is not None:
+                src, times = result.trajectory, np.arange(len(result.trajectory)) * CONTROL_DT
+            else:
+                src, times = planned, planned.times
             joints = src.at(np.asarray(times) + src.times[0])
             b = np.zeros((3, 7))
             b[:, :3], b[:, 3] = result.scene.blocks, 1.0
