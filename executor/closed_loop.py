@@ -39,11 +39,12 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from executor.contact import IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding, _yaw, in_hand_offset
+from executor.contact import (IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding,
+                              finger_yaw, in_hand_offset)
 from executor.env import Env
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
 from executor.grounding import HypothesisRenderer, colour_masks
-from executor.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, _tilt_deg
+from executor.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, tilt_deg
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
@@ -204,7 +205,7 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
                 # along the free axis, and in height (the cube's height in the hand varies by
                 # a few mm, and the camera looks down obliquely: the two are confounded)
                 seen = _find(env, frame(env), grasp.block, origin, np.stack([a, [0, 0, 1.0]]),
-                             _yaw(T), entry, span=[MAX_CORRECTION, 0.01])
+                             finger_yaw(T), entry, span=[MAX_CORRECTION, 0.01])
                 if seen is None:
                     entry["note"] = entry.get("note", "") + " (expected in-hand offset kept)"
                     return tr
@@ -222,7 +223,7 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
                 up, down = b[grasp.block], b[c.block]
                 dxy = float(np.linalg.norm(up[:2] - down[:2]))
                 dz = float(up[2] - down[2])
-                tilt = _tilt_deg(up[3:])
+                tilt = tilt_deg(up[3:])
                 ok = dxy <= XY_TOL and abs(dz - BLOCK_SIZE) <= Z_TOL and tilt <= TILT_TOL_DEG
                 log.steps.append({
                     "step": len(log.steps) + 1, "placed": BLOCK_NAMES[grasp.block],
@@ -239,7 +240,7 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
                 a /= np.linalg.norm(a)
                 expected = in_hand_offset(grasp.yaw, c.yaw)
                 seen = _find(env, frame(env), grasp.block, T[:3, 3] + [0, 0, expected[2]],
-                             np.stack([a, [0, 0, 1.0]]), _yaw(T), entry, span=[0.015, 0.005])
+                             np.stack([a, [0, 0, 1.0]]), finger_yaw(T), entry, span=[0.015, 0.005])
                 if seen is None:
                     return tr
                 support = c.position + expected - [0, 0, BLOCK_SIZE + RELEASE_GAP]

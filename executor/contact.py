@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, _min_jerk, grasp_rotation
+from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, min_jerk, grasp_rotation
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
@@ -147,7 +147,8 @@ class Grounding:
                 "contacts": [c.to_dict() for c in self.contacts], "notes": self.notes}
 
 
-def _yaw(R: np.ndarray) -> float:
+def finger_yaw(R: np.ndarray) -> float:
+    """Yaw (rad, about world z) of the finger axis of a TCP rotation ``R`` (3, 3) pointing down."""
     return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
@@ -196,7 +197,7 @@ def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
         if k.kind == "grasp":
             T = tcp[_lowest(k.index - 1, k.index)]
             b = nearest_block(T[:2, 3], pos)
-            yaw = snap_yaw(_yaw(T[:3, :3]))
+            yaw = snap_yaw(finger_yaw(T[:3, :3]))
             target = pos[b] - [0, 0, GRASP_BELOW_CENTRE]
             out.append(Contact("grasp", k.index, k.time, b, T[:3, 3].copy(), target, yaw,
                                _box_distance(T[:3, 3], pos[b])))
@@ -204,7 +205,7 @@ def find_contacts(traj: JointTrajectory, blocks: np.ndarray) -> list[Contact]:
         elif carried is not None:
             T = tcp[_lowest(k.index - 1, k.index - 1)]
             s = nearest_block(T[:2, 3], pos, exclude=[carried])
-            yaw = snap_yaw(_yaw(T[:3, :3]))
+            yaw = snap_yaw(finger_yaw(T[:3, :3]))
             cube = pos[s] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
             target = cube - in_hand_offset(grasp_yaw, yaw)
             out.append(Contact("release", k.index, k.time, s, T[:3, 3].copy(), target, yaw,
@@ -227,11 +228,11 @@ class _Segment:
         self.start, self.end = t0 - hold_b - mv_b, t0 + hold_a + mv_a
         knots = []
         for f in np.linspace(0.0, 1.0, 5):  # approach/lower: min-jerk down the vertical
-            knots.append((self.start + f * mv_b, p + [0, 0, h_b * (1 - _min_jerk(f))]))
+            knots.append((self.start + f * mv_b, p + [0, 0, h_b * (1 - min_jerk(f))]))
         knots.append((t0, p.copy()))
         knots.append((t0 + hold_a, p.copy()))
         for f in np.linspace(0.0, 1.0, 5)[1:]:  # lift/retreat
-            knots.append((t0 + hold_a + f * mv_a, p + [0, 0, h_a * _min_jerk(f)]))
+            knots.append((t0 + hold_a + f * mv_a, p + [0, 0, h_a * min_jerk(f)]))
         knots = [(t, x) for t, x in knots]
         self.times = np.array([t for t, _ in knots])
         self.positions = np.array([x for _, x in knots])

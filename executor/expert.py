@@ -69,7 +69,9 @@ def stored_trajectory(joints: np.ndarray, observed: np.ndarray | None = None) ->
     return JointTrajectory(stored_ticks(len(q)) * CONTROL_DT, q)
 
 
-def _min_jerk(s: float) -> float:
+def min_jerk(s: float) -> float:
+    r"""Minimum-jerk time scaling :math:`10 s^3 - 15 s^4 + 6 s^5` of :math:`s` clipped to
+    :math:`[0, 1]` (zero velocity and acceleration at both ends)."""
     s = min(max(s, 0.0), 1.0)
     return 10 * s**3 - 15 * s**4 + 6 * s**5
 
@@ -159,7 +161,7 @@ class Expert:
             slerp = Slerp([0, 1], Rotation.from_matrix([R0, R1]))
             n = int(round(seconds / CONTROL_DT))
             for k in range(1, n + 1):
-                s = _min_jerk(k / n)
+                s = min_jerk(k / n)
                 target = se3(p0 + s * (np.asarray(p1) - p0), slerp(s).as_matrix())
                 q = ik.step(target, CONTROL_DT / 2, iterations=2)  # two half-steps per tick
                 q[7] = state["grip"]
@@ -208,7 +210,7 @@ class Expert:
         q0 = ik.q.copy()
         n = int(round(RETURN_HOME / CONTROL_DT))
         for k in range(1, n + 1):
-            q = q0 + _min_jerk(k / n) * (panda.home() - q0)
+            q = q0 + min_jerk(k / n) * (panda.home() - q0)
             tick(q)
         ik.reset(panda.home())
         hold(HOLD_END, panda.home())

@@ -23,7 +23,8 @@ class Outcome(NamedTuple):
     reason: str
 
 
-def _tilt_deg(quat_wxyz: np.ndarray) -> float:
+def tilt_deg(quat_wxyz: np.ndarray) -> float:
+    """Degrees by which a cube at orientation ``quat_wxyz`` is off resting on a face."""
     w, x, y, z = quat_wxyz / np.linalg.norm(quat_wxyz)
     # z-component of the rotated z axis; a cube is "upright" when any face points up
     R = np.array([
@@ -56,7 +57,7 @@ def verify(blocks: np.ndarray, goal: str, velocities: np.ndarray | None = None,
     pos = blocks[:, :3]
     problems = []
     if blocks.shape[1] == 7:
-        tilted = [BLOCK_NAMES[i] for i in range(3) if _tilt_deg(blocks[i, 3:]) > TILT_TOL_DEG]
+        tilted = [BLOCK_NAMES[i] for i in range(3) if tilt_deg(blocks[i, 3:]) > TILT_TOL_DEG]
         if tilted:
             return Outcome(False, f"tower fell: {', '.join(tilted)} toppled")
     base = pos[idx[0]]

@@ -3,7 +3,7 @@
 mink's configuration must not contain the blocks' free joints, so the blocks of the scene
 are *static* world geoms here; their poses are written into ``model.geom_pos`` /
 ``model.geom_quat`` per trajectory segment (:meth:`IKWorld.set_block_poses`), which
-``mj_kinematics`` picks up. Built from ``robots.scene._robot_spec()`` (same URDF, same TCP
+``mj_kinematics`` picks up. Built from ``robots.scene.robot_spec()`` (same URDF, same TCP
 site ``tcp``) with the collision bits changed so that mink's ``CollisionAvoidanceLimit``
 accepts robot-robot pairs (robot contype 2 / conaffinity 3) and robot-obstacle pairs
 (obstacles contype 1 / conaffinity 2). Only used for kinematics, never simulated.
@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from kinematics.collision_model import BLOCK_GEOMS, TABLE
-from robots.scene import BLOCK_SIZE, TABLE_CENTER, TABLE_HALF_SIZE, _robot_spec
+from robots.scene import BLOCK_SIZE, TABLE_CENTER, TABLE_HALF_SIZE, robot_spec
 
 N_ROBOT_GEOMS = 17
 
@@ -55,7 +55,7 @@ class IKWorld:
 @functools.cache
 def ik_world() -> IKWorld:
     """The per-process :class:`IKWorld` (compiled once, ~0.1 s)."""
-    spec = _robot_spec()
+    spec = robot_spec()
     for g in spec.geoms:
         g.contype, g.conaffinity = 2, 3
     world = spec.worldbody
@@ -69,6 +69,6 @@ def ik_world() -> IKWorld:
     robot = tuple(g for g in range(model.ngeom) if model.geom(g).name not in obstacles)
     if len(robot) != N_ROBOT_GEOMS:
         raise RuntimeError(f"expected {N_ROBOT_GEOMS} robot collision geoms, found {len(robot)}; "
-                           "the URDF or robots.scene._robot_spec() changed")
+                           "the URDF or robots.scene.robot_spec() changed")
     return IKWorld(model, robot, model.geom(TABLE).id,
                    tuple(model.geom(n).id for n in BLOCK_GEOMS))

@@ -144,7 +144,7 @@ class Scene:
 # --------------------------------------------------------------------------- MuJoCo model
 
 
-def _robot_spec():
+def robot_spec():
     """MjSpec of the Panda from the example-robot-data URDF (STL collision meshes), with a TCP
     site, joint armature/damping, gravity compensation, and no actuators yet."""
     import mujoco
@@ -220,7 +220,7 @@ def build_spec(robot_only: bool = False):
     camera + lights. ``robot_only=True`` gives the arm alone (for IK: no free joints)."""
     import mujoco
 
-    spec = _robot_spec()
+    spec = robot_spec()
     _add_actuators(spec)
     world = spec.worldbody
     spec.visual.global_.offwidth = 640
