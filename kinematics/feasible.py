@@ -147,6 +147,7 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
                   cut_margin: float = 0.006, cut_neighbours: int = 2,
                   refine_kw: dict | None = None, smooth_kw: dict | None = None,
                   grasp_windows: list[tuple[str, float, float]] | None = None,
+                  time_budget: float = 1.0,
                   ) -> tuple[JointTrajectory, Report]:
     """Turn a (decoded) joint plan into a feasible trajectory at the control rate.
 
@@ -170,6 +171,10 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
         grasp_windows: (obstacle, t0, t1): finger contacts with that block (e.g. "block_G")
             between t0 and t1 are a grasp in progress, not collisions (a grounded plan's grasp
             is at the localised block centre, a few mm of localisation error from the real one).
+        time_budget: wall time (s) the smoothing rounds may take together: each round's
+            solver gets what is left (``smooth``'s ``max_wall_time``), and no round starts
+            once it is spent. What the last round returned is then checked and reported as it
+            is (not ok if it is infeasible), so a hard plan costs a bounded time.
 
     Returns:
         (trajectory on the ``dt`` grid, final report). ``report.ok`` tells whether it may be
@@ -192,9 +197,15 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     cuts: dict[tuple[int, int], LinearCut] = {}
     out, report, info = refined, None, None
     track = None
+    deadline = time.perf_counter() + float(time_budget)
+    wall = float(smooth_kw.pop("max_wall_time", np.inf))
     for rnd in range(max(1, max_rounds)):
+        left = deadline - time.perf_counter()
+        if rnd and left <= 0:
+            notes.append(f"time budget of {time_budget:g} s spent: no further round")
+            break
         smoothed, info = smooth(refined, scene, dt, cuts=list(cuts.values()), arm_pins=arm_pins,
-                                **smooth_kw)
+                                max_wall_time=max(min(wall, left), 0.0), **smooth_kw)
         notes.append(f"round {rnd + 1}: {info}" + (f" ({len(cuts)} collision cuts)" if cuts
                                                     else ""))
         if not info.success:

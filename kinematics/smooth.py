@@ -1,4 +1,5 @@
-r"""Trajectory smoothing with casadi ``Opti`` + IPOPT.
+r"""Trajectory smoothing: a B-spline fit solved as a sparse QP (:mod:`kinematics.smooth_qp`),
+with casadi ``Opti`` + IPOPT for the exact TCP-height constraint as the fallback.
 
 The smoothed trajectory is a uniform cubic B-spline :math:`q(t) = \sum_j c_j B_j(t)` with
 knots every :math:`h \approx` ``knot_dt`` over the trajectory's span, sampled back on the
@@ -33,6 +34,11 @@ the input's lowest point within :math:`\pm\tau` (``tcp_window``; the smoothed mo
 or lead the input that much) by more than :math:`\delta` (``tcp_drop``), nor closer than
 :math:`h_{min}` to the table where the input was higher.
 
+Everything but the TCP height is linear in the control points and the objective is a
+positive-definite quadratic, so a round is a convex QP with a unique minimiser once the
+height is linearised; IPOPT on the same problem converges to the same point, but casadi
+builds its derivative functions anew for every call (most of its time here).
+
 A solve that does not converge within ``max_iter`` iterations / ``max_wall_time`` seconds
 returns the input (resampled to ``dt``) unchanged and says so in :class:`SmoothInfo`.
 """
@@ -40,13 +46,14 @@ returns the input (resampled to ``dt``) unchanged and says so in :class:`SmoothI
 from __future__ import annotations
 
 import functools
-import math
 import time
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import casadi as ca
 import numpy as np
 
+from kinematics.smooth_qp import solve_qp
+from kinematics.spline import LinearCut, SplineProblem, bspline_basis
 from kinematics.symbolic_fk import SymbolicFK
 from kinematics.trajectory import GRASP_HYSTERESIS, GRASP_THRESHOLD, JointTrajectory
 from robots import panda
@@ -54,16 +61,10 @@ from robots.scene import TABLE_TOP, Scene
 
 _PRINT_LEVEL = 0  # IPOPT verbosity (5 to debug)
 _EXPAND = False  # expanding the MX graph to SX costs more in construction than it saves
-_LIMIT_SHRINK = 0.99  # plan to 99 % of the velocity / acceleration limits (solver tolerance)
-
-
-class LinearCut(NamedTuple):
-    """A linear constraint on one sample's arm joints: ``gradient @ q(t_index)[:7] >= bound``
-    (e.g. a collision distance linearised around a previous solution)."""
-
-    index: int
-    gradient: np.ndarray  # (7,)
-    bound: float
+# m: extra height the QP's linearised TCP constraint asks for, so that the linearisation error
+# (second order in the step from the previous round's spline) does not leave the true height
+# below the bound and cost another round
+_TCP_LIN_MARGIN = 5e-4
 
 
 class SmoothInfo(NamedTuple):
@@ -72,7 +73,7 @@ class SmoothInfo(NamedTuple):
     Attributes:
         success: the solver converged; False means the returned trajectory is the input.
         status: IPOPT's return status (e.g. "Solve_Succeeded", "Maximum_Iterations_Exceeded").
-        iterations: IPOPT iterations.
+        iterations: IPOPT iterations (the QP rounds count none).
         solve_time: wall time of the whole call (s), build included.
         sum_sq_acc_before, sum_sq_acc_after: :math:`\\sum_k \\|a_k\\|^2` of the finite-difference
             accelerations (arm joints, rad^2/s^4) of the input (on the ``dt`` grid) and output.
@@ -90,7 +91,7 @@ class SmoothInfo(NamedTuple):
     def __str__(self) -> str:
         ratio = self.sum_sq_acc_before / max(self.sum_sq_acc_after, 1e-300)
         return (f"smoothing {'ok' if self.success else 'FAILED (input returned)'}: "
-                f"{self.status}, {self.iterations} iterations, {self.solve_time:.3f} s, "
+                f"{self.status}, {self.iterations} IPOPT iterations, {self.solve_time:.3f} s, "
                 f"{self.n_knots} knots; sum |a|^2 {self.sum_sq_acc_before:.3g} -> "
                 f"{self.sum_sq_acc_after:.3g} (x{ratio:.1f} lower)")
 
@@ -104,11 +105,31 @@ def sum_sq_acc(traj: JointTrajectory) -> float:
 
 @functools.cache
 def _tcp_z_function() -> ca.Function:
+    """q_arm (7,) -> TCP height (m); built once per process."""
     from kinematics.collision_model import _panda
 
     fk = SymbolicFK.from_pinocchio(_panda().model, panda.TCP_FRAME)
     q = ca.SX.sym("q", fk.nq)
     return ca.Function("tcp_z", [q], [fk.position(q)[2]])
+
+
+@functools.cache
+def _tcp_z_gradient_function() -> ca.Function:
+    """q_arm (7,) -> (TCP height (m), its gradient (7,)); built once per process."""
+    q = ca.SX.sym("q", 7)
+    z = _tcp_z_function()(q)
+    return ca.Function("tcp_z_grad", [q], [z, ca.gradient(z, q)])
+
+
+def _tcp_cuts(P: SplineProblem, C: np.ndarray, samples: np.ndarray, z_lb: np.ndarray,
+              margin: float) -> list[LinearCut]:
+    r"""The TCP-height constraints at ``samples`` linearised around the spline ``C``:
+    :math:`z(\bar q) + \nabla z^T (q - \bar q) \ge \underline z + \text{margin}`."""
+    q = P.samples(C)[samples, :7]
+    z, g = _tcp_z_gradient_function().map(len(samples))(q.T)
+    z, g = np.asarray(z).ravel(), np.asarray(g).T  # (M,), (M, 7)
+    bound = z_lb[samples] + margin - z + np.einsum("mj,mj->m", g, q)
+    return [LinearCut(int(i), g[m], float(bound[m])) for m, i in enumerate(samples)]
 
 
 def _tcp_lower_bounds(ref: JointTrajectory, top: float, clearance: float, drop: float,
@@ -131,118 +152,64 @@ def _tcp_lower_bounds(ref: JointTrajectory, top: float, clearance: float, drop: 
     return np.maximum(np.minimum(top + clearance, z_min), z_min - drop) - 1e-4
 
 
-def bspline_basis(times: np.ndarray, t0: float, h: float, K: int, derivative: int = 0
-                  ) -> np.ndarray:
-    """(len(times), K + 3) matrix B with q(times) = B @ c for a uniform cubic B-spline with
-    knots t0 + h * [0..K] and control points c_{-1}..c_{K+1} (column j + 1 is c_j)."""
-    u = (np.asarray(times, float) - t0) / h
-    i = np.clip(np.floor(u), 0, K - 1).astype(int)
-    s = u - i
-    if derivative == 0:
-        w = np.stack([(1 - s) ** 3, 3 * s**3 - 6 * s**2 + 4, -3 * s**3 + 3 * s**2 + 3 * s + 1,
-                      s**3], axis=1) / 6.0
-    elif derivative == 1:
-        w = np.stack([-3 * (1 - s) ** 2, 9 * s**2 - 12 * s, -9 * s**2 + 6 * s + 3, 3 * s**2],
-                     axis=1) / (6.0 * h)
-    else:
-        raise ValueError("derivative must be 0 or 1")
-    B = np.zeros((len(u), K + 3))
-    rows = np.arange(len(u))
-    for k in range(4):
-        B[rows, i + k] = w[:, k]
-    return B
-
-
 def _sparse_dm(A: np.ndarray) -> ca.DM:
     r, c = np.nonzero(A)
     return ca.DM.triplet(r.tolist(), c.tolist(), ca.DM(A[r, c]), A.shape[0], A.shape[1])
 
 
-class _Problem:
-    """The data of one smoothing problem (everything but the set of TCP-constrained samples)."""
-
-    def __init__(self, ref: JointTrajectory, knot_dt: float, cutoff_hz: float, m: int,
-                 v0: np.ndarray, keyframe_idx: list[int], w: np.ndarray,
-                 arm_pins: list[tuple[float, np.ndarray]]):
-        self.ref = ref
-        t = ref.times
-        self.t0, T = float(t[0]), float(t[-1] - t[0])
-        self.T = T
-        self.K = max(1, math.ceil(T / knot_dt - 1e-9))
-        self.h = T / self.K
-        self.B = bspline_basis(t, self.t0, self.h, self.K)
-        self.lo, self.hi = panda.joint_ranges().T
-        self.Rc = np.clip(ref.q, self.lo, self.hi)  # pinned values must lie inside the bounds
-        self.m, self.lam = m, (2 * math.pi * cutoff_hz) ** (2 * m)
-        self.v0, self.keyframe_idx, self.w = v0, keyframe_idx, w
-        self.arm_pins = arm_pins
-
-    def solve(self, fk_samples: np.ndarray, z_lb: np.ndarray, c_init: np.ndarray,
-              ipopt: dict, cuts: list[LinearCut]) -> tuple[np.ndarray | None, dict]:
-        """Build the Opti problem with the TCP constraint at ``fk_samples`` and solve it."""
-        K, h, N = self.K, self.h, len(self.ref)
-        lo, hi = self.lo, self.hi
-        vmax = panda.velocity_limits() * _LIMIT_SHRINK
-        amax = panda.ACCELERATION_LIMITS * _LIMIT_SHRINK
-        Sd = ca.DM(1.0 / (hi - lo))
-        dt = float(np.median(np.diff(self.ref.times)))
-        opti = ca.Opti()
-        C = opti.variable(8, K + 3)
-        Q = C @ _sparse_dm(self.B).T  # (8, N) samples
-        E = (Q - ca.DM(self.ref.q.T)) * ca.repmat(Sd, 1, N)
-        track = self.lam * dt * ca.sum2(ca.sum1(E**2) * ca.DM(self.w).T)
-        A = (C[:, :-2] - 2 * C[:, 1:-1] + C[:, 2:]) / h**2  # (8, K+1) acceleration at knots
-        As = A * ca.repmat(Sd, 1, K + 1)
-        if self.m == 2:  # exact integral of the piecewise-linear acceleration squared
-            effort = h / 3 * ca.sum1(ca.sum2(As[:, :-1] ** 2 + As[:, :-1] * As[:, 1:]
-                                             + As[:, 1:] ** 2))
-        else:  # piecewise-constant jerk
-            effort = ca.sumsqr((As[:, 1:] - As[:, :-1]) / h) * h
-        opti.minimize((track + effort) / self.T)
-        # limits (continuous time, convex hull of the control points)
-        opti.subject_to(opti.bounded(ca.repmat(ca.DM(lo), 1, K + 3), C,
-                                     ca.repmat(ca.DM(hi), 1, K + 3)))
-        V = (C[:, 1:] - C[:, :-1]) / h
-        opti.subject_to(opti.bounded(-ca.repmat(ca.DM(vmax), 1, K + 2), V,
-                                     ca.repmat(ca.DM(vmax), 1, K + 2)))
-        opti.subject_to(opti.bounded(-ca.repmat(ca.DM(amax), 1, K + 1), A,
-                                     ca.repmat(ca.DM(amax), 1, K + 1)))
-        # fixed start state
-        t0 = np.array([self.t0])
-        opti.subject_to(C @ ca.DM(bspline_basis(t0, self.t0, h, K)).T == ca.DM(self.Rc[0]))
-        opti.subject_to(C @ ca.DM(bspline_basis(t0, self.t0, h, K, 1)).T == ca.DM(self.v0))
-        # pinned keyframes
-        if self.keyframe_idx:
-            idx = self.keyframe_idx
-            Bk = bspline_basis(self.ref.times[idx], self.t0, h, K)
-            opti.subject_to(C @ _sparse_dm(Bk).T == ca.DM(self.Rc[idx].T))
-        # arm joints pinned at given times (the input's own keyframe waypoints)
-        if self.arm_pins:
-            tp = np.array([p[0] for p in self.arm_pins])
-            qp = np.clip(np.stack([p[1] for p in self.arm_pins]), lo[:7], hi[:7])
-            Bp = bspline_basis(tp, self.t0, h, K)
-            opti.subject_to(C[:7, :] @ _sparse_dm(Bp).T == ca.DM(qp.T))
-        # TCP height (symbolic FK) at the chosen samples
-        if len(fk_samples):
-            j = np.asarray(fk_samples)
-            Qj = C @ _sparse_dm(self.B[j]).T
-            opti.subject_to(_tcp_z_function().map(len(j))(Qj[:7, :]) >= ca.DM(z_lb[j]).T)
-        # linear cuts on samples (linearised collision distances from the caller)
-        if cuts:
-            idx = [c.index for c in cuts]
-            Gm = np.stack([c.gradient for c in cuts])  # (M, 7)
-            Qc = C[:7, :] @ _sparse_dm(self.B[idx]).T  # (7, M)
-            lhs = ca.sum1(ca.DM(Gm.T) * Qc)
-            opti.subject_to(lhs >= ca.DM([c.bound for c in cuts]).T)
-        opti.set_initial(C, c_init)
-        opti.solver("ipopt", {"expand": _EXPAND, "print_time": False, "error_on_fail": False},
-                    dict({"print_level": _PRINT_LEVEL, "sb": "yes", "tol": 1e-6,
-                          "constr_viol_tol": 1e-7, "mu_strategy": "adaptive"}, **ipopt))
-        try:
-            Cv = np.asarray(opti.solve().value(C))
-        except RuntimeError:  # casadi raises when IPOPT does not succeed
-            Cv = None
-        return Cv, opti.stats()
+def _solve_nlp(P: SplineProblem, fk_samples: np.ndarray, z_lb: np.ndarray, c_init: np.ndarray,
+               ipopt: dict, cuts: list[LinearCut]) -> tuple[np.ndarray | None, dict]:
+    """Build the Opti problem of ``P`` with the TCP constraint at ``fk_samples`` and solve
+    it with IPOPT."""
+    K, h, N = P.K, P.h, len(P.ref)
+    lo, hi = P.lo, P.hi
+    Sd = ca.DM(1.0 / (hi - lo))
+    opti = ca.Opti()
+    C = opti.variable(8, K + 3)
+    Q = C @ _sparse_dm(P.B).T  # (8, N) samples
+    E = (Q - ca.DM(P.ref.q.T)) * ca.repmat(Sd, 1, N)
+    track = P.lam * P.dt * ca.sum2(ca.sum1(E**2) * ca.DM(P.w).T)
+    A = (C[:, :-2] - 2 * C[:, 1:-1] + C[:, 2:]) / h**2  # (8, K+1) acceleration at knots
+    As = A * ca.repmat(Sd, 1, K + 1)
+    if P.m == 2:  # exact integral of the piecewise-linear acceleration squared
+        effort = h / 3 * ca.sum1(ca.sum2(As[:, :-1] ** 2 + As[:, :-1] * As[:, 1:]
+                                         + As[:, 1:] ** 2))
+    else:  # piecewise-constant jerk
+        effort = ca.sumsqr((As[:, 1:] - As[:, :-1]) / h) * h
+    opti.minimize((track + effort) / P.T)
+    # limits (continuous time, convex hull of the control points)
+    opti.subject_to(opti.bounded(ca.repmat(ca.DM(lo), 1, K + 3), C,
+                                 ca.repmat(ca.DM(hi), 1, K + 3)))
+    V = (C[:, 1:] - C[:, :-1]) / h
+    opti.subject_to(opti.bounded(-ca.repmat(ca.DM(P.vmax), 1, K + 2), V,
+                                 ca.repmat(ca.DM(P.vmax), 1, K + 2)))
+    opti.subject_to(opti.bounded(-ca.repmat(ca.DM(P.amax), 1, K + 1), A,
+                                 ca.repmat(ca.DM(P.amax), 1, K + 1)))
+    # start state, pinned keyframes, arm pins
+    for eq in P.equalities:
+        nj = eq.values.shape[1]
+        opti.subject_to(C[:nj, :] @ _sparse_dm(eq.rows).T == ca.DM(eq.values.T))
+    # TCP height (symbolic FK) at the chosen samples
+    if len(fk_samples):
+        j = np.asarray(fk_samples)
+        Qj = C @ _sparse_dm(P.B[j]).T
+        opti.subject_to(_tcp_z_function().map(len(j))(Qj[:7, :]) >= ca.DM(z_lb[j]).T)
+    # linear cuts on samples (linearised collision distances from the caller)
+    if cuts:
+        idx = [c.index for c in cuts]
+        Gm = np.stack([c.gradient for c in cuts])  # (M, 7)
+        Qc = C[:7, :] @ _sparse_dm(P.B[idx]).T  # (7, M)
+        lhs = ca.sum1(ca.DM(Gm.T) * Qc)
+        opti.subject_to(lhs >= ca.DM([c.bound for c in cuts]).T)
+    opti.set_initial(C, c_init)
+    opti.solver("ipopt", {"expand": _EXPAND, "print_time": False, "error_on_fail": False},
+                dict({"print_level": _PRINT_LEVEL, "sb": "yes", "tol": 1e-6,
+                      "constr_viol_tol": 1e-7, "mu_strategy": "adaptive"}, **ipopt))
+    try:
+        Cv = np.asarray(opti.solve().value(C))
+    except RuntimeError:  # casadi raises when IPOPT does not succeed
+        Cv = None
+    return Cv, opti.stats()
 
 
 def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, *,
@@ -254,6 +221,7 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
            cuts: list[LinearCut] | None = None,
            arm_pins: list[tuple[float, np.ndarray]] | None = None,
            max_iter: int = 100, max_wall_time: float = 2.0, max_rounds: int = 3,
+           solver: Literal["qp", "ipopt"] = "qp",
            threshold: float = GRASP_THRESHOLD, hysteresis: float = GRASP_HYSTERESIS,
            ) -> tuple[JointTrajectory, SmoothInfo]:
     """Smooth ``traj`` on the ``dt`` grid (see the module docstring for the problem).
@@ -284,8 +252,17 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
             collision distances linearised around the previous smoothing round (sequential
             convexification, as in TrajOpt).
         table_clearance: h_min (m); tcp_drop: delta (m); tcp_window: tau (s).
-        max_iter, max_wall_time: IPOPT iteration and wall-time limits per round.
+        max_iter: iteration limit of each solve (IPOPT's iterations; the QP solver's, see
+            :func:`kinematics.smooth_qp.solve_qp`).
+        max_wall_time: wall-time limit (s) of the whole call: IPOPT gets what is left of it.
         max_rounds: rounds of lazy TCP-constraint generation.
+        solver: "qp" solves every round as the QP of :mod:`kinematics.smooth_qp`, the TCP
+            height linearised around the previous round's spline (sequential convexification:
+            a fixed point is a KKT point of the exact problem) and asked for
+            ``_TCP_LIN_MARGIN`` more; a round the QP solver does not solve goes to IPOPT with
+            the exact TCP height, unless it proved the exact problem infeasible (a round
+            without TCP rows). "ipopt" solves every round with IPOPT (the exact problem;
+            slower: it builds derivative functions per call).
 
     Returns:
         (trajectory on the ``dt`` grid, :class:`SmoothInfo`). On failure the trajectory is the
@@ -305,31 +282,47 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
     keyframes = ref.keyframes(threshold, hysteresis) if pin_keyframes else []
     for kf in keyframes:
         w[np.abs(t - kf.time) <= keyframe_window] *= keyframe_weight
-    P = _Problem(ref, knot_dt, cutoff_hz, 2 if minimize == "acceleration" else 3, v0,
-                 [kf.index for kf in keyframes], w, list(arm_pins or []))
-    K, h = P.K, P.h
+    if solver not in ("qp", "ipopt"):
+        raise ValueError(f"solver must be 'qp' or 'ipopt', got {solver!r}")
+    P = SplineProblem(ref, knot_dt, cutoff_hz, 2 if minimize == "acceleration" else 3, v0,
+                      [kf.index for kf in keyframes], w, list(arm_pins or []))
+    K = P.K
     if tcp_constraint:
         top = TABLE_TOP if scene is None else float(scene.table_top)
         zlb = _tcp_lower_bounds(ref, top, table_clearance, tcp_drop, tcp_window)
     else:
         zlb = np.full(N, -np.inf)
-    # initial guess: control points = the input at the knots (t0 - h .. t_end + h), clipped
-    c_init = np.clip(ref.at(P.t0 + h * np.arange(-1, K + 2)).T, P.lo[:, None], P.hi[:, None])
+    c_init = P.initial_guess()
     fk_samples = np.zeros(0, dtype=int)
-    ipopt = {"max_iter": int(max_iter), "max_wall_time": float(max_wall_time)}
+    ipopt = {"max_iter": int(max_iter)}
     status, iters, Cv = "not run", 0, None
+    cuts = list(cuts or [])
+    deadline = t_start + float(max_wall_time)
     for _ in range(max(1, max_rounds)):
-        Cv, stats = P.solve(fk_samples, zlb, c_init, ipopt, list(cuts or []))
-        status = str(stats.get("return_status", "unknown"))
-        iters += int(stats.get("iter_count", 0))
-        ok = Cv is not None and np.all(np.isfinite(Cv)) and (
-            bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level")
-        if not ok:
-            Cv = None
-            break
+        Cv = None
+        if solver == "qp":
+            lin = _tcp_cuts(P, c_init, fk_samples, zlb, _TCP_LIN_MARGIN) if len(fk_samples) \
+                else []
+            Cv, status, infeasible = solve_qp(P, cuts + lin, max_iter=max_iter)
+            if infeasible and not lin:
+                break  # the exact problem has no solution: IPOPT would only confirm it
+        if Cv is None:  # IPOPT (exact TCP height): solver="ipopt", or the QP did not solve it
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                status = "Maximum_WallTime_Exceeded"
+                break
+            Cv, stats = _solve_nlp(P, fk_samples, zlb, c_init, dict(ipopt, max_wall_time=left),
+                                   cuts)
+            status = str(stats.get("return_status", "unknown"))
+            iters += int(stats.get("iter_count", 0))
+            ok = Cv is not None and np.all(np.isfinite(Cv)) and (
+                bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level")
+            if not ok:
+                Cv = None
+                break
         if not tcp_constraint:
             break
-        z = np.asarray(_tcp_z_function().map(N)((P.B @ Cv.T)[:, :7].T)).ravel()
+        z = np.asarray(_tcp_z_function().map(N)(P.samples(Cv)[:, :7].T)).ravel()
         bad = np.flatnonzero(z < zlb - 1e-6)
         if len(bad) == 0:
             break
@@ -342,6 +335,6 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
     elapsed = time.perf_counter() - t_start
     if Cv is None:
         return ref, SmoothInfo(False, status, iters, elapsed, before, before, K)
-    q = np.clip(P.B @ Cv.T, P.lo, P.hi)
+    q = np.clip(P.samples(Cv), P.lo, P.hi)
     out = ref.with_q(q)
     return out, SmoothInfo(True, status, iters, elapsed, before, sum_sq_acc(out), K)
