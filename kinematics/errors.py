@@ -31,3 +31,7 @@ class TimeOrderError(TrajectoryError):
 
 class SceneMismatchError(KinematicsError):
     """A scene whose blocks/table cannot be used by the collision models."""
+
+
+class UnsupportedJointError(KinematicsError):
+    """A joint type on the chain that the symbolic FK does not model."""

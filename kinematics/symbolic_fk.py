@@ -19,11 +19,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from kinematics.errors import KinematicsError, UnsupportedJointError
+
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
-
-
-class UnsupportedJointError(NotImplementedError):
-    """A joint type on the chain that the symbolic FK does not model."""
 
 
 def _joint_kind_axis(joint) -> tuple[str, np.ndarray]:
@@ -72,7 +70,7 @@ class SymbolicFK:
         """Build the FK of ``frame`` (name or id) of a numeric ``pinocchio.Model``."""
         fid = model.getFrameId(frame) if isinstance(frame, str) else int(frame)
         if fid >= model.nframes:
-            raise ValueError(f"frame {frame!r} is not in the model; check the frame name")
+            raise KinematicsError(f"frame {frame!r} is not in the model; check the frame name")
         f = model.frames[fid]
         chain = []
         j = f.parentJoint

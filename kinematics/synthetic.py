@@ -13,6 +13,7 @@ from __future__ import annotations
 import mink
 import numpy as np
 
+from kinematics.errors import KinematicsError
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
@@ -240,7 +241,7 @@ def with_defect(plan: JointTrajectory, scene: Scene, kind: str, index: int | Non
                         best = (s, qc)
                     break
         if best is None:
-            raise RuntimeError("no self-colliding posture found near the plan; try another seed")
+            raise KinematicsError("no self-colliding posture found near the plan; try another seed")
         delta = best[1] - q[k]
         return _bump(plan, k, delta, 2), k
-    raise ValueError(f"unknown defect {kind!r}; use one of {', '.join(DEFECTS)}")
+    raise KinematicsError(f"unknown defect {kind!r}; use one of {', '.join(DEFECTS)}")

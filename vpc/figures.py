@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .errors import VPCError
 from .files import atomic_write
 
 if TYPE_CHECKING:
@@ -78,7 +79,8 @@ def simulation_strip(
     if target_frames is not None:
         tf = np.asarray(target_frames)
         if tf.shape[0] < T:
-            raise ValueError(f"target_frames has {tf.shape[0]} steps, the plan {T}")
+            raise VPCError(f"target_frames has {tf.shape[0]} steps, the plan {T}; pass the frames "
+                           "of the episode the plan was made for")
         rows.append(("target", tf))
     rows = [(name, x) for name, x in rows if x is not None]
     fig, axes = plt.subplots(len(rows), len(steps), figsize=(1.2 * len(steps), 1.25 * len(rows)), dpi=100,

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import VPCError
+
 GRIPPER_SCALE = 10.0  # m -> comparable to rad: the 0.08 m gripper range counts like 0.8 rad
 
 
@@ -48,7 +50,8 @@ def frame_scores(predicted: np.ndarray, target: np.ndarray) -> dict:
 
     p, t = _as_uint8(predicted), _as_uint8(target)
     if p.shape != t.shape:
-        raise ValueError(f"predicted frames {p.shape} and target frames {t.shape} differ")
+        raise VPCError(f"predicted frames {p.shape} and target frames {t.shape} differ; compare "
+                       "a plan with the episode it was planned for")
     ssim = [structural_similarity(a, b, channel_axis=-1, data_range=255) for a, b in zip(p, t)]
     psnr = [peak_signal_noise_ratio(b, a, data_range=255) if np.any(a != b) else 100.0
             for a, b in zip(p, t)]
