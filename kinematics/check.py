@@ -23,7 +23,7 @@ in metres; one violation is reported per waypoint and link pair (the closest geo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -40,6 +40,8 @@ KINDS: tuple[str, ...] = ("joint_limit", "velocity", "acceleration", "self_colli
 POSE_KINDS: frozenset[str] = frozenset({"joint_limit", "self_collision", "collision"})
 _UNITS = ("rad",) * 7 + ("m",)
 _REL_TOL = 1e-6  # relative slack on velocity / acceleration limits (finite-difference noise)
+EXACT_BELOW = 0.03  # m: distances below this are exact in a Report (refine reads 0.01 + 1 mm)
+_DISTANCE_TOL = 1e-5  # m: GJK's accuracy, subtracted from the sweep bound
 _POS_TOL = 1e-4  # rad (m): slack on joint position limits (the simulated fingers overshoot
 # their 0.04 m stop by ~2e-5 m under the soft joint limits, so measured openings reach 0.08004)
 
@@ -81,12 +83,15 @@ class Report:
         ok: True when there is no violation.
         violations: all violations, sorted by waypoint index.
         times: (N,) time stamps of the checked trajectory (s).
-        min_self_distance: (N,) smallest self-collision distance per waypoint (m).
-        min_env_distance: (N,) smallest robot-vs-table/blocks distance per waypoint (m).
-        closest_self, closest_env: the link pairs of the overall minima.
+        min_self_distance: (N,) smallest self-collision distance per waypoint (m): exact where
+            below ``exact_below``, elsewhere possibly a proven lower bound >= ``exact_below``.
+        min_env_distance: (N,) the same for the robot-vs-table/blocks distance.
+        closest_self, closest_env: the link pairs of the overall minima (when a minimum is
+            not below ``exact_below``: of the closest exact query before it).
         keyframes: gripper keyframes of the trajectory.
         carried: (N,) index (0 R, 1 G, 2 B) of the carried block per waypoint, -1 none.
         notes: free-form lines added by the pipeline (stages, solver status...).
+        exact_below: see ``min_self_distance`` (m).
     """
 
     ok: bool
@@ -99,6 +104,7 @@ class Report:
     keyframes: tuple[Keyframe, ...]
     carried: np.ndarray
     notes: tuple[str, ...] = field(default=())
+    exact_below: float = np.inf
 
     @property
     def n_waypoints(self) -> int:
@@ -127,16 +133,18 @@ class Report:
         return float(min(self.min_self_distance.min(), self.min_env_distance.min()))
 
     def with_notes(self, *notes: str) -> "Report":
-        return Report(self.ok, self.violations, self.times, self.min_self_distance,
-                      self.min_env_distance, self.closest_self, self.closest_env,
-                      self.keyframes, self.carried, self.notes + tuple(notes))
+        return replace(self, notes=self.notes + tuple(notes))
 
     def summary(self, max_items: int = 3) -> str:
+        def minimum(d: np.ndarray, pair: tuple[str, str]) -> str:
+            if d.min() >= self.exact_below:
+                return f">= {100 * self.exact_below:.1f} cm"
+            return f"{100 * d.min():.1f} cm ({' vs '.join(pair)})"
+
         head = (f"{'ok' if self.ok else 'NOT FEASIBLE'}: {self.n_waypoints} waypoints over "
                 f"{self.times[-1] - self.times[0]:.2f} s; min self distance "
-                f"{100 * self.min_self_distance.min():.1f} cm ({' vs '.join(self.closest_self)}), "
-                f"min scene distance {100 * self.min_env_distance.min():.1f} cm "
-                f"({' vs '.join(self.closest_env)})")
+                f"{minimum(self.min_self_distance, self.closest_self)}, min scene distance "
+                f"{minimum(self.min_env_distance, self.closest_env)}")
         lines = [head]
         if not self.ok:
             c = ", ".join(f"{n} {k}" for k, n in self.counts().items())
@@ -209,39 +217,60 @@ def _scene_blocks(scene: Scene) -> np.ndarray:
 
 
 def _collision_pass(traj: JointTrajectory, world: CollisionWorld, track: BlockTrack,
-                    min_distance: float):
+                    min_distance: float, exact_below: float):
+    """Distances and collision violations per waypoint, by conservative advancement
+    (:mod:`kinematics.sweep_bound`): within a segment (constant block poses), a group of
+    pairs (self / environment) is queried at waypoint ``i`` only when its lower bound from
+    the last queried waypoint ``r``, :math:`d(q_r) - \max_k R_k \cdot |q_i - q_r|`, is
+    below ``exact_below``; otherwise that bound (and the pair closest at ``r``) is the
+    waypoint's value. Every distance below ``exact_below`` is therefore exact."""
     n = len(traj)
     q9 = panda.to_finger_q(traj.q)
-    min_self, min_env = np.empty(n), np.empty(n)
-    arg_self, arg_env = np.empty(n, int), np.empty(n, int)
     thresh = min_distance - 1e-9
+    exact_below = max(exact_below, min_distance)
+    groups = (True, False)  # self pairs, environment pairs
+    radius = [world.pair_radius[world.pair_obstacle == SELF],
+              world.pair_radius[world.pair_obstacle != SELF]]
+    dist, arg = np.empty((2, n)), np.full((2, n), -1)
     out = []
     t = traj.times
     for seg in track.segments:
         world.set_block_poses(seg.block_poses)
         world.set_exempt_block(seg.carried)
+        ref = [-1, -1]
         for i in range(seg.start, seg.stop):
-            min_self[i], arg_self[i], min_env[i], arg_env[i] = world.min_distances(q9[i])
-            if min_self[i] >= thresh and min_env[i] >= thresh:
+            queried = []
+            for g in (0, 1):
+                r = ref[g]
+                if r >= 0:
+                    bound = (dist[g, r] - float(np.max(radius[g] @ np.abs(q9[i] - q9[r])))
+                             - _DISTANCE_TOL)
+                    if bound >= exact_below:
+                        dist[g, i], arg[g, i] = bound, arg[g, r]
+                        continue
+                dist[g, i], arg[g, i] = world.group_distance(q9[i], groups[g])
+                ref[g] = i
+                if dist[g, i] < thresh:
+                    queried.append(groups[g])
+            if not queried:
                 continue
-            dist = world.pair_distances()
+            d = world.pair_distances(tuple(queried))
             best: dict[tuple[str, str], tuple[float, int]] = {}
-            for k in np.flatnonzero(dist < thresh):
+            for k in np.flatnonzero(d < thresh):
                 key = world.pair_links[k]
-                if key not in best or dist[k] < best[key][0]:
-                    best[key] = (float(dist[k]), int(k))
-            for (a, b), (d, k) in sorted(best.items(), key=lambda kv: kv[1][0]):
+                if key not in best or d[k] < best[key][0]:
+                    best[key] = (float(d[k]), int(k))
+            for (a, b), (dk, k) in sorted(best.items(), key=lambda kv: kv[1][0]):
                 kind = "self_collision" if world.pair_obstacle[k] == SELF else "collision"
                 out.append(Violation(kind, int(i), float(t[i]),
-                                     f"{a} vs {b}: {100 * d:+.1f} cm at t={t[i]:.2f} s",
-                                     d, float(min_distance), pair=(a, b)))
-    cs = world.pair_links[arg_self[np.argmin(min_self)]]
-    ce = world.pair_links[arg_env[np.argmin(min_env)]]
-    return out, min_self, min_env, cs, ce
+                                     f"{a} vs {b}: {100 * dk:+.1f} cm at t={t[i]:.2f} s",
+                                     dk, float(min_distance), pair=(a, b)))
+    closest = [world.pair_links[arg[g, int(np.argmin(dist[g]))]] for g in (0, 1)]
+    return out, dist[0], dist[1], closest[0], closest[1]
 
 
 def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
-          world: CollisionWorld | None = None) -> Report:
+          world: CollisionWorld | None = None, exact_below: float = EXACT_BELOW) -> Report:
     """Check every waypoint of ``traj`` in ``scene``.
 
     Args:
@@ -250,6 +279,9 @@ def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
         scene: block positions and table height.
         min_distance: clearance (m) below which a pair counts as colliding (0: touching is ok).
         world: a collision world to reuse (else a new one is built, ~5 ms).
+        exact_below: per-waypoint distances below this (m) are exact; above it a waypoint may
+            hold a proven lower bound (>= ``exact_below``) instead, which saves the distance
+            queries where the robot is far from everything (``report.exact_below``).
 
     Returns:
         A :class:`Report`; ``report.ok`` is True when nothing is violated.
@@ -262,7 +294,8 @@ def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
     tcp = world.tcp_poses(panda.to_finger_q(traj.q))
     track = track_blocks(traj, blocks, tcp)
     viol = _limit_violations(traj)
-    coll, min_self, min_env, cs, ce = _collision_pass(traj, world, track, min_distance)
+    coll, min_self, min_env, cs, ce = _collision_pass(traj, world, track, min_distance,
+                                                      exact_below)
     viol = sorted(viol + coll, key=lambda v: (v.index, KINDS.index(v.kind)))
     notes = []
     for kf, b in track.events:
@@ -270,7 +303,8 @@ def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
             notes.append(f"grasp keyframe at waypoint {kf.index} (t={kf.time:.2f} s) holds no "
                          f"block (none within reach of the TCP)")
     return Report(not viol, tuple(viol), traj.times, min_self, min_env, cs, ce,
-                  tuple(traj.keyframes()), track.carried, tuple(notes))
+                  tuple(traj.keyframes()), track.carried, tuple(notes),
+                  max(exact_below, min_distance))
 
 
 __all__ = ["Violation", "Report", "check", "KINDS", "POSE_KINDS", "OBSTACLES"]

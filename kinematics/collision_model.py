@@ -17,12 +17,13 @@ Distances are signed, in metres: negative = penetration depth (EPA).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import coal
 import numpy as np
 import pinocchio as pin
 
+from kinematics.sweep_bound import pair_radii
 from robots import panda
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, TABLE_CENTER, TABLE_HALF_SIZE
 
@@ -55,6 +56,8 @@ class CollisionWorld:
         pair_links: P tuples (robot link, other link or obstacle name).
         block_geom_ids: geometry ids of the R, G, B blocks.
         tcp_frame: frame id of the TCP.
+        pair_radius: (P, nq) how fast each pair's distance can shrink per unit of joint
+            motion (:func:`kinematics.sweep_bound.pair_radii`).
     """
 
     model: pin.Model
@@ -67,7 +70,10 @@ class CollisionWorld:
     block_geom_ids: tuple[int, ...]
     tcp_frame: int
 
+    pair_radius: np.ndarray = field(init=False)
+
     def __post_init__(self):
+        self.pair_radius = pair_radii(self.model, self.geom_model)
         for k, ob in enumerate(self.pair_obstacle):
             (self.env_data if ob == SELF else self.self_data).deactivateCollisionPair(k)
 
@@ -97,17 +103,22 @@ class CollisionWorld:
             else:
                 gd.activateCollisionPair(k)
 
+    def group_distance(self, q9: np.ndarray, self_pairs: bool) -> tuple[float, int]:
+        """(distance (m), its pair) of the closest active self (``self_pairs``) or
+        environment pair at ``q9``."""
+        gd = self.self_data if self_pairs else self.env_data
+        k = pin.computeDistances(self.model, self.data, self.geom_model, gd, q9)
+        return gd.distanceResults[k].min_distance, k
+
     def min_distances(self, q9: np.ndarray) -> tuple[float, int, float, int]:
         """(self distance, its pair, environment distance, its pair) at ``q9`` (m)."""
-        ks = pin.computeDistances(self.model, self.data, self.geom_model, self.self_data, q9)
-        ke = pin.computeDistances(self.model, self.data, self.geom_model, self.env_data, q9)
-        return (self.self_data.distanceResults[ks].min_distance, ks,
-                self.env_data.distanceResults[ke].min_distance, ke)
+        return self.group_distance(q9, True) + self.group_distance(q9, False)
 
-    def pair_distances(self) -> np.ndarray:
-        """(P,) distances of the last :meth:`min_distances` call (inactive pairs: +inf)."""
+    def pair_distances(self, groups: tuple[bool, ...] = (True, False)) -> np.ndarray:
+        """(P,) distances of the last distance query of each group in ``groups`` (True: self
+        pairs, False: environment pairs); inactive pairs and other groups: +inf."""
         out = np.full(len(self.pair_obstacle), np.inf)
-        for gd in (self.self_data, self.env_data):
+        for gd in (self.self_data if g else self.env_data for g in groups):
             act = np.fromiter(gd.activeCollisionPairs, bool, count=len(out))
             res = gd.distanceResults
             for k in np.flatnonzero(act):

@@ -201,7 +201,8 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
         gripper channel is clipped to its range there).
     """
     world = world or build_collision_world()
-    report = report if report is not None else check(traj, scene, world=world)
+    if report is None or report.exact_below < min_distance + 1e-3:  # clearances read below
+        report = check(traj, scene, world=world, exact_below=min_distance + 1e-3)
     bad = report.infeasible_poses()
     if not bad:
         return traj
