@@ -65,6 +65,9 @@ _EXPAND = False  # expanding the MX graph to SX costs more in construction than 
 # (second order in the step from the previous round's spline) does not leave the true height
 # below the bound and cost another round
 _TCP_LIN_MARGIN = 5e-4
+# QP solver iterations per unit of max_iter: an ADMM / proximal iteration is a solve with a
+# factorisation made once, an IPOPT iteration a new factorisation
+_QP_ITERATIONS = 20
 
 
 class SmoothInfo(NamedTuple):
@@ -252,8 +255,8 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
             collision distances linearised around the previous smoothing round (sequential
             convexification, as in TrajOpt).
         table_clearance: h_min (m); tcp_drop: delta (m); tcp_window: tau (s).
-        max_iter: iteration limit of each solve (IPOPT's iterations; the QP solver's, see
-            :func:`kinematics.smooth_qp.solve_qp`).
+        max_iter: iteration limit of each solve: IPOPT's iterations; the QP solver gets
+            ``_QP_ITERATIONS`` times as many (see :func:`kinematics.smooth_qp.solve_qp`).
         max_wall_time: wall-time limit (s) of the whole call: IPOPT gets what is left of it.
         max_rounds: rounds of lazy TCP-constraint generation.
         solver: "qp" solves every round as the QP of :mod:`kinematics.smooth_qp`, the TCP
@@ -303,7 +306,8 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = 0.02, 
         if solver == "qp":
             lin = _tcp_cuts(P, c_init, fk_samples, zlb, _TCP_LIN_MARGIN) if len(fk_samples) \
                 else []
-            Cv, status, infeasible = solve_qp(P, cuts + lin, max_iter=max_iter)
+            Cv, status, infeasible = solve_qp(P, cuts + lin,
+                                              max_iter=_QP_ITERATIONS * max_iter)
             if infeasible and not lin:
                 break  # the exact problem has no solution: IPOPT would only confirm it
         if Cv is None:  # IPOPT (exact TCP height): solver="ipopt", or the QP did not solve it

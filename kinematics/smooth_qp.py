@@ -123,15 +123,19 @@ def assemble(P: SplineProblem, cuts: list[LinearCut]) -> dict:
 
 
 def _violation(d: dict, x: np.ndarray) -> float:
-    """Largest constraint violation of ``x`` (in the constraints' own units)."""
-    ax = d["a"] @ x
-    return float(max(np.max(d["lba"] - ax), np.max(ax - d["uba"]),
-                     np.max(d["lbx"] - x), np.max(x - d["ubx"]), 0.0))
+    """Largest constraint violation of ``x``, each row's divided by the row's largest
+    coefficient (>= 1): in the unit of the variables (rad, m), whatever the row's unit."""
+    A = sp.csr_matrix(d["a"])
+    ax = A @ x
+    scale = np.maximum(abs(A).max(axis=1).toarray().ravel(), 1.0)
+    rows = np.maximum(d["lba"] - ax, ax - d["uba"]) / scale
+    return float(max(np.max(rows, initial=0.0), np.max(d["lbx"] - x), np.max(x - d["ubx"]),
+                     0.0))
 
 
 def solve_qp(P: SplineProblem, cuts: list[LinearCut] | None = None, *, max_iter: int = 100,
              tol: float = 1e-7,
-             feasibility_tol: float = 1e-7) -> QPResult:
+             feasibility_tol: float = 1e-6) -> QPResult:
     """Solve the QP of ``P`` (and ``cuts``) with OSQP or PROXQP (see the module docstring).
 
     Args:
@@ -139,8 +143,9 @@ def solve_qp(P: SplineProblem, cuts: list[LinearCut] | None = None, *, max_iter:
             factorisation made once; PROXQP: its inner iterations), which also bounds the time.
         tol: the solver's absolute tolerance (and OSQP's relative one; its polished solution
             is exact whatever it is, a tighter one makes polishing fail more often).
-        feasibility_tol: a solution that violates a constraint by more than this (rad, rad/s,
-            rad/s^2, m) is not accepted (``C`` None, status "inaccurate ...").
+        feasibility_tol: a solution that violates a constraint by more than this (in the
+            variables' unit, see ``_violation``) is not accepted (``C`` None, status
+            "inaccurate ...").
 
     Returns:
         :class:`QPResult`; ``C`` is None when OSQP did not solve it or the solution is not
