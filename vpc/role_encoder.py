@@ -1,33 +1,56 @@
-"""The role encoder: an amortised intention that reads *which block plays which role* by a rule
-that is the same for every colour (``encoder="roles"``).
+"""The role encoder: an amortised intention that reads *which block plays which role* by rules
+that are the same for every colour (``encoder="roles"``).
 
 A stacking plan is fixed by three places: the base block's, the middle block's and the top
 block's (:mod:`vpc.layout`). The training split shows only four of the six colour orders (blue is
 never the base), so an encoder that maps "colour features -> role" learns a table of four rows and
-cannot fill in the other two (the keypoint encoder reads unseen orders' places at 16 cm, no better
-than guessing). This encoder decides roles *per feature channel, with weights shared across
-channels*, from where the channel's block stands in the goal image, so a channel that finds the
-blue block is treated exactly like one that finds the red block:
+cannot fill in the other two (the keypoint encoder reads the unseen orders' places no better than
+guessing; docs/training.md). This encoder gives every feature channel the same treatment: a
+channel that finds the blue block is scored exactly like one that finds the red block, so blue
+can be read as the base although it never was one in training.
 
-Both frames (the last observed prefix frame and the goal frame) pass through the same two
-convolutions (3 -> e1, 5x5, ReLU; e1 -> K = e2, 3x3) at the view resolution; each of the K maps
-becomes a spatial soft-argmax point and its spread (Levine et al., JMLR 2016):
+**Points.** Both frames (the last observed prefix frame and the goal frame), with the frame's mean
+colour subtracted (the table -> 0), pass through two 1x1 convolutions (a per-pixel colour
+detector, 3 -> e1 -> K = ``encoder_channels``) at full resolution; each of the K maps becomes a
+spatial soft-argmax point and its spread (Levine et al., JMLR 2016):
 
-    p_k(u)   = softmax_u(h_k(u)),   m_k = sum_u p_k(u) x_u,   s_k = sqrt(sum_u p_k(u) (x_u - m_k)^2)
+.. math::
 
-per channel and frame (x_u in [-1, 1]^2). Channel k's description is
-``f_k = [m_k, s_k (prefix); m_k, s_k (goal)]`` (8 numbers, nothing that names the channel). One
-small network ``g`` (Linear(8, H) -> ReLU -> Linear(H, 3)), shared by all channels, scores how
-well channel k fits each role r; the roles attend over channels:
+    p_k(u) = \mathrm{softmax}_u\, h_k(u), \qquad
+    m_k = \sum_u p_k(u)\, x_u, \qquad
+    s_k = \Big(\sum_u p_k(u)\, (x_u - m_k)^2\Big)^{1/2}
 
-    a_rk = softmax_k(g(f_k)_r),     P_r = sum_k a_rk m_k^prefix      (r = base, middle, top)
+per frame (:math:`x_u \in [-1, 1]^2`; :math:`m^0, s^0` in the prefix frame, :math:`m^g, s^g` in
+the goal frame, :math:`d_k = m^g_k - m^0_k` the channel's move). A channel that sees one block has
+a small spread in both frames; :math:`c_k = \lambda (|s^0_k|_1 + |s^g_k|_1)` (``spread_penalty``,
+learned) keeps channels that see several blocks or the table out of every role.
 
-``P`` (3 x 2, image coordinates of the role's block in the observed frame) and the prefix's sparse
-motor codes go through Linear -> LayerNorm -> ReLU -> Linear(2 S) (zero-initialised last layer, as
-in the other encoders) to (mu, raw sigma). The intention sees the roles' places, not the colours:
-the motor program it drives is the same for every colour order, which is what the unseen orders
-need. A colour-selective channel has a small spread in both frames; ``s_k`` lets ``g`` ignore
-channels that respond to several blocks.
+**Roles**, each an attention over channels (softmax over k), decided in order:
+
+.. math::
+
+    a^{base}_k &\propto \exp(-\kappa |d_k|^2 - c_k)
+        && \text{the base is the block that stays where it was} \\
+    r_k &= m^g_k - \textstyle\sum_j a^{base}_j m^g_j
+        && \text{goal point relative to the base's} \\
+    a^{top}_k &\propto \exp(g_{top}(f_k, r_k) - c_k) \\
+    a^{mid}_k &\propto \exp(g_{mid}(f_k, r_k) - c_k - \eta (a^{base}_k + a^{top}_k))
+        && \text{the middle is the block left over}
+
+with :math:`f_k = [m^0_k, s^0_k, m^g_k, s^g_k, d_k, |d_k|]`, :math:`\kappa` learned (init
+:math:`e^5`), :math:`\eta` = ``EXCLUSION``, and :math:`g` small MLPs (Linear -> ReLU -> Linear)
+shared by all channels. Role r's place in the observed frame is :math:`P_r = \sum_k a^r_k m^0_k`.
+
+**Intention.** ``P`` (3 x 2) and the prefix's sparse motor codes go through
+Linear -> LayerNorm -> ReLU -> Linear(2 S) (zero-initialised last layer, as in the other encoders)
+to (mu, raw sigma). The intention carries the roles' places, not the colours: the motor program it
+drives is the same for every colour order, which is what the unseen orders need.
+
+Why these rules and not one learned scorer: a single channel-shared MLP over (8 numbers per
+channel) plateaued with the base or the middle at chance for thousands of steps, seed-dependent;
+"the base stays" and "the middle is the one left over" are facts of the task (every demonstration
+stacks onto the block it leaves in place), and with them the supervised read-out converges in
+~1,000 steps on every seed tried (docs/training.md).
 """
 
 from __future__ import annotations
@@ -38,7 +61,10 @@ from torch import Tensor, nn
 from .config import VPCConfig
 
 N_ROLES = 3
-LOGIT_SCALE = 10.0
+LOGIT_SCALE = 40.0  # the colour detector's initial gain: a block's 16 pixels must outweigh the table's 4,000
+SPREAD_PENALTY = 10.0  # lambda's initial value
+EXCLUSION = 20.0  # eta: a channel taken by the base or the top is out of the middle's softmax
+STILL_LOG_SCALE = 5.0  # log kappa's initial value: a move of 0.1 (3 px) costs 1.5 in logit
 
 
 class RoleEncoder(nn.Module):
@@ -58,10 +84,12 @@ class RoleEncoder(nn.Module):
             self.conv[-1].bias.mul_(LOGIT_SCALE)
         grid = torch.linspace(-1.0, 1.0, n)
         xy = torch.stack([grid.repeat(n), grid.repeat_interleave(n)], -1)
-        self.register_buffer("grid", xy, persistent=False)  # (V*V, 2)
+        self.register_buffer("grid", xy, persistent=False)  # (H*W, 2)
         hidden = config.encoder_hidden
-        self.score_base = nn.Sequential(nn.Linear(8, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.score_upper = nn.Sequential(nn.Linear(10, hidden), nn.ReLU(), nn.Linear(hidden, N_ROLES - 1))
+        self.log_still = nn.Parameter(torch.tensor(STILL_LOG_SCALE))
+        self.score_top = nn.Sequential(nn.Linear(13, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.score_middle = nn.Sequential(nn.Linear(13, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.spread_penalty = nn.Parameter(torch.tensor(SPREAD_PENALTY))
         motor = config.prefix_len * config.n_joints * config.n_refs
         self.mlp = nn.Sequential(
             nn.Linear(2 * N_ROLES + motor, hidden),
@@ -74,7 +102,8 @@ class RoleEncoder(nn.Module):
 
     def points(self, frame: Tensor) -> tuple[Tensor, Tensor]:
         """``(B, 3, H, W)`` -> soft-argmax points and spreads, ``(B, K, 2)`` each."""
-        p = self.conv(frame).flatten(2).softmax(-1)  # (B, K, H*W)
+        x = frame - frame.mean((2, 3), keepdim=True)  # the table's colour -> 0: blocks stand out
+        p = self.conv(x).flatten(2).softmax(-1)  # (B, K, H*W)
         m = p @ self.grid
         var = p @ self.grid**2 - m**2
         return m, var.clamp_min(1e-8).sqrt()
@@ -83,11 +112,16 @@ class RoleEncoder(nn.Module):
         """The roles' places ``P`` (B, 3, 2) in the prefix frame and their attention ``a`` (B, 3, K)."""
         m, s = self.points(torch.cat([prefix_frame, goal_frame], 0))
         (m0, mg), (s0, sg) = m.chunk(2, 0), s.chunk(2, 0)
-        f = torch.cat([m0, s0, mg, sg], -1)  # (B, K, 8)
-        a_base = self.score_base(f).transpose(1, 2).softmax(-1)  # (B, 1, K)
+        d = mg - m0
+        f = torch.cat([m0, s0, mg, sg, d, d.norm(dim=-1, keepdim=True)], -1)  # (B, K, 11)
+        diffuse = self.spread_penalty * (s0 + sg).sum(-1, keepdim=True)  # (B, K, 1)
+        still = self.log_still.exp() * (d**2).sum(-1, keepdim=True)  # the base is the block that stays
+        a_base = (-still - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
         rel = mg - a_base @ mg  # each channel's goal point relative to the base's
-        a_upper = self.score_upper(torch.cat([f, rel], -1)).transpose(1, 2).softmax(-1)  # (B, 2, K)
-        a = torch.cat([a_base, a_upper], 1)
+        a_top = (self.score_top(torch.cat([f, rel], -1)) - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
+        taken = EXCLUSION * (a_base + a_top).transpose(1, 2)  # the middle is the block left over
+        a_mid = (self.score_middle(torch.cat([f, rel], -1)) - diffuse - taken).transpose(1, 2).softmax(-1)
+        a = torch.cat([a_base, a_mid, a_top], 1)
         return a @ m0, a
 
     def forward(self, prefix_frame: Tensor, goal_frame: Tensor, prefix_motor: Tensor) -> tuple[Tensor, Tensor]:
