@@ -246,7 +246,8 @@ def _add_search_flags(s, *, epochs: int | None, samples: int | None, restarts: i
     def default(v: int | None) -> str:
         return "the model's protocol" if v is None else str(v)
 
-    add_plan_epochs_flag(s, epochs, f"error-regression epochs (default {default(epochs)})")
+    add_plan_epochs_flag(s, epochs, f"error-regression epochs (default {default(epochs)}; 0: the encoder's "
+                         "intention as it is, no search)")
     s.add_argument("--samples", type=int, default=samples,
                    help=f"samples of s0 per restart and epoch (default {default(samples)})")
     s.add_argument("--restarts", type=int, default=restarts,

@@ -173,6 +173,12 @@ def test_deterministic_and_amortised_models_plan(untrained):
                                   amo.encode_joints(torch.from_numpy(ds.joints[:1, :5])),
                                   vpc.frames_to_tensor(ds.images[:1, -1]))
     np.testing.assert_allclose(q.mu, enc.mu[0].numpy(), atol=1e-5)
+    z = vpc.plan(amo, ds.images[0], ds.joints[0], ds.images[0, -1], epochs=0, restarts=2)  # no search
+    np.testing.assert_allclose(z.s0, enc.mu[0].numpy(), atol=1e-6)  # the encoder's mean, no noise
+    np.testing.assert_allclose(z.mu, z.s0)
+    assert z.loss_history.shape == (1,) and np.isclose(z.loss, z.start_loss)
+    rerun = vpc.plan(amo, ds.images[0], ds.joints[0], ds.images[0, -1], epochs=0, seed=5)
+    np.testing.assert_allclose(rerun.joints, z.joints, atol=1e-6)
     with pytest.raises(PlanningError, match="amortised"):
         vpc.plan(amo, ds.images[0], ds.joints[0], ds.images[0, -1], prefix_len=3, epochs=1)
 
@@ -194,7 +200,7 @@ def test_bad_input_gives_one_clear_error_each(untrained):
         (dict(prefix_len=9), "Tg = 9 .*not shorter than the planned sequence"),
         (dict(prefix_len=6, steps=6), "not shorter than the planned sequence"),
         (dict(prefix_len=0), "Tg must be >= 1"),
-        (dict(epochs=0), "epochs must be >= 1"),
+        (dict(epochs=-1), "epochs must be >= 0"),
         (dict(samples=0), "samples must be >= 1"),
         (dict(restarts=0), "restarts must be >= 1"),
         (dict(lr=0.0), "lr must be > 0"),

@@ -168,7 +168,8 @@ def run_train(args: argparse.Namespace) -> int:
 
 def _add_protocol_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("planning protocol (defaults: the paper's)")
-    add_plan_epochs_flag(g, None, "error-regression epochs (paper: 50; 500 for a deterministic model)")
+    add_plan_epochs_flag(g, None, "error-regression epochs (paper: 50; 500 for a deterministic model; "
+                         "0: the amortised encoder's intention as it is, no search)")
     g.add_argument("--samples", type=int, default=16, help="s0 samples per restart and epoch (paper: 16)")
     g.add_argument("--restarts", type=int, default=6, help="independent restarts (paper: 6)")
     g.add_argument("--lr", type=float, default=0.1, help="Adam learning rate of the intention (default 0.1)")

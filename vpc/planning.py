@@ -94,7 +94,7 @@ class PlanningError(VPCError):
 class Protocol:
     """The numbers of error regression (paper defaults; None = from the model)."""
 
-    epochs: int | None = None  # 50 (stochastic) / 500 (deterministic)
+    epochs: int | None = None  # 50 (stochastic) / 500 (deterministic); 0: the start's mean, no search
     samples: int = 16
     restarts: int = 6
     lr: float = 0.1
@@ -241,8 +241,8 @@ def _validate_joints(joints: Any, n_joints: int) -> np.ndarray:
 
 def _validate_protocol(p: Protocol, model: VPCNetwork, n_frames: int, n_joints_steps: int) -> None:
     cfg = model.config
-    if p.epochs < 1:
-        raise PlanningError(f"epochs must be >= 1, not {p.epochs}")
+    if p.epochs < 0:
+        raise PlanningError(f"epochs must be >= 0 (0: the intention's start, no search), not {p.epochs}")
     if p.samples < 1:
         raise PlanningError(f"samples must be >= 1, not {p.samples}")
     if p.restarts < 1:
@@ -512,8 +512,18 @@ def _run(
     history = np.zeros((E, N, R))
     start_loss = np.full(N, np.nan)
 
+    if E == 0:  # no search: the plan is the start's mean (the amortised encoder's output)
+        with torch.no_grad():
+            kl0 = intention.kl(Gaussian(q0.mu.expand(N, D), q0.sigma.expand(N, D)))
+            start = _restart_losses(model, pb, q0.mu.expand(N, D)[:, None], kl0[:, None], batched)[:, 0].cpu()
+        best_loss, best_s0, best_mu = start, q0.mu.expand(N, D).cpu(), q0.mu.expand(N, D).cpu()
+        best_sigma = q0.sigma.expand(N, D).cpu()
+        best_epoch, best_restart = torch.zeros(N, dtype=torch.long), torch.zeros(N, dtype=torch.long)
+        history = start.numpy()[None, :, None].repeat(R, -1)  # (1, N, R): the start, evaluated once
+        start_loss = start.numpy().copy()
+
     bar = None
-    if progress:
+    if progress and E > 0:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=E, desc="planning", unit="epoch", dynamic_ncols=True)
