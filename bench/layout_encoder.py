@@ -4,23 +4,14 @@ The intention encoder alone is trained, supervised, to give the layout read-out
 (:mod:`vpc.layout`: the base, middle and top blocks' xy from the last observed frame, the goal
 image and the observed joints), with no network around it. Then the read-out's RMS error (cm)
 is measured on training scenes and on validation scenes (test grid, another seed), the latter
-split into the training combos and the unseen ones (BRG, BGR: no block was ever the base
-there, so the roles cannot be read right; expect chance).
+split into the training combos and the unseen ones (BRG, BGR: blue was never the base in
+training, so only an encoder that treats every colour alike can read their roles).
 
-    python bench/layout_encoder.py --train data/train.h5 --val data/val.h5 [--steps 1500] [--lr 2e-3]
+    python bench/layout_encoder.py --train data/train.h5 --val data/val.h5 [--steps 2000] [--lr 5e-3]
+        [--encoders conv keypoints roles]
 
-Measured (2026-12-15, 2-core machine shared with two training jobs, one thread, seed 0, 300
-training episodes, 45 validation episodes of `collect --split test --seed 2`, batch 20, AdamW
-lr 2e-3, 1,500 steps; `runs/layout_encoder.json`), RMS distance of the read places:
-
-    encoder    train    validation, training combos (per role: base / middle / top)   unseen combos   wall
-    conv       0.60 cm  10.64 cm (2.66 / 12.76 / 13.04)                               7.21 cm         27 s
-    keypoints  0.89 cm   1.26 cm (0.96 /  1.32 /  1.46)                               16.12 cm        82 s
-    (predicting the training mean layout: 14.37 cm)
-
-The convolutional encoder memorised the 300 training layouts (only the base, which the goal
-image shows as the stack's place, transfers); the keypoint encoder reads new scenes. Neither
-reads the roles of unseen combos (no block was ever the base there).
+Measured tables (dated, with their commands) are in docs/training.md ("The encoders, trained
+alone on the read-out"); the last run's rows are in `runs/layout_encoder.json`.
 """
 
 from __future__ import annotations
@@ -41,11 +32,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", default="data/train.h5")
     ap.add_argument("--val", default="data/val.h5")
-    ap.add_argument("--steps", type=int, default=1500)
-    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--lr", type=float, default=5e-3)
     ap.add_argument("--batch", type=int, default=20)
-    ap.add_argument("--encoders", nargs="+", default=["conv", "keypoints"])
-    ap.add_argument("--channels", default="16,16", help="encoder_channels of the keypoint encoder")
+    ap.add_argument("--encoders", nargs="+", default=["conv", "keypoints", "roles"])
+    ap.add_argument("--channels", default="16,16", help="encoder_channels of the keypoint and role encoders")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)

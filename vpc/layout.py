@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from .errors import DatasetError
+
 BLOCK_ORDER = "RGB"  # the datasets' block order (blocks[:, 0] is R)
 
 
@@ -33,15 +35,19 @@ def role_targets(blocks0: np.ndarray, goals: list[str]) -> np.ndarray:
     """Initial block xy (m) in the goal's role order: ``(N, 3, 2)`` from ``blocks0`` ``(N, 3, >=2)``.
 
     Raises:
-        ValueError: a goal is not a permutation of "RGB", or the counts disagree.
+        DatasetError: a goal is not a permutation of "RGB", or the counts disagree.
     """
     blocks0 = np.asarray(blocks0, np.float32)
     if len(goals) != len(blocks0):
-        raise ValueError(f"{len(goals)} goals for {len(blocks0)} block layouts")
+        raise DatasetError(
+            f"{len(goals)} goals for {len(blocks0)} block layouts: the dataset's episodes disagree; re-collect it"
+        )
     out = np.empty((len(goals), 3, 2), np.float32)
     for i, g in enumerate(goals):
         if sorted(g) != sorted(BLOCK_ORDER):
-            raise ValueError(f"goal {g!r} of episode {i} is not an order of R, G, B")
+            raise DatasetError(
+                f"goal {g!r} of episode {i} is not an order of R, G, B; re-collect the dataset (vpc-stack collect)"
+            )
         out[i] = blocks0[i, [BLOCK_ORDER.index(c) for c in g], :2]
     return out
 
