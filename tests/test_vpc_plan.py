@@ -152,6 +152,9 @@ def test_protocol_defaults_are_the_papers():
     assert (p.epochs, p.samples, p.restarts, p.beta, p.prefix_len, p.steps) == (50, 16, 6, 1e-5, 5, 8)
     q = Protocol().resolved(det)
     assert (q.epochs, q.samples, q.restarts) == (500, 1, 6)
+    amo = vpc.VPCNetwork.for_data(tiny(intention="amortised"), joints)
+    assert Protocol().resolved(amo).epochs == 0  # the encoder's intention: measured better than ER
+    assert Protocol(epochs=50).resolved(amo).epochs == 50
 
 
 def test_deterministic_and_amortised_models_plan(untrained):

@@ -17,9 +17,11 @@ Planning and the paper's evaluation::
         [--plan-epochs E] [--samples S] [--restarts R] [--batch-episodes N] ...
 
 ``plan`` uses the episode's first Tg frames and joints as the observed prefix and its last frame
-as the goal image. Without ``--plan-epochs/--samples/--restarts`` the paper's protocol is used
-(50 x 16 x 6; 500 epochs and no sampling for a deterministic model); smaller numbers run a
-reduced protocol, which the outputs record.
+as the goal image. Without ``--plan-epochs`` an amortised model plans from its encoder's
+intention as it is (0 epochs: measured better than error regression, see
+:func:`vpc.planning.default_epochs`) and a model with free posteriors runs the paper's 50 epochs
+(500 and no sampling for a deterministic model); ``--plan-epochs 50 --samples 16 --restarts 6``
+is the paper's protocol for any model. The outputs record the protocol used.
 
 Without the lead's CLI: ``python -m vpc train|plan|eval ...``.
 """
@@ -167,9 +169,9 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def _add_protocol_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("planning protocol (defaults: the paper's)")
-    add_plan_epochs_flag(g, None, "error-regression epochs (paper: 50; 500 for a deterministic model; "
-                         "0: the amortised encoder's intention as it is, no search)")
+    g = p.add_argument_group("planning protocol")
+    add_plan_epochs_flag(g, None, "error-regression epochs (default: 0 = the amortised encoder's intention "
+                         "as it is; 50 for free posteriors, 500 deterministic; paper: 50)")
     g.add_argument("--samples", type=int, default=16, help="s0 samples per restart and epoch (paper: 16)")
     g.add_argument("--restarts", type=int, default=6, help="independent restarts (paper: 6)")
     g.add_argument("--lr", type=float, default=0.1, help="Adam learning rate of the intention (default 0.1)")

@@ -90,11 +90,28 @@ class PlanningError(VPCError):
     """Bad input to :func:`plan` (wrong image size or dtype, a prefix longer than the sequence, ...)."""
 
 
+def default_epochs(model: VPCNetwork) -> int:
+    """Error-regression epochs when none are given.
+
+    The amortised intention: 0, the encoder's intention as it is. Measured on the validation
+    split in every amortised run that had learnt to plan (docs/training.md), error regression
+    from the encoder's start made plans worse, not better (e.g. goal order 70 % from the start,
+    50 % after 1 x 8 x 10): the planning loss (observed prefix + goal frame) does not rank
+    plans by correctness. The free intention starts from the prior and must search: the
+    paper's 50 epochs (500 for the deterministic model). ``--plan-epochs 50 --samples 16
+    --restarts 6`` is the paper's protocol for any model.
+    """
+    cfg = model.config
+    if cfg.intention == "amortised":
+        return 0
+    return 50 if cfg.stochastic else 500
+
+
 @dataclass
 class Protocol:
     """The numbers of error regression (paper defaults; None = from the model)."""
 
-    epochs: int | None = None  # 50 (stochastic) / 500 (deterministic); 0: the start's mean, no search
+    epochs: int | None = None  # None: default_epochs(model); 0: the start's mean, no search
     samples: int = 16
     restarts: int = 6
     lr: float = 0.1
@@ -105,7 +122,7 @@ class Protocol:
     def resolved(self, model: VPCNetwork) -> Protocol:
         cfg = model.config
         stochastic = cfg.stochastic
-        epochs = self.epochs if self.epochs is not None else (50 if stochastic else 500)
+        epochs = self.epochs if self.epochs is not None else default_epochs(model)
         return Protocol(
             epochs=int(epochs),
             samples=int(self.samples) if stochastic else 1,
