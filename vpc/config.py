@@ -108,7 +108,8 @@ class VPCConfig:
             alone before the joint training (:func:`vpc.train.pretrain_layout`; 0: none), at
             ``layout_pretrain_lr``. With a tiny ``lr_encoder`` after it, the encoder stays the
             layout reader it was warm-started as (joint training otherwise turns it back into a
-            per-episode code: docs/training.md).
+            per-episode code: docs/training.md). Nothing to warm (skipped) with free posteriors or
+            ``layout_weight=0``.
         optimizer: ``"adam"`` (paper: Adam with L2 weight decay in the gradient) or ``"adamw"``
             (decoupled weight decay, which clipping cannot inflate relative to the gradient).
         warmup_updates: linear learning-rate warm-up over this many updates (0: none).
@@ -347,6 +348,14 @@ PAPER_TRAINING: dict[str, Any] = dict(
 #: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
 PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}
 
+#: The encoder recipe of the shipped model (docs/training.md, finding 7), part of the ``cpu``
+#: preset: the role encoder, warm-started on the layout read-out for 2,000 steps, then frozen
+#: (a tiny lr keeps it the layout reader it was warm-started as). The field defaults (and the
+#: ``tiny`` preset, for the tests' speed) keep the plain convolutional encoder.
+SHIPPED_ENCODER: dict[str, Any] = dict(
+    encoder="roles", layout_pretrain_steps=2000, layout_pretrain_lr=5e-3, lr_encoder=1e-6,
+)
+
 #: Size presets. ``paper`` = the exact sizes of Jung, Matsumoto & Tani (2019).
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
@@ -365,9 +374,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         motor_units=(64, 32, 32),
         integration_units=64,
         head_hidden=64,
-        encoder_channels=(8, 16),
+        encoder_channels=(16, 16),
         encoder_hidden=64,
         batch_size=20,
+        **SHIPPED_ENCODER,
     ),
     "tiny": dict(
         visual_channels=(4, 4, 8),

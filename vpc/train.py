@@ -293,9 +293,10 @@ def train(
     layout_all = layout_targets(model, ds)
     if layout_all is not None:
         model.layout.fit(layout_all)
-    if cfg.layout_pretrain_steps > 0 and d.world > 1:
+    warm_start = cfg.layout_pretrain_steps > 0 and model.intention.encoder is not None and model.layout is not None
+    if warm_start and d.world > 1:
         raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
-    if ck is None and cfg.layout_pretrain_steps > 0:
+    if ck is None and warm_start:
         pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, seed,
                         progress and d.main)
     optimizer = make_optimizer(model, cfg)
