@@ -16,6 +16,7 @@ memory before planning) is its own.
 
     .venv/bin/python bench/plan_latency.py [--presets tiny cpu] [--threads 2] [--probe-epochs 2]
         [--json runs/plan_latency.json]
+    .venv/bin/python bench/plan_latency.py --presets cpu --profile    # where one epoch's time goes
 
 Measured (December 2026, this 2-core machine, idle, 2 threads): ``cpu`` batched 122 s for the
 full protocol (2.44 s/epoch; peak +0.5 GB), full graph 233 s (+3.4 GB), sequential 1061 s
@@ -81,6 +82,33 @@ def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
     }
 
 
+def profile_epoch(preset: str, threads: int, T: int, top: int = 15) -> list[dict]:
+    """torch.profiler over one epoch of the full protocol (batched): the top operators by
+    self CPU time, with their share of the epoch and their call counts."""
+    import numpy as np
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    import vpc
+    from vpc.synthetic import make_episode
+
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    ep = [make_episode(rng, T, 64, "RGB") for _ in range(2)]
+    joints = np.stack([e["joints"] for e in ep])
+    torch.manual_seed(0)
+    model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
+    frames, goal = ep[0]["images"], ep[0]["images"][-1]
+    vpc.plan(model, frames, joints[0], goal, epochs=1, samples=2, restarts=1)  # warm-up
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        vpc.plan(model, frames, joints[0], goal, epochs=1, samples=16, restarts=6, seed=0)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    rows = sorted(events, key=lambda e: e.self_cpu_time_total, reverse=True)[:top]
+    return [{"op": e.key, "self_s": e.self_cpu_time_total / 1e6, "share": e.self_cpu_time_total / total,
+             "calls": e.count} for e in rows]
+
+
 def run_child(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
     cmd = [sys.executable, __file__, "--child", preset, mode, str(epochs), str(threads), str(T)]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
@@ -94,7 +122,10 @@ def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         preset, mode, epochs, threads, T = sys.argv[2:7]
         sys.path.insert(0, str(ROOT))
-        print(json.dumps(measure(preset, mode, int(epochs), int(threads), int(T))))
+        if mode == "profile":
+            print(json.dumps(profile_epoch(preset, int(threads), int(T))))
+        else:
+            print(json.dumps(measure(preset, mode, int(epochs), int(threads), int(T))))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "cpu"])
@@ -104,7 +135,22 @@ def main() -> int:
     ap.add_argument("--full-epochs", type=int, default=50, help="epochs timed for the batched default")
     ap.add_argument("--T", type=int, default=50)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--profile", action="store_true",
+                    help="only profile one epoch of the full protocol per preset (top operators by self time)")
     args = ap.parse_args()
+    if args.profile:
+        for preset in args.presets:
+            cmd = [sys.executable, __file__, "--child", preset, "profile", "1", str(args.threads), str(args.T)]
+            out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
+                                 env={**os.environ, "OMP_NUM_THREADS": str(args.threads)})
+            if out.returncode != 0:
+                raise RuntimeError(f"{preset}/profile failed:\n{out.stderr[-3000:]}")
+            ops = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"{preset}: one epoch of the full protocol, top operators by self CPU time")
+            print(f"{'operator':40s} {'self s':>8s} {'share':>6s} {'calls':>7s}")
+            for r in ops:
+                print(f"{r['op'][:40]:40s} {r['self_s']:8.3f} {100 * r['share']:5.1f}% {r['calls']:7d}")
+        return 0
     rows = []
     for preset in args.presets:
         for mode, epochs in (("batched", args.full_epochs), ("full_graph", args.probe_epochs),

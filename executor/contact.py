@@ -68,6 +68,11 @@ MIN_SCALE = 0.4  # segments shrink to at most this fraction of their duration to
 # threshold is halfway between, so smoothing the step does not move the keyframe)
 GRIPPER_OPEN, GRIPPER_CLOSED = panda.GRIPPER_MAX, BLOCK_SIZE
 GRIPPER_RAMP = 0.4  # s
+#: m, TCP position tolerance of each knot's IK solve. The posture task (toward the plan's own
+#: posture) pulls the converged solution up to ~0.7 mm off the target, so a 0.1 mm tolerance
+#: was rarely reached and those solves ran to their iteration limit. 1 mm is well inside the
+#: localisation error (timings: docs/kinematics_speed.md).
+IK_TOL = 1e-3
 
 
 @dataclass
@@ -358,7 +363,7 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
                 prev = q_plan
                 continue
             p_target, R_target = T[:3, 3] + dp, dR.as_matrix() @ T[:3, :3]
-        qi, _ = ik.solve(se3(p_target, R_target), q0=prev, dt=0.1, max_iters=40, tol=1e-4,
+        qi, _ = ik.solve(se3(p_target, R_target), q0=prev, dt=0.1, max_iters=40, tol=IK_TOL,
                          posture=q_plan)
         out[j, :7] = qi[:7]
         prev = out[j].copy()
@@ -450,7 +455,8 @@ def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> J
         if np.linalg.norm(offset[i]) < 1e-4:
             continue
         target = tcp[i, :3, 3] + [offset[i, 0], offset[i, 1], 0.0]
-        qi, _ = ik.solve(se3(target, tcp[i, :3, :3]), q0=q[i], max_iters=100, posture=q[i])
+        qi, _ = ik.solve(se3(target, tcp[i, :3, :3]), q0=q[i], max_iters=100, tol=IK_TOL,
+                         posture=q[i])
         out[i, :7] = qi[:7]
     return traj.with_q(out)
 

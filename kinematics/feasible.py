@@ -169,10 +169,12 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
         grasp_windows: (obstacle, t0, t1): finger contacts with that block (e.g. "block_G")
             between t0 and t1 are a grasp in progress, not collisions (a grounded plan's grasp
             is at the localised block centre, a few mm of localisation error from the real one).
-        time_budget: wall time (s) the smoothing rounds may take together: each round's
-            solver gets what is left (``smooth``'s ``max_wall_time``), and no round starts
-            once it is spent. What the last round returned is then checked and reported as it
-            is (not ok if it is infeasible), so a hard plan costs a bounded time.
+        time_budget: wall time (s) the smoothing rounds (each solve and its check) may take
+            together: each round's solver gets what is left (``smooth``'s ``max_wall_time``),
+            and no round starts once it is spent or when less is left than the last round
+            took (a collision-cut round costs at least as much as the one before: it has more
+            cuts). What the last round returned is then checked and reported as it is (not
+            ok if it is infeasible), so a hard plan costs a bounded time.
 
     Returns:
         (trajectory on the ``dt`` grid, final report). ``report.ok`` tells whether it may be
@@ -197,11 +199,17 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     track = None
     deadline = time.perf_counter() + float(time_budget)
     wall = float(smooth_kw.pop("max_wall_time", np.inf))
+    last_round = 0.0  # wall time of the last round (solve + check): the next one costs as much or more
     for rnd in range(max(1, max_rounds)):
         left = deadline - time.perf_counter()
         if rnd and left <= 0:
             notes.append(f"time budget of {time_budget:g} s spent: no further round")
             break
+        if rnd and left < last_round:
+            notes.append(f"time budget of {time_budget:g} s: {left:.2f} s left, less than the last "
+                         f"round's {last_round:.2f} s: no further round")
+            break
+        round_start = time.perf_counter()
         smoothed, info = smooth(refined, scene, dt, cuts=list(cuts.values()), arm_pins=arm_pins,
                                 max_wall_time=max(min(wall, left), 0.0), **smooth_kw)
         notes.append(f"round {rnd + 1}: {info}" + (f" ({len(cuts)} collision cuts)" if cuts
@@ -217,6 +225,7 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
         out = smoothed
         # near misses (closer than repair_margin) count too: the linearisation is approximate
         report = _exempt(check(out, scene, world=world, min_distance=repair_margin), grasp_windows)
+        last_round = time.perf_counter() - round_start
         if report.ok or rnd == max_rounds - 1:
             break
         if any(v.kind in ("joint_limit",) for v in report.violations):

@@ -75,6 +75,27 @@ def test_a_later_round_that_fails_keeps_the_round_that_solved(plan, scene, monke
     assert rep.ok == check(traj, scene).ok
 
 
+def test_no_round_starts_that_the_budget_cannot_pay_for(plan, scene, monkeypatch):
+    """With less of the budget left than the last round took, no further round starts (a
+    cut round costs at least as much as the round before), and the report says so."""
+    import time
+
+    import kinematics.feasible as feasible
+
+    bad, _ = with_defect(plan, scene, "below_table")
+    real, calls = feasible.smooth, []
+
+    def slow(*a, **kw):
+        calls.append(kw["max_wall_time"])
+        time.sleep(2.2)  # a round of over 2.2 s (with its check) in a budget of 4 s
+        return real(*a, **kw)
+
+    monkeypatch.setattr(feasible, "smooth", slow)
+    _, rep = make_feasible(bad, scene, repair_margin=0.025, max_rounds=4, time_budget=4.0)
+    assert len(calls) == 1, rep.notes
+    assert any("less than the last round's" in n for n in rep.notes)
+
+
 @pytest.mark.slow
 def test_success_rate_on_more_scenes_and_goals():
     """16 scenes x (clean + 5 defects): every clean plan and >= 90 % of the defective ones
