@@ -51,7 +51,9 @@ def main() -> int:
             t0 = time.perf_counter()
             g, info = ground_contacts(plan, blocks)
             t1 = time.perf_counter()
-            make_trajectory(g, scene, grounded=info.applied)
+            # as executor.pipeline.execute_planned calls it: the grasps' finger contacts exempt
+            make_trajectory(g, scene, grounded=info.applied,
+                            grounding=info if info.applied else None)
             t2 = time.perf_counter()
             if first is None:
                 first = t2 - t0
