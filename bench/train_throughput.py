@@ -11,6 +11,12 @@ batches of the preset's batch size and T = 50 steps, and projects the time of 10
     .venv/bin/python bench/train_throughput.py --presets cpu --ddp 0 --bf16   # fp32 vs bf16 autocast
 
 The machine's cores may be shared: the load average is printed with the numbers.
+
+Measured 2026-12-17 (this 2-core AMD EPYC Zen 3, AVX2 only: no AMX, no AVX512-BF16; idle, load
+0.36; ``--presets cpu --ddp 0 --bf16``): float32 4.36 s per batch (229 seq-steps/s, 109 min per
+100 epochs of 300 episodes), bfloat16 autocast 18.81 s (53 seq-steps/s): **4.3x slower**. The
+profiler shows why: under bf16 the convolutions fall to ``aten::_slow_conv2d_forward/backward``
+and the matrix products run ~10x slower (emulated). bf16 is a lever on AMX CPUs and GPUs only.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -122,11 +123,30 @@ def test_teacher_schedule_warmup_and_optimizer(data):
     np.testing.assert_allclose(lrs, [2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
 
 
+@pytest.mark.filterwarnings("ignore:autocast_bf16 on a CPU without")  # the speed warning: not this test
 def test_bf16_autocast_trains_finite(data, tmp_path):
     cfg = VPCConfig.from_preset("tiny", autocast_bf16=True, motor_weight=10.0, layout_weight=1.0)
     r = train(data, tmp_path / "run", cfg, 1, progress=False)
     row = r.metrics[-1]
     assert all(np.isfinite(row[k]) for k in ("loss", "vision", "motor", "layout"))
+
+
+def test_bf16_without_native_support_warns(data, tmp_path, monkeypatch):
+    import vpc.training.loop as loop
+
+    flags = tmp_path / "cpuinfo"
+    flags.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma\n")
+    assert loop.cpu_has_native_bf16(flags) is False
+    flags.write_text("flags\t\t: fpu avx2 avx512f avx512_bf16 amx_tile\n")
+    assert loop.cpu_has_native_bf16(flags) is True
+    assert loop.cpu_has_native_bf16(tmp_path / "absent") is None
+    monkeypatch.setattr(loop, "cpu_has_native_bf16", lambda: False)
+    cfg = VPCConfig.from_preset("tiny", autocast_bf16=True)
+    with pytest.warns(RuntimeWarning, match="autocast_bf16=false"):
+        train(data, tmp_path / "run", cfg, 1, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # float32 does not warn
+        train(data, tmp_path / "run32", VPCConfig.from_preset("tiny"), 1, progress=False)
 
 
 def test_probe_rows_are_written_and_resumed(data, tmp_path):

@@ -140,7 +140,9 @@ class VPCConfig:
         teacher_weight_start, teacher_anneal_epochs: the closed-loop blend's target weight starts
             at ``teacher_weight_start`` and falls linearly to ``teacher_weight`` over that many
             epochs (0 epochs: fixed ``teacher_weight``, the paper).
-        autocast_bf16: run the training forward/backward under CPU/CUDA bfloat16 autocast.
+        autocast_bf16: run the training forward/backward under CPU/CUDA bfloat16 autocast. It pays
+            only where the CPU computes bf16 natively (AMX / AVX512-BF16) or on a GPU: on an AVX2
+            CPU it is emulated, 4.3x slower than float32 (training warns; docs/training.md).
 
     Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
     ``min_zoom`` and the initial-state map (see :mod:`vpc.model.network`).

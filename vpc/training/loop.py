@@ -27,6 +27,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -256,6 +257,20 @@ def _check_run_dir(
     return ck
 
 
+def cpu_has_native_bf16(cpuinfo: str | Path = "/proc/cpuinfo") -> bool | None:
+    """Whether this CPU computes bfloat16 natively (AMX-BF16 or AVX512-BF16 in its flags);
+    None where that cannot be read (not Linux). Without it, oneDNN falls back to emulation and
+    slow reference kernels: on the AVX2-only 2-core development machine (AMD Zen 3) a cpu-preset
+    training step ran 4.3x *slower* under bfloat16 autocast than in float32 (2026-12-17,
+    ``bench/train_throughput.py --presets cpu --ddp 0 --bf16``: 18.8 vs 4.4 s per batch)."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return None
+    flags = {f for line in text.splitlines() if line.startswith("flags") for f in line.split(":", 1)[1].split()}
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
 def train(
     data: str | Path | EpisodeSet,
     out: str | Path,
@@ -301,6 +316,10 @@ def train(
     """
     _check_counts(epochs=epochs, checkpoint_every=checkpoint_every, threads=threads, batch_size=config.batch_size)
     d, dev = _init_distributed(device)
+    if config.autocast_bf16 and dev.type == "cpu" and cpu_has_native_bf16() is False:
+        warnings.warn("autocast_bf16 on a CPU without AMX-BF16 / AVX512-BF16: bfloat16 is emulated and "
+                      "training runs several times slower than float32 (4.3x measured on an AVX2 CPU); "
+                      "set autocast_bf16=false here", RuntimeWarning, stacklevel=2)
     if threads is not None:
         torch.set_num_threads(threads)
     elif d.world > 1 and dev.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
