@@ -100,13 +100,21 @@ def profile_epoch(preset: str, threads: int, T: int, top: int = 15) -> list[dict
     model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
     frames, goal = ep[0]["images"], ep[0]["images"][-1]
     vpc.plan(model, frames, joints[0], goal, epochs=1, samples=2, restarts=1)  # warm-up
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
+    t0 = time.perf_counter()
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
         vpc.plan(model, frames, joints[0], goal, epochs=1, samples=16, restarts=6, seed=0)
+    wall = time.perf_counter() - t0
     events = prof.key_averages()
     total = sum(e.self_cpu_time_total for e in events)
+    allocated = sum(max(e.self_cpu_memory_usage, 0) for e in events)
+    # one epoch = the start's evaluation of all 96 samples, then one epoch: 96 samples without a
+    # graph + the 6 winners with it; each a T-step rollout
+    steps = (96 + 96 + 6) * T
     rows = sorted(events, key=lambda e: e.self_cpu_time_total, reverse=True)[:top]
-    return [{"op": e.key, "self_s": e.self_cpu_time_total / 1e6, "share": e.self_cpu_time_total / total,
-             "calls": e.count} for e in rows]
+    return {"wall_s": wall, "operators_s": total / 1e6, "rollout_steps": steps,
+            "allocated_bytes_per_step": allocated / steps,
+            "ops": [{"op": e.key, "self_s": e.self_cpu_time_total / 1e6, "share": e.self_cpu_time_total / total,
+                     "calls": e.count} for e in rows]}
 
 
 def run_child(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
@@ -145,10 +153,15 @@ def main() -> int:
                                  env={**os.environ, "OMP_NUM_THREADS": str(args.threads)})
             if out.returncode != 0:
                 raise RuntimeError(f"{preset}/profile failed:\n{out.stderr[-3000:]}")
-            ops = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"{preset}: one epoch of the full protocol, top operators by self CPU time")
+            prof = json.loads(out.stdout.strip().splitlines()[-1])
+            wall, ops_s, steps = prof["wall_s"], prof["operators_s"], prof["rollout_steps"]
+            print(f"{preset}: the start's evaluation + one epoch of the full protocol, {steps} rollout-steps: "
+                  f"wall {wall:.2f} s under the profiler, operators' self time {ops_s:.2f} s, outside "
+                  f"operators (Python, dispatch) {max(wall - ops_s, 0.0):.2f} s = "
+                  f"{1e6 * max(wall - ops_s, 0.0) / steps:.0f} us per rollout-step; "
+                  f"{prof['allocated_bytes_per_step'] / 2**20:.2f} MiB allocated per rollout-step")
             print(f"{'operator':40s} {'self s':>8s} {'share':>6s} {'calls':>7s}")
-            for r in ops:
+            for r in prof["ops"]:
                 print(f"{r['op'][:40]:40s} {r['self_s']:8.3f} {100 * r['share']:5.1f}% {r['calls']:7d}")
         return 0
     rows = []

@@ -1,6 +1,6 @@
 """The training-lever table of issue 10 from run directories (their metrics.jsonl and probe.jsonl).
 
-    python bench/training_levers.py runs/sweep/*/ [--epoch 100] [--markdown]
+    python bench/training_levers.py runs/sweep/*/ [--epoch 100] [--against paper|defaults] [--json]
 
 One row per run at its last probed epoch (or ``--epoch``): what it changes from the defaults
 (config.json against the preset with the paper's training settings, ``PAPER_RECIPE``), updates, epoch wall time, the teacher-blended training
@@ -30,17 +30,19 @@ def _rows(path: Path) -> list[dict]:
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
 
 
-def changes(run: Path) -> str:
+def changes(run: Path, against: str = "paper") -> str:
+    """The SHOWN fields where the run differs from the paper's training (``against="paper"``)
+    or from today's defaults of its preset (``"defaults"``)."""
     from vpc.config import PAPER_RECIPE, VPCConfig
 
     cfg = json.loads((run / "config.json").read_text())
-    base = VPCConfig.from_preset(cfg.get("preset", "cpu"), **PAPER_RECIPE).to_dict()
+    base = VPCConfig.from_preset(cfg.get("preset", "cpu"), **(PAPER_RECIPE if against == "paper" else {})).to_dict()
     cfg = VPCConfig.from_dict(cfg).to_dict()  # fields a config predates read as the paper's
     diff = [f"{k}={cfg[k]}" for k in SHOWN if k != "n_sequences" and cfg[k] != base.get(k)]
-    return ", ".join(diff) or "the paper's"
+    return ", ".join(diff) or ("the paper's" if against == "paper" else "the defaults")
 
 
-def row_for(run: Path, epoch: int | None) -> dict | None:
+def row_for(run: Path, epoch: int | None, against: str = "paper") -> dict | None:
     probes = _rows(run / "probe.jsonl")
     metrics = _rows(run / "metrics.jsonl")
     if not probes or not metrics:
@@ -50,7 +52,7 @@ def row_for(run: Path, epoch: int | None) -> dict | None:
         return None
     m = next(r for r in metrics if r["epoch"] == p["epoch"])
     sec = [r["seconds"] for r in metrics if r["epoch"] <= p["epoch"]]
-    return {"run": run.name, "changes": changes(run), "epoch": p["epoch"],
+    return {"run": run.name, "changes": changes(run, against), "epoch": p["epoch"],
             "updates": m.get("updates", None), "epoch_s": sum(sec) / len(sec), "train_min": sum(sec) / 60,
             "motor_train": m["motor"], **{k: v for k, v in p.items() if not isinstance(v, (dict, list))}}
 
@@ -63,11 +65,12 @@ def fmt(v, nd=2) -> str:
     return str(v)
 
 
-def markdown(rows: list[dict]) -> str:
-    head = ("run | changes from the paper's training | epoch (updates) | train min | motor train / own closed loop "
+def markdown(rows: list[dict], against: str = "paper") -> str:
+    base = "the paper's training" if against == "paper" else "the defaults"
+    head = (f"run | changes from {base} | epoch (updates) | train min | motor train / own closed loop "
             "(refs: time-mean / copy / const) | own: order, grasp xy / z cm, DTW | swap follows (s0 / encoder) | "
-            "val start: order, grasp xy cm, DTW | val ER: order, grasp xy cm, DTW")
-    out = [head, " | ".join(["---"] * 9)]
+            "val start: order, grasp xy cm, DTW | val ER: order, grasp xy cm, DTW | colours kept (own / val)")
+    out = [head, " | ".join(["---"] * 10)]
     for r in rows:
         out.append(" | ".join([
             r["run"], r["changes"], f"{r['epoch']} ({fmt(r['updates'])})", fmt(r["train_min"], 1),
@@ -78,6 +81,7 @@ def markdown(rows: list[dict]) -> str:
             f"{fmt(r.get('swap_follows'))} / {fmt(r.get('swap_encoder_follows'))}",
             f"{fmt(r.get('val_start_order'))}, {fmt(r.get('val_start_grasp_xy_cm'), 1)}, {fmt(r.get('val_start_dtw'))}",
             f"{fmt(r.get('val_er_order'))}, {fmt(r.get('val_er_grasp_xy_cm'), 1)}, {fmt(r.get('val_er_dtw'))}",
+            f"{fmt(r.get('own_colour_kept'))} / {fmt(r.get('val_start_colour_kept'))}",
         ]))
     return "\n".join(out)
 
@@ -87,9 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--epoch", type=int, default=None, help="the probe row of this epoch (default: the last)")
     ap.add_argument("--json", action="store_true", help="print JSON rows instead of the markdown table")
+    ap.add_argument("--against", choices=("paper", "defaults"), default="paper",
+                    help="the 'changes' column: fields that differ from the paper's training or from today's defaults")
     a = ap.parse_args(argv)
-    rows = [r for r in (row_for(p, a.epoch) for p in a.runs) if r is not None]
-    print(json.dumps(rows, indent=1) if a.json else markdown(rows))
+    rows = [r for r in (row_for(p, a.epoch, a.against) for p in a.runs) if r is not None]
+    print(json.dumps(rows, indent=1) if a.json else markdown(rows, a.against))
     return 0
 
 

@@ -17,6 +17,8 @@ loss falls can still plan at chance). One probe row holds:
   matters for it);
 - ``val_start`` (K validation episodes): where planning starts (the encoder's output for an
   amortised model, the prior mean for free posteriors), rolled out;
+- ``own_colour_kept`` / ``val_start_colour_kept``: does the mental simulation keep the three
+  block colours? :func:`colour_kept` of the closed-loop frames against the episode's frames;
 - ``*_layout_cm`` (models with the layout read-out, :mod:`vpc.model.layout`): the RMS distance
   between the block places read off the intention and the true ones;
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
@@ -43,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from executor.evaluate import goal_identification
+from executor.grounding import colour_masks
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from kinematics import JointTrajectory
 from robots.panda import tcp_positions
@@ -159,10 +162,29 @@ class ProbeSet:
         return cls(ds.images[idx], ds.joints[idx], [ds.goals[i] for i in idx], ds.blocks0[idx], list(idx))
 
 
-def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray):
+def colour_kept(pred: np.ndarray, true: np.ndarray) -> float:
+    r"""How much of each block's colour a predicted video keeps: the mean over frames t and the
+    colours c in {R, G, B} visible in the true frame of :math:`\min(1, n_c(\hat v_t) / n_c(v_t))`,
+    with :math:`n_c` the pixel count of :func:`executor.grounding.colour_masks` (saturated red /
+    green / blue). 1: every block keeps (at least) its coloured area; 0: no block colour at all
+    (e.g. grey or dark blobs where the blocks are). Only the area is compared, not its place
+    (the probe's grasp errors say where the plan goes). ``pred``, ``true``: uint8 (..., H, W, 3)."""
+    pred, true = np.asarray(pred), np.asarray(true)
+    if pred.shape != true.shape:
+        raise ValueError(f"predicted frames {pred.shape} and true frames {true.shape} differ in shape")
+    pred, true = pred.reshape(-1, *pred.shape[-3:]), true.reshape(-1, *true.shape[-3:])
+    ratios = []
+    for p, t in zip(pred, true):
+        n_p, n_t = colour_masks(p).sum((1, 2)), colour_masks(t).sum((1, 2))
+        ratios += [min(1.0, a / b) for a, b in zip(n_p, n_t) if b > 0]
+    return float(np.mean(ratios)) if ratios else float("nan")
+
+
+def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: bool = False):
     """Closed-loop rollouts of intentions ``s0`` (K, S) after each episode's observed prefix:
     decoded joints (K, T, 8) with the observed prefix as the first Tg waypoints, and the
-    per-sequence closed-loop motor loss (K,)."""
+    per-sequence closed-loop motor loss (K,); with ``colours`` also :func:`colour_kept` of the
+    closed-loop frames (t >= Tg) against the episodes' own."""
     import torch
 
     import vpc
@@ -177,7 +199,10 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray):
         q = model.decode_motor(probs).numpy().astype(np.float64)
         kl = (torch.special.xlogy(motor_all, motor_all) - motor_all * ro.motor_logp).sum((2, 3))
         motor_loss = kl[:, model.loss_start:].sum(1).numpy()
+        pred = vpc.tensor_to_frames(ro.frame[:, Tg:]) if colours else None
     q[:, :Tg] = joints[:, :Tg]
+    if colours:
+        return q, motor_loss, colour_kept(pred, images[:, Tg:])
     return q, motor_loss
 
 
@@ -262,7 +287,7 @@ def probe(
     t0 = time.perf_counter()
     row: dict[str, Any] = dict(references or {})
     own = _own_intentions(model, train, train.index)
-    q, motor = _rollout_joints(model, own, train.images, train.joints)
+    q, motor, row["own_colour_kept"] = _rollout_joints(model, own, train.images, train.joints, colours=True)
     rows, dtws = _score(q, train)
     row["motor_own_closed_loop"] = float(motor.mean())
     row.update({f"own_{k}": v for k, v in summarise(rows, dtws).items()})
@@ -286,7 +311,7 @@ def probe(
         if model.layout is not None:
             row["val_start_layout_cm"] = _layout_cm(model, start, val)
             row["val_start_layout_cm_seen"] = _layout_cm(model, start, val, seen)
-        qv, _ = _rollout_joints(model, start, val.images, val.joints)
+        qv, _, row["val_start_colour_kept"] = _rollout_joints(model, start, val.images, val.joints, colours=True)
         rows, dtws = _score(qv, val)
         row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws, seen).items()})
         p = (PROBE_PROTOCOL if protocol is None else protocol).resolved(model)

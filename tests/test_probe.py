@@ -9,7 +9,7 @@ import pytest
 
 import vpc
 from executor.cli import main
-from executor.probe import ProbeSet, motor_references, plan_metrics, summarise
+from executor.probe import ProbeSet, colour_kept, motor_references, plan_metrics, summarise
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -24,6 +24,22 @@ def test_demonstrations_score_as_perfect_plans(tiny_run):
     # the same joints against another layout: the grasps miss it
     wrong = plan_metrics(ps.joints[0], ps.blocks0[0] + [0.1, 0.0, 0.0], ps.goals[0])
     assert np.nanmin(wrong["grasp_xy_cm"]) > 9.0
+
+
+def test_colour_kept_reads_the_block_colours():
+    true = np.full((2, 16, 16, 3), 90, np.uint8)  # grey table
+    true[:, 2:6, 2:6] = (200, 30, 30)  # red block, 16 px
+    true[:, 8:12, 2:6] = (30, 200, 30)
+    true[:, 2:6, 8:12] = (30, 30, 200)
+    assert colour_kept(true, true) == 1.0
+    grey = true.copy()
+    grey[:, 2:6, 2:6] = grey[:, 8:12, 2:6] = grey[:, 2:6, 8:12] = 87  # same brightness, no colour
+    assert colour_kept(grey, true) == 0.0
+    half = true.copy()
+    half[:, 2:4, 2:6] = 90  # half the red block lost
+    assert colour_kept(half, true) == pytest.approx((0.5 + 1 + 1) / 3)
+    with pytest.raises(ValueError, match="differ in shape"):
+        colour_kept(true[:1], true)
 
 
 def test_motor_references(tiny_run):
@@ -42,7 +58,8 @@ def test_probe_cli_and_train_flag(tiny_run, tmp_path, capsys):
     assert rc == 0
     row = json.loads(out.read_text())
     for key in ("ref_time_mean", "motor_own_closed_loop", "own_order", "own_grasp_xy_cm", "own_dtw",
-                "swap_follows", "swap_encoder_follows", "val_start_order", "val_er_order", "val_er_order_seen", "val_er_dtw"):
+                "swap_follows", "swap_encoder_follows", "val_start_order", "own_colour_kept",
+                "val_start_colour_kept", "val_er_order", "val_er_order_seen", "val_er_dtw"):
         assert key in row, key
     rc = main(["train", "--data", data, "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "r"),
                "--probe-every", "1"])
