@@ -21,6 +21,27 @@ memory before planning) is its own.
 Measured (December 2026, this 2-core machine, idle, 2 threads): ``cpu`` batched 122 s for the
 full protocol (2.44 s/epoch; peak +0.5 GB), full graph 233 s (+3.4 GB), sequential 1061 s
 (8.7x the batched); ``tiny`` 112 / 196 / 902 s. The 30 s target is not met (docs/planning_quality.md, "Cost of the search").
+
+Profile (2026-12-17, idle, 2 threads, ``--presets cpu --profile``; the start's evaluation + one
+epoch = 9,900 rollout-steps): wall 7.21 s under the profiler, of which operators' self time
+4.82 s and outside operators (Python, dispatch, the profiler's own cost) 2.39 s = 242 us per
+rollout-step; 0.74 MiB allocated per rollout-step. Top operators by self time:
+
+    aten::mkldnn_convolution   0.981 s  20.4 %  2064 calls
+    aten::bmm                  0.515 s  10.7 %   985   (mostly the separable resampling, A @ x @ A^T)
+    aten::mm                   0.462 s   9.6 %  2626
+    aten::grid_sampler_2d      0.266 s   5.5 %   444   (STN read / write)
+    aten::tanh                 0.251 s   5.2 %  3282
+    aten::convolution_backward 0.236 s   4.9 %   870   (the 6 winners' gradient pass)
+    aten::addmm                0.221 s   4.6 %  2667
+    aten::pixel_shuffle        0.219 s   4.5 %   888   (sub-pixel deconvolutions)
+    aten::cat / copy_          0.281 s   5.8 %
+    lerp, addcmul, mul, sigmoid, flip: 0.47 s, 9.8 %
+
+Convolutions and matrix products are ~55 % of operator time; elementwise work and copies
+~25 %, which a fusing compiler would take; a third of the wall is outside the operators.
+This machine (AMD EPYC Zen 3, AVX2) has no AMX: bf16 is emulated and 4.3x *slower*
+(bench/train_throughput.py), so the issue's bf16 lever does not exist here.
 """
 
 from __future__ import annotations
