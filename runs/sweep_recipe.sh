@@ -16,5 +16,5 @@ run nofb $t40 --batch-size 10 --set feedback_grad=false
 run anneal $t40 --batch-size 10 --set teacher_weight_start=0.5 --set teacher_anneal_epochs=50
 run batch5 $t40 --batch-size 5
 run data300 --data data/train.h5 --epochs 8 --probe-every 4 --batch-size 10
-# the vision pathway's share back (the mental simulation's colours): a smaller motor weight (not yet run: 2026-12-17)
+# the vision pathway's share back (the mental simulation's colours): a smaller motor weight (run 2026-12-17: no colours, worse motor fit)
 run motor30 $t40 --batch-size 10 --set motor_weight=30.0
