@@ -45,8 +45,8 @@ from typing import Any
 import numpy as np
 
 from executor.evaluate import goal_identification
-from executor.grounding import colour_masks
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
+from executor.grounding import colour_masks
 from kinematics import JointTrajectory
 from robots.panda import tcp_positions
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT
