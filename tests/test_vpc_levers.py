@@ -236,6 +236,58 @@ def test_role_encoder_treats_every_feature_channel_alike(data):
         VPCConfig.from_preset("tiny", encoder="slots")
 
 
+def _colour_frame(n: int, spots: dict[int, tuple[int, int]]) -> torch.Tensor:
+    """(1, 3, n, n): a 4 x 4 px square of pure colour c at (row, col) for each c in ``spots``."""
+    img = torch.zeros(1, 3, n, n)
+    for c, (r, col) in spots.items():
+        img[:, c, r - 2 : r + 2, col - 2 : col + 2] = 1.0
+    return img
+
+
+def _colour_detectors(enc) -> None:
+    """Channel c of the role encoder detects pure colour c (c = 0, 1, 2)."""
+    with torch.no_grad():
+        for layer in (enc.conv[0], enc.conv[2]):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        for c in range(3):
+            enc.conv[0].weight[c, c] = 1.0
+            enc.conv[2].weight[c, c] = 20.0
+
+
+def test_goal_role_cues_read_the_roles_from_the_goal_and_the_places_from_the_scene(data):
+    """role_cues="goal": the base is the lowest cube of the goal's tower, whatever the prefix
+    frame shows, and each role's place is where that cube stands in the prefix frame. So a goal
+    image taken over another layout (the probe's prefix swap) still gives this scene's places."""
+    from vpc.model.role_encoder import RoleEncoder
+
+    cfg = config_for_data(VPCConfig.from_preset("tiny", encoder="roles", encoder_channels=(3, 3)), data)
+    assert cfg.role_cues == "goal"
+    torch.manual_seed(0)
+    enc = RoleEncoder(cfg)
+    _colour_detectors(enc)
+    n = cfg.image_size
+    goal = _colour_frame(n, {1: (40, 30), 0: (35, 30), 2: (30, 30)})  # tower: G base, R middle, B top
+    scenes = [{0: (20, 10), 1: (50, 50), 2: (12, 44)}, {0: (44, 20), 1: (14, 16), 2: (52, 40)}]
+    grid = lambda rc: np.array([rc[1], rc[0]], float) / ((n - 1) / 2) - 1.0 - 0.5 / ((n - 1) / 2)  # noqa: E731
+    attention = []
+    for spots in scenes:
+        with torch.no_grad():
+            places, a = enc.roles(_colour_frame(n, spots), goal)
+        assert int(a[0, 0].argmax()) == 1 and float(a[0, 0, 1]) > 0.99  # base: green, the lowest
+        np.testing.assert_allclose(places[0, 0].numpy(), grid(spots[1]), atol=0.03)  # where green stands
+        attention.append(a)
+    torch.testing.assert_close(attention[0], attention[1], atol=2e-3, rtol=0)  # roles: the goal's alone (the
+    # prefix enters only through its spots' spreads)
+    # the older cue (the base stays where it was) is what saved configs without the field read
+    still = VPCConfig.from_dict({**cfg.to_dict()} | {"role_cues": "still"})
+    assert RoleEncoder(still).cues == "still"
+    saved = {k: v for k, v in cfg.to_dict().items() if k != "role_cues"}
+    assert VPCConfig.from_dict(saved).role_cues == "still"
+    with pytest.raises(ConfigError, match="role_cues"):
+        VPCConfig.from_preset("tiny", role_cues="lowest")
+
+
 def test_layout_warm_start_lowers_the_readout_loss_before_training(data, tmp_path):
     from vpc.training.loop import pretrain_layout
 

@@ -85,6 +85,12 @@ class VPCConfig:
             :class:`vpc.model.intention.IntentionEncoder`), ``"keypoints"`` (spatial-softmax
             keypoints, :class:`vpc.model.intention.KeypointEncoder`) or ``"roles"`` (keypoints
             with channel-symmetric role attention, :class:`vpc.model.role_encoder.RoleEncoder`).
+        role_cues: how the role encoder tells the roles apart: ``"goal"`` (default: from the goal
+            frame alone, the base being the lowest block of the goal's tower; the places are read
+            in the prefix frame) or ``"still"`` (the base is the block that stays where it was
+            between the two frames: what configs saved before this field read as). Only
+            ``"goal"`` reads a scene right when the goal image was taken over another layout
+            (the prefix swap; docs/training.md).
         lr_encoder: learning rate of the amortised encoder and the layout read-out (0: ``lr``).
 
     Fixed geometry:
@@ -167,6 +173,7 @@ class VPCConfig:
     encoder_channels: tuple[int, ...] = _SIZES["encoder_channels"]
     encoder_hidden: int = _SIZES["encoder_hidden"]
     encoder: str = "conv"
+    role_cues: str = "goal"
     lr_encoder: float = 0.0
     # geometry
     image_size: int = 64
@@ -236,6 +243,8 @@ class VPCConfig:
             problems.append(f"motor_sigma needs {self.n_joints} values")
         if self.encoder not in ("conv", "keypoints", "roles"):
             problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
+        if self.role_cues not in ("goal", "still"):
+            problems.append(f"role_cues must be 'goal' or 'still', not {self.role_cues!r}")
         if self.lr_encoder < 0:
             problems.append("lr_encoder must be >= 0 (0: the network's lr)")
         if self.optimizer not in ("adam", "adamw"):
@@ -267,7 +276,7 @@ class VPCConfig:
         if unknown:
             raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
         if "n_sequences" in d:  # a saved config: fields it predates had their paper values
-            paper = {**PAPER_TRAINING, "teacher_weight_start": d.get("teacher_weight", 0.1)}
+            paper = {**PAPER_TRAINING, **SAVED_BEFORE, "teacher_weight_start": d.get("teacher_weight", 0.1)}
             d = {**{k: v for k, v in paper.items() if k not in d}, **d}
         return cls(**{k: _coerce(k, v) for k, v in d.items()})
 
@@ -368,6 +377,9 @@ PAPER_TRAINING: dict[str, Any] = dict(
     teacher_anneal_epochs=0,
     autocast_bf16=False,
 )
+
+#: Non-paper fields whose saved value predates them: what such a checkpoint was trained with.
+SAVED_BEFORE: dict[str, Any] = dict(role_cues="still")
 
 #: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
 PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}

@@ -25,21 +25,36 @@ the goal frame, :math:`d_k = m^g_k - m^0_k` the channel's move). A channel that 
 a small spread in both frames; :math:`c_k = \lambda (|s^0_k|_1 + |s^g_k|_1)` (``spread_penalty``,
 learned) keeps channels that see several blocks or the table out of every role.
 
-**Roles**, each an attention over channels (softmax over k), decided in order:
+**Roles**, each an attention over channels (softmax over k), decided in order. With
+``role_cues="goal"`` (the default) they are read off the goal frame alone:
 
 .. math::
 
-    a^{base}_k &\propto \exp(-\kappa |d_k|^2 - c_k)
-        && \text{the base is the block that stays where it was} \\
+    a^{base}_k &\propto \exp(\beta\, y^g_k - c_k)
+        && \text{the base is the lowest block of the goal's tower} \\
     r_k &= m^g_k - \textstyle\sum_j a^{base}_j m^g_j
         && \text{goal point relative to the base's} \\
     a^{top}_k &\propto \exp(g_{top}(f_k, r_k) - c_k) \\
-    a^{mid}_k &\propto \exp(g_{mid}(f_k, r_k) - c_k - \eta (a^{base}_k + a^{top}_k))
+    a^{mid}_k &\propto \exp\big(g_{mid}(f_k, r_k) - c_k - \eta \textstyle\sum_{r \in
+        \{base, top\}} e^{-|m^g_k - M^g_r|^2 / w^2}\big)
         && \text{the middle is the block left over}
 
-with :math:`f_k = [m^0_k, s^0_k, m^g_k, s^g_k, d_k, |d_k|]`, :math:`\kappa` learned (init
-:math:`e^5`), :math:`\eta` = ``EXCLUSION``, and :math:`g` small MLPs (Linear -> ReLU -> Linear)
-shared by all channels. Role r's place in the observed frame is :math:`P_r = \sum_k a^r_k m^0_k`.
+with :math:`M^g_r = \sum_j a^r_j m^g_j` the role's goal point, so that every channel that sees
+the base's or the top's cube is out of the middle's softmax, not only the one the role attends
+to (several channels detect the same colour: the channel-wise exclusion let the middle take a
+second detector of the top in every probed episode), :math:`w` = ``SAME_PLACE``, :math:`y^g_k` the goal point's image row (down is positive: the camera looks down at the
+table, so of three stacked cubes the base projects lowest), :math:`f_k = [m^g_k, s^g_k]`,
+:math:`\beta` learned (init ``LOW_LOG_SCALE``), :math:`\eta` = ``EXCLUSION``, and :math:`g`
+small MLPs (Linear -> ReLU -> Linear) shared by all channels. Role r's place in the observed
+frame is :math:`P_r = \sum_k a^r_k m^0_k`: *which* block plays a role comes from the goal,
+*where* it stands from the scene. With ``role_cues="still"`` (the checkpoints saved before the
+field) the base is instead the block that stays where it was,
+:math:`a^{base}_k \propto \exp(-\kappa |d_k|^2 - c_k)` (:math:`\kappa` learned, init
+:math:`e^5`), :math:`f_k = [m^0_k, s^0_k, m^g_k, s^g_k, d_k, |d_k|]` and the middle's exclusion
+is by channel, :math:`\eta (a^{base}_k + a^{top}_k)`. Both agree on a goal
+image of the observed scene; when the goal image was taken over another layout (the probe's
+prefix swap), no block stays, and "still" picks a wrong base in 80 % of the 45 test episodes
+(docs/training.md) where "goal" is unaffected.
 
 **Intention.** ``P`` (3 x 2) and the prefix's sparse motor codes go through
 Linear -> LayerNorm -> ReLU -> Linear(2 S) (zero-initialised last layer, as in the other encoders)
@@ -65,6 +80,8 @@ LOGIT_SCALE = 40.0  # the colour detector's initial gain: a block's 16 pixels mu
 SPREAD_PENALTY = 10.0  # lambda's initial value
 EXCLUSION = 20.0  # eta: a channel taken by the base or the top is out of the middle's softmax
 STILL_LOG_SCALE = 5.0  # log kappa's initial value: a move of 0.1 (3 px) costs 1.5 in logit
+SAME_PLACE = 0.05  # w: goal points closer than ~w (1.6 px) are one cube (stacked cubes are ~0.14 apart)
+LOW_LOG_SCALE = 4.0  # log beta's initial value: a cube's height (~0.14, 4.5 px) is worth 7.6 in logit
 
 
 class RoleEncoder(nn.Module):
@@ -86,9 +103,16 @@ class RoleEncoder(nn.Module):
         xy = torch.stack([grid.repeat(n), grid.repeat_interleave(n)], -1)
         self.register_buffer("grid", xy, persistent=False)  # (H*W, 2)
         hidden = config.encoder_hidden
+        self.cues = config.role_cues
+        #: the base's cue now: "still" (the block that stays) or "low" (the lowest of the tower);
+        #: "goal" cues warm up with "still" (:func:`vpc.training.loop.pretrain_layout`)
+        self.base_cue = "still" if self.cues == "still" else "low"
         self.log_still = nn.Parameter(torch.tensor(STILL_LOG_SCALE))
-        self.score_top = nn.Sequential(nn.Linear(13, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.score_middle = nn.Sequential(nn.Linear(13, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        if self.cues == "goal":
+            self.log_low = nn.Parameter(torch.tensor(LOW_LOG_SCALE))
+        n_in = 13 if self.cues == "still" else 6  # f_k and r_k
+        self.score_top = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.score_middle = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, 1))
         self.spread_penalty = nn.Parameter(torch.tensor(SPREAD_PENALTY))
         motor = config.prefix_len * config.n_joints * config.n_refs
         self.mlp = nn.Sequential(
@@ -112,14 +136,25 @@ class RoleEncoder(nn.Module):
         """The roles' places ``P`` (B, 3, 2) in the prefix frame and their attention ``a`` (B, 3, K)."""
         m, s = self.points(torch.cat([prefix_frame, goal_frame], 0))
         (m0, mg), (s0, sg) = m.chunk(2, 0), s.chunk(2, 0)
-        d = mg - m0
-        f = torch.cat([m0, s0, mg, sg, d, d.norm(dim=-1, keepdim=True)], -1)  # (B, K, 11)
         diffuse = self.spread_penalty * (s0 + sg).sum(-1, keepdim=True)  # (B, K, 1)
-        still = self.log_still.exp() * (d**2).sum(-1, keepdim=True)  # the base is the block that stays
-        a_base = (-still - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
+        d = mg - m0
+        if self.cues == "still":
+            f = torch.cat([m0, s0, mg, sg, d, d.norm(dim=-1, keepdim=True)], -1)  # (B, K, 11)
+        else:
+            f = torch.cat([mg, sg], -1)  # (B, K, 4): the roles come from the goal frame only
+        if self.base_cue == "still":
+            base = -self.log_still.exp() * (d**2).sum(-1, keepdim=True)  # the base is the block that stays
+        else:
+            base = self.log_low.exp() * mg[..., 1:]  # the base is the lowest block of the tower
+        a_base = (base - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
         rel = mg - a_base @ mg  # each channel's goal point relative to the base's
         a_top = (self.score_top(torch.cat([f, rel], -1)) - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
-        taken = EXCLUSION * (a_base + a_top).transpose(1, 2)  # the middle is the block left over
+        if self.cues == "still":
+            taken = EXCLUSION * (a_base + a_top).transpose(1, 2)  # the middle is the block left over
+        else:  # ... and so is every channel that sees the base's or the top's cube (duplicate detectors)
+            on = torch.cat([a_base, a_top], 1) @ mg  # (B, 2, 2): the base's and the top's goal points
+            near = torch.exp(-((mg.unsqueeze(2) - on.unsqueeze(1)) ** 2).sum(-1) / SAME_PLACE**2)  # (B, K, 2)
+            taken = EXCLUSION * near.sum(-1, keepdim=True)
         a_mid = (self.score_middle(torch.cat([f, rel], -1)) - diffuse - taken).transpose(1, 2).softmax(-1)
         a = torch.cat([a_base, a_mid, a_top], 1)
         return a @ m0, a

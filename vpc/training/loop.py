@@ -122,7 +122,10 @@ def pretrain_layout(
                             weight_decay=model.config.weight_decay)
     gen = torch.Generator().manual_seed(_epoch_seed(seed, -1))
     loss = torch.zeros(())
-    for _ in tqdm(range(steps), desc="layout warm start", unit="step", disable=not progress, dynamic_ncols=True):
+    staged = getattr(enc, "cues", None) == "goal"  # the role encoder's goal cues: warm up on "the base stays"
+    for step in tqdm(range(steps), desc="layout warm start", unit="step", disable=not progress, dynamic_ncols=True):
+        if staged:
+            enc.base_cue = "still" if step < steps // 2 else "low"
         idx = torch.randint(0, len(data), (model.config.batch_size,), generator=gen).to(dev)
         mu, _ = enc(last[idx], goal[idx], motor[idx])
         loss = head.loss(mu, layout_all[idx].to(dev)).mean()
