@@ -240,8 +240,7 @@ def _collision_pass(traj: JointTrajectory, world: CollisionWorld, track: BlockTr
             for g in (0, 1):
                 r = ref[g]
                 if r >= 0:
-                    bound = (dist[g, r] - float(np.max(radius[g] @ np.abs(q9[i] - q9[r])))
-                             - _DISTANCE_TOL)
+                    bound = dist[g, r] - float((radius[g] @ np.abs(q9[i] - q9[r])).max()) - _DISTANCE_TOL
                     if bound >= exact_below:
                         dist[g, i], arg[g, i] = bound, arg[g, r]
                         continue

@@ -12,6 +12,7 @@ with a report that is not ok: never execute it silently.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import replace
 from typing import NamedTuple
@@ -21,7 +22,7 @@ import numpy as np
 from kinematics.carry import BlockTrack, track_blocks
 from kinematics.check import Report, check
 from kinematics.collision_model import build_collision_world
-from kinematics.refine import refine
+from kinematics.refine import MIN_DISTANCE, clearance_exact_below, refine
 from kinematics.smooth import LinearCut, SmoothInfo, smooth
 from kinematics.trajectory import JointTrajectory
 from robots import panda
@@ -100,6 +101,17 @@ def _input_keyframe_pins(traj: JointTrajectory, r_in: Report, up: JointTrajector
                 continue
             pins.append((float(traj.times[i]), traj.q[i, :7].copy()))
     return pins
+
+
+_WORLDS = threading.local()
+
+
+def _world():
+    """This thread's collision world, built once (a world is mutable, so one per thread; every
+    user sets the block poses it needs before a query)."""
+    if not hasattr(_WORLDS, "world"):
+        _WORLDS.world = build_collision_world()
+    return _WORLDS.world
 
 
 def _track(traj: JointTrajectory, scene: Scene) -> BlockTrack:
@@ -182,13 +194,18 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
     """
     t_start = time.perf_counter()
     refine_kw, smooth_kw = dict(refine_kw or {}), dict(smooth_kw or {})
-    world = build_collision_world()
+    world = _world()
     notes = []
-    r_in = _exempt(check(traj, scene, world=world), grasp_windows)
+    # the verdicts need no clearances (exact_below=0: only what collides is queried exactly);
+    # refine reads them only where there is something to repair
+    r_in = _exempt(check(traj, scene, world=world, exact_below=0.0), grasp_windows)
     verdict = "feasible" if r_in.ok else ", ".join(f"{n} {k}" for k, n in r_in.counts().items())
     notes.append(f"input ({len(traj)} waypoints): {verdict}")
     up = traj if traj.is_uniform(dt) else traj.resample(dt)
-    r_up = _exempt(check(up, scene, world=world), grasp_windows) if up is not traj else r_in
+    r_up = _exempt(check(up, scene, world=world, exact_below=0.0), grasp_windows) if up is not traj else r_in
+    need = clearance_exact_below(refine_kw.get("min_distance", MIN_DISTANCE))
+    if r_up.infeasible_poses() and r_up.exact_below < need:
+        r_up = _exempt(check(up, scene, world=world, exact_below=need), grasp_windows)
     bad = r_up.infeasible_poses()
     refined = refine(up, scene, r_up, world=world, **refine_kw)
     notes.append(f"resampled to {len(up)} samples at dt={dt:g} s; refined {len(bad)} "

@@ -82,8 +82,17 @@ def _grow(runs: list[tuple[int, int]], clearance: np.ndarray, margin: float, lim
     return grown
 
 
+MIN_DISTANCE = 0.01  # m: refine's default clearance
+
+
+def clearance_exact_below(min_distance: float = MIN_DISTANCE) -> float:
+    """The ``exact_below`` (m) a :func:`check` report needs for :func:`refine` to read its
+    clearances (the runs grow over waypoints closer than ``min_distance``, read 1 mm beyond)."""
+    return float(min_distance) + 1e-3
+
+
 def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
-           substeps: int = 4, min_distance: float = 0.01, detection_distance: float = 0.03,
+           substeps: int = 4, min_distance: float = MIN_DISTANCE, detection_distance: float = 0.03,
            grow: float = 0.1, catchup: float = 2.0, rejoin_tol: float = 0.01,
            posture_cost: float = 1e-2, orientation_cost: float = 0.5, gain: float = 0.85,
            world: CollisionWorld | None = None) -> JointTrajectory:
@@ -112,8 +121,8 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
         gripper channel is clipped to its range there).
     """
     world = world or build_collision_world()
-    if report is None or report.exact_below < min_distance + 1e-3:  # clearances read below
-        report = check(traj, scene, world=world, exact_below=min_distance + 1e-3)
+    if report is None or report.exact_below < clearance_exact_below(min_distance):  # clearances read below
+        report = check(traj, scene, world=world, exact_below=clearance_exact_below(min_distance))
     bad = report.infeasible_poses()
     if not bad:
         return traj

@@ -288,6 +288,28 @@ def test_goal_role_cues_read_the_roles_from_the_goal_and_the_places_from_the_sce
         VPCConfig.from_preset("tiny", role_cues="lowest")
 
 
+def test_goal_cues_warm_up_on_the_still_base_then_use_the_lowest(data, monkeypatch):
+    """The warm start of role_cues="goal" spends its first half on "the base stays" (which
+    teaches the colour detectors on consistent frames) and its second on the goal-frame cue, which
+    the encoder keeps afterwards."""
+    from vpc.model.role_encoder import RoleEncoder
+    from vpc.training.loop import pretrain_layout
+
+    model = _model(data, encoder="roles", encoder_channels=(4, 4), layout_weight=1.0)
+    enc = model.intention.encoder
+    lay = layout_targets(model, data)
+    model.layout.fit(lay)
+    seen = []
+    roles = RoleEncoder.roles
+    monkeypatch.setattr(RoleEncoder, "roles", lambda self, *a: seen.append(self.base_cue) or roles(self, *a))
+    pretrain_layout(model, data, lay, steps=6, lr=1e-3, seed=0, progress=False)
+    assert seen == ["still"] * 3 + ["low"] * 3 and enc.base_cue == "low"
+    old = _model(data, encoder="roles", encoder_channels=(4, 4), layout_weight=1.0, role_cues="still")
+    seen.clear()
+    pretrain_layout(old, data, layout_targets(old, data), steps=2, lr=1e-3, seed=0, progress=False)
+    assert seen == ["still", "still"]
+
+
 def test_layout_warm_start_lowers_the_readout_loss_before_training(data, tmp_path):
     from vpc.training.loop import pretrain_layout
 

@@ -42,7 +42,8 @@ learned) keeps channels that see several blocks or the table out of every role.
 with :math:`M^g_r = \sum_j a^r_j m^g_j` the role's goal point, so that every channel that sees
 the base's or the top's cube is out of the middle's softmax, not only the one the role attends
 to (several channels detect the same colour: the channel-wise exclusion let the middle take a
-second detector of the top in every probed episode), :math:`w` = ``SAME_PLACE``, :math:`y^g_k` the goal point's image row (down is positive: the camera looks down at the
+second detector of the top in every probed episode), :math:`w` = ``SAME_PLACE``,
+:math:`y^g_k` the goal point's image row (down is positive: the camera looks down at the
 table, so of three stacked cubes the base projects lowest), :math:`f_k = [m^g_k, s^g_k]`,
 :math:`\beta` learned (init ``LOW_LOG_SCALE``), :math:`\eta` = ``EXCLUSION``, and :math:`g`
 small MLPs (Linear -> ReLU -> Linear) shared by all channels. Role r's place in the observed
@@ -64,8 +65,18 @@ drives is the same for every colour order, which is what the unseen orders need.
 Why these rules and not one learned scorer: a single channel-shared MLP over (8 numbers per
 channel) plateaued with the base or the middle at chance for thousands of steps, seed-dependent;
 "the base stays" and "the middle is the one left over" are facts of the task (every demonstration
-stacks onto the block it leaves in place), and with them the supervised read-out converges in
-~1,000 steps on every seed tried (docs/training.md).
+stacks onto the block it leaves in place), and with them the supervised read-out converged in
+~1,000 steps on the seeds first tried (docs/training.md). Not on every one: with the batches of
+``pretrain_layout``'s seed 0 the channel-wise exclusion left the middle at chance (8.4 cm on
+the validation split after 2,000 steps, the middle 13.9 cm), because the middle took a second
+detector of a colour already taken. The goal cues' exclusion by place reads 0.96 cm there
+(1.83 cm with the batches of seed 1), and the same places whichever layout the goal image was
+taken over (2026-12-17, docs/training.md, finding 8).
+
+Warm start of the goal cues: :func:`vpc.training.loop.pretrain_layout` spends its first half
+with ``base_cue = "still"`` (on a goal image of the observed scene both cues name the same
+block, and "the base stays" teaches the colour detectors from the first steps), then switches
+to ``"low"``, which the encoder keeps.
 """
 
 from __future__ import annotations
