@@ -7,6 +7,11 @@ closed-loop frames and the visible colours of min(1, predicted / true pixels of 
 1 keeps every block's colour area, 0 keeps none (grey or dark blobs).
 
     python bench/mental_colours.py runs/shipped runs/sweep_recipe/* --data data/val.h5 [--episodes 10]
+    python bench/mental_colours.py runs/shipped --data data/val.h5 --layers docs/mental_layers.png
+
+``--layers PNG`` also draws, for the first episode and the first run, rows of steps 2, 4, 6, 20
+and 40 with columns: the true frame, the prediction v, the peripheral image up(pv), the memory
+bg and the read memory r (paper eqs. 13-16), so one sees which layer loses the colours.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", required=True, help="episodes to simulate (e.g. data/val.h5)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--layers", type=Path, help="PNG of the first episode's prediction layers")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -44,7 +50,33 @@ def main(argv: list[str] | None = None) -> int:
         s0 = _own_intentions(model, ps, None)
         _, _, kept = _rollout_joints(model, s0, ps.images, ps.joints, colours=True)
         print(f"{run} | {kept:.3f}", flush=True)
+        if a.layers is not None:
+            _layers(model, s0[:1], ps, a.layers)
+            print(f"layers of {run}, episode {ps.index[0]}: {a.layers}")
+            a.layers = None
     return 0
+
+
+def _layers(model, s0, ps, out: Path, steps: tuple[int, ...] = (2, 4, 6, 20, 40)) -> None:
+    """Save rows (steps) x columns (true, v, up(pv), bg, r) of one closed-loop rollout."""
+    import numpy as np
+    import torch
+    from PIL import Image
+
+    import vpc
+
+    if not model.config.background_memory:
+        raise SystemExit("--layers needs a model with background memory (bg and r are drawn)")
+    Tg, T = model.config.prefix_len, ps.images.shape[1]
+    with torch.no_grad():
+        ro = model.generate(torch.as_tensor(s0, dtype=torch.float32), T, vpc.frames_to_tensor(ps.images[:1, :Tg]),
+                            model.encode_joints(torch.as_tensor(ps.joints[:1]))[:, :Tg])
+    layers = [ro.frame, ro.peripheral, ro.background, ro.read_memory]
+    rows = [np.concatenate([ps.images[0, t]] + [vpc.tensor_to_frames(x[:, t:t + 1])[0, 0] for x in layers], 1)
+            for t in steps if t < T]
+    im = np.concatenate(rows, 0)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(im).resize((im.shape[1] * 3, im.shape[0] * 3), Image.NEAREST).save(out)
 
 
 if __name__ == "__main__":
