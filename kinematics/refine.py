@@ -121,6 +121,8 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
         gripper channel is clipped to its range there).
     """
     world = world or build_collision_world()
+    if report is not None and not report.infeasible_poses():
+        return traj  # nothing to repair (a report's collisions are exact whatever its exact_below)
     if report is None or report.exact_below < clearance_exact_below(min_distance):  # clearances read below
         report = check(traj, scene, world=world, exact_below=clearance_exact_below(min_distance))
     bad = report.infeasible_poses()

@@ -39,6 +39,8 @@ meets every constraint to ``feasibility_tol``.
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import casadi as ca
@@ -57,8 +59,10 @@ class QPResult(NamedTuple):
     infeasible: bool = False
 
 
+@functools.lru_cache(maxsize=32)
 def _differences(n: int, order: int) -> sp.csr_matrix:
-    """(n - order, n) ``order``-th forward difference."""
+    """(n - order, n) ``order``-th forward difference (cached: the same few sizes recur; callers
+    build new matrices from it and never write into it)."""
     D = sp.identity(n, format="csr")
     for _ in range(order):
         D = (D[1:] - D[:-1]).tocsr()
@@ -67,8 +71,12 @@ def _differences(n: int, order: int) -> sp.csr_matrix:
 
 def _effort(P: SplineProblem) -> sp.csr_matrix:
     """(K + 3, K + 3) quadratic form of the effort integral of one joint, unscaled."""
-    n, h = P.K + 3, P.h
-    if P.m == 2:
+    return _effort_form(P.K + 3, float(P.h), int(P.m))
+
+
+@functools.lru_cache(maxsize=32)
+def _effort_form(n: int, h: float, m: int) -> sp.csr_matrix:
+    if m == 2:
         D2 = _differences(n, 2)
         k = n - 2
         diag = np.full(k, 2.0)
