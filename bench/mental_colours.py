@@ -3,8 +3,9 @@
 For each run: the closed-loop rollouts of K episodes of ``--data`` from where planning starts
 (the encoder's intention of an amortised model, the prior mean of free posteriors; the observed
 5-frame prefix as input), scored by :func:`executor.probe.colour_kept`: the mean over the
-closed-loop frames and the visible colours of min(1, predicted / true pixels of that colour).
-1 keeps every block's colour area, 0 keeps none (grey or dark blobs).
+closed-loop frames and the visible colours of min(1, predicted pixels of that colour within
+2 px of the true ones / true pixels). 1 keeps every block's colour where the block is, 0 keeps
+none (grey or dark blobs, or a colour left where a moved block stood).
 
     python bench/mental_colours.py runs/shipped runs/sweep_recipe/* --data data/val.h5 [--episodes 10]
     python bench/mental_colours.py runs/shipped --data data/val.h5 --layers docs/mental_layers.png

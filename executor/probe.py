@@ -18,7 +18,8 @@ loss falls can still plan at chance). One probe row holds:
 - ``val_start`` (K validation episodes): where planning starts (the encoder's output for an
   amortised model, the prior mean for free posteriors), rolled out;
 - ``own_colour_kept`` / ``val_start_colour_kept``: does the mental simulation keep the three
-  block colours? :func:`colour_kept` of the closed-loop frames against the episode's frames;
+  block colours where the blocks are? :func:`colour_kept` (within 2 px of the true colour) of
+  the closed-loop frames against the episode's frames;
 - ``*_layout_cm`` (models with the layout read-out, :mod:`vpc.model.layout`): the RMS distance
   between the block places read off the intention and the true ones;
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
@@ -162,22 +163,39 @@ class ProbeSet:
         return cls(ds.images[idx], ds.joints[idx], [ds.goals[i] for i in idx], ds.blocks0[idx], list(idx))
 
 
-def colour_kept(pred: np.ndarray, true: np.ndarray) -> float:
-    r"""How much of each block's colour a predicted video keeps: the mean over frames t and the
-    colours c in {R, G, B} visible in the true frame of :math:`\min(1, n_c(\hat v_t) / n_c(v_t))`,
-    with :math:`n_c` the pixel count of :func:`executor.grounding.colour_masks` (saturated red /
-    green / blue). 1: every block keeps (at least) its coloured area; 0: no block colour at all
-    (e.g. grey or dark blobs where the blocks are). Only the area is compared, not its place
-    (the probe's grasp errors say where the plan goes). ``pred``, ``true``: uint8 (..., H, W, 3)."""
+def colour_kept(pred: np.ndarray, true: np.ndarray, near: int = 2) -> float:
+    r"""How much of each block's colour a predicted video keeps *in place*: the mean over frames
+    t and the colours c in {R, G, B} visible in the true frame of
+    :math:`\min(1, n(\hat M_{c,t} \wedge D(M_{c,t})) / n(M_{c,t}))`, with :math:`M_{c,t}` the
+    pixel mask of :func:`executor.grounding.colour_masks` (saturated red / green / blue) and
+    :math:`D` its dilation by ``near`` pixels (Chebyshev). 1: every block keeps its coloured
+    area where the block is; 0: no block colour there (grey or dark blobs, or the colour left
+    behind where a moved block stood: a memory image that never lets go of the first frame
+    keeps the area but not the place). ``pred``, ``true``: uint8 (..., H, W, 3)."""
     pred, true = np.asarray(pred), np.asarray(true)
     if pred.shape != true.shape:
         raise ValueError(f"predicted frames {pred.shape} and true frames {true.shape} differ in shape")
     pred, true = pred.reshape(-1, *pred.shape[-3:]), true.reshape(-1, *true.shape[-3:])
     ratios = []
     for p, t in zip(pred, true):
-        n_p, n_t = colour_masks(p).sum((1, 2)), colour_masks(t).sum((1, 2))
+        m_p, m_t = colour_masks(p), colour_masks(t)
+        n_t = m_t.sum((1, 2))
+        n_p = (m_p & _dilate(m_t, near)).sum((1, 2))
         ratios += [min(1.0, a / b) for a, b in zip(n_p, n_t) if b > 0]
     return float(np.mean(ratios)) if ratios else float("nan")
+
+
+def _dilate(masks: np.ndarray, r: int) -> np.ndarray:
+    """Boolean masks (..., H, W) dilated by r pixels (a (2r+1)^2 square)."""
+    if r <= 0:
+        return masks
+    H, W = masks.shape[-2:]
+    pad = np.pad(masks, [(0, 0)] * (masks.ndim - 2) + [(r, r), (r, r)])
+    out = np.zeros_like(masks)
+    for dy in range(2 * r + 1):
+        for dx in range(2 * r + 1):
+            out |= pad[..., dy:dy + H, dx:dx + W]
+    return out
 
 
 def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: bool = False):

@@ -38,6 +38,11 @@ def test_colour_kept_reads_the_block_colours():
     half = true.copy()
     half[:, 2:4, 2:6] = 90  # half the red block lost
     assert colour_kept(half, true) == pytest.approx((0.5 + 1 + 1) / 3)
+    moved = grey.copy()
+    moved[:, 2:6, 2:6] = (200, 30, 30)  # the red block drawn at its place ...
+    moved[:, 8:12, 10:14] = (30, 200, 30)  # ... the green one 8 px from where it is
+    assert colour_kept(moved, true) == pytest.approx(1 / 3)
+    assert colour_kept(moved, true, near=8) == pytest.approx(2 / 3)
     with pytest.raises(ValueError, match="differ in shape"):
         colour_kept(true[:1], true)
 

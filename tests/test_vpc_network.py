@@ -89,6 +89,27 @@ def test_no_background_memory_has_no_memory_path():
     assert full.num_parameters() > model.num_parameters()
 
 
+def test_observed_memory_init_reads_the_first_observed_frame():
+    """memory_init="observed": bg_0 is the first observed frame, so the first read memory is
+    (1 - g_f) * frame_0 and a closed foreground gate shows the scene's own colours; without a
+    prefix, and with the default "grey", bg_0 stays 0."""
+    model = build(memory_init="observed")
+    frames, motor = data(model, B=1)
+    s0 = torch.randn(3, model.config.s0_dim)
+    with torch.no_grad():
+        ro = model.rollout(s0, 4, frames[:, :2], motor[:, :2])
+        bg0 = frames[:, 0].expand(3, -1, -1, -1)
+        assert torch.allclose(ro.read_memory[:, 0], (1 - ro.foreground[:, 0]) * bg0, atol=1e-6)
+        free = model.rollout(s0, 4)  # no prefix: grey
+        assert free.read_memory[:, 0].abs().max() == 0
+        grey = build()
+        assert grey.config.memory_init == "grey"
+        g = grey.rollout(s0, 4, frames[:, :2], motor[:, :2])
+        assert g.read_memory[:, 0].abs().max() == 0
+    with pytest.raises(Exception, match="memory_init must be 'grey' or 'observed'"):
+        build(memory_init="first")
+
+
 def test_a_batch_of_intentions_equals_one_rollout_per_intention():
     model = build()
     frames, motor = data(model, B=1)

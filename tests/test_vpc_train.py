@@ -109,6 +109,42 @@ def test_resume_gives_the_same_weights_as_one_run(dataset, tmp_path):
     assert not torch.equal(a["model"]["motor_head.net.3.weight"], c["model"]["motor_head.net.3.weight"])
 
 
+def test_a_branch_continues_the_source_under_a_changed_config(dataset, tmp_path):
+    """--branch-from: the branch starts from the source's weights, optimiser state, epoch and
+    history, trains under the new config, and leaves the source untouched; a branch whose
+    change alters the parameters, or into an existing run, is refused and writes nothing."""
+    src, br = tmp_path / "src", tmp_path / "br"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", src, "--batch-size", 2)
+    before = snapshot(src)
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", br, "--batch-size", 2,
+        "--branch-from", src, "--set", "memory_init=observed", "--set", "lr=1e-4")
+    a, b = read_checkpoint(src), read_checkpoint(br)  # 0 epochs to add: the branch is the source's state
+    assert b["epoch"] == 2 and b["config"]["memory_init"] == "observed" and b["config"]["lr"] == 1e-4
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    info = json.loads((br / "branch.json").read_text())
+    assert info["from"] == str(src) and info["epoch"] == 2
+    assert info["config_changes"] == ['memory_init: "grey" vs "observed"', "lr: 0.002 vs 0.0001"]
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", br, "--batch-size", 2,
+        "--resume", "--set", "memory_init=observed", "--set", "lr=1e-4")
+    b = read_checkpoint(br)
+    assert b["epoch"] == 3 and not torch.equal(a["model"]["motor_head.net.3.weight"], b["model"]["motor_head.net.3.weight"])
+    assert [g["base_lr"] for g in b["optimizer"]["param_groups"] if g["name"] == "weights"] == [1e-4]
+    rows = [json.loads(x) for x in (br / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2, 3]
+    assert rows[:2] == [json.loads(x) for x in (src / "metrics.jsonl").read_text().splitlines()]
+    assert snapshot(src) == before
+    with pytest.raises(RunDirError, match="changes the network's parameters"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", tmp_path / "b2", "--batch-size", 2,
+            "--branch-from", src, "--s0-dim", 3)
+    with pytest.raises(RunDirError, match="already holds a trained run"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", br, "--batch-size", 2, "--branch-from", src)
+    with pytest.raises(RunDirError, match="drop --resume"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", tmp_path / "b3", "--batch-size", 2,
+            "--branch-from", src, "--resume")
+    assert not (tmp_path / "b2").exists() and not (tmp_path / "b3").exists()
+
+
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(dataset, tmp_path, monkeypatch):
     run = tmp_path / "run"
     vpc.train(dataset, run, tiny(), epochs=1, progress=False)

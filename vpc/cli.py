@@ -3,11 +3,13 @@
 of its own: it may not import the simulation layers that the tree's other subcommands need).
 
     vpc-stack train --data train.h5 --preset cpu --epochs 100 --out runs/cpu
-        [--resume] [--no-background-memory] [--deterministic] [--device cpu|cuda] [--seed S]
+        [--resume | --branch-from RUN] [--no-background-memory] [--deterministic] [--device cpu|cuda] [--seed S]
         [--observe-prefix | --no-observe-prefix] [--intention free|amortised]
         [--s0-dim N] [--sigma-floor X] [--beta X] [--batch-size N] [--set KEY=VALUE ...]
 
 ``--epochs`` is the total: ``--epochs 4 --resume`` continues a 2-epoch run for 2 more epochs.
+``--branch-from RUN`` starts ``--out`` from RUN's last checkpoint under the config given here
+(e.g. ``--set memory_init=observed``): a fine-tune that keeps RUN's epoch count and history.
 ``--deterministic`` is the paper's deterministic ablation (``stochastic=False``: s0 = mu, no
 sampling). Data-parallel: ``torchrun --nproc_per_node N --no-python vpc-stack train ...``.
 
@@ -61,6 +63,10 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, required=True, help="total number of epochs")
     p.add_argument("--out", required=True, help="run directory (checkpoint.pt, config.json, metrics.jsonl)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out up to --epochs")
+    p.add_argument("--branch-from", metavar="RUN", default=None,
+                   help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
+                        "this command's config, e.g. --set memory_init=observed; the changes go to "
+                        "OUT/branch.json")
     p.add_argument("--allow-joint-drift", action="store_true",
                    help="with --resume: continue a run from before joint moments were recorded although "
                         "its joint hash differs from --data's (the same episodes recollected on another "
@@ -202,6 +208,7 @@ def run_train(args: argparse.Namespace) -> int:
         probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
         probe_every=getattr(args, "probe_every", 0) or 0,
         allow_joint_drift=args.allow_joint_drift,
+        branch_from=args.branch_from,
     )
     if result.start_epoch >= result.epochs:
         print(f"nothing to train: {result.run_dir} already has {result.start_epoch} epochs (--epochs is the "

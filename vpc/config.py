@@ -112,6 +112,11 @@ class VPCConfig:
 
     Behaviour:
         background_memory: False = the paper's ablation (no memory, no read-memory input).
+        memory_init: the background memory's initial image bg_0: ``"grey"`` (default; 0 in
+            [-1, 1], what the paper's equations leave it at, and what configs saved before this
+            field read as) or ``"observed"`` (the first observed frame when a prefix is given,
+            grey without one): the memory then holds the scene's colours from the first step,
+            which the streams' prediction of 2-pixel blocks does not keep (docs/training.md).
         observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
             input (blending starts at t = prefix_len); False = paper-exact (prefix only in the loss).
         prefix_len: Tg, the number of observed steps (5).
@@ -191,6 +196,7 @@ class VPCConfig:
     beta: float = 1e-5
     # behaviour
     background_memory: bool = True
+    memory_init: str = "grey"
     observe_prefix: bool = True
     prefix_len: int = 5
     teacher_weight: float = 0.1
@@ -243,6 +249,8 @@ class VPCConfig:
             problems.append(f"motor_sigma needs {self.n_joints} values")
         if self.encoder not in ("conv", "keypoints", "roles"):
             problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
+        if self.memory_init not in ("grey", "observed"):
+            problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
         if self.role_cues not in ("goal", "still"):
             problems.append(f"role_cues must be 'goal' or 'still', not {self.role_cues!r}")
         if self.lr_encoder < 0:
@@ -379,7 +387,7 @@ PAPER_TRAINING: dict[str, Any] = dict(
 )
 
 #: Non-paper fields whose saved value predates them: what such a checkpoint was trained with.
-SAVED_BEFORE: dict[str, Any] = dict(role_cues="still")
+SAVED_BEFORE: dict[str, Any] = dict(role_cues="still", memory_init="grey")
 
 #: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
 PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}

@@ -13,7 +13,8 @@ State and prediction, per step t (see the modules for each equation):
 Initial state: s0 initialises *every* recurrent cell state through one linear map,
 c_0 = W_0 s0 + b_0 and h_0 = tanh(c_0), for all ConvLSTM and LSTM layers of both streams and
 the integration LSTM (with only the integration LSTM, s0 would need three steps to reach the
-heads). bg_0 = 0 (grey) and the heads applied to the initial state give the model's own
+heads). bg_0 = 0 (grey; with ``memory_init="observed"`` the first observed frame when a prefix is
+given, so the memory holds the scene's colours from the start) and the heads applied to the initial state give the model's own
 prediction of the first step (v_0, m_0, alpha_0).
 
 Inputs (``rollout``): for t < len(prefix) the observed frame/joints; otherwise, when teacher
@@ -264,7 +265,10 @@ class VPCNetwork(nn.Module):
         bg = None
         if self.config.background_memory:
             size = self.config.image_size
-            bg = s0.new_zeros(B, 3, size, size)
+            if self.config.memory_init == "observed" and P > 0:
+                bg = prefix_frames[:, 0].to(s0.dtype).expand(B, -1, -1, -1).contiguous()
+            else:
+                bg = s0.new_zeros(B, 3, size, size)
         pred = self.predict(state, bg)
         preds, inputs, input_motor = [pred] if keep_step(0) else [], [], []
         for t in range(steps - 1):

@@ -47,6 +47,7 @@ from ..model.network import VPCNetwork
 
 METRICS_NAME = "metrics.jsonl"
 PROBE_NAME = "probe.jsonl"
+BRANCH_NAME = "branch.json"  # --branch-from: the source run, its epoch and the config changes
 DATA_HISTORY_NAME = "data_history.jsonl"  # one row per resume onto recollected joints
 CONFIG_NAME = "config.json"
 
@@ -207,17 +208,20 @@ def _check_counts(**counts: int | None) -> None:
 
 def _check_run_dir(
     out: Path, config: VPCConfig, fingerprint: Fingerprint, resume: bool, epochs: int,
-    allow_joint_drift: bool = False,
+    allow_joint_drift: bool = False, branch: bool = False,
 ) -> dict[str, Any] | None:
     """Validate the run directory before anything is written; the checkpoint dict on resume.
 
     ``allow_joint_drift``: resume although the joint hash differs, when everything else
     (episode names included) matches and the checkpoint predates ``joints_moments`` (so float
     noise cannot be told from a change); the caller logs it in ``DATA_HISTORY_NAME``.
+    ``branch``: ``out`` is the source run of ``--branch-from``: same checks, except that the
+    config may differ (the caller checks that the weights still fit).
     """
+    flag = "--branch-from" if branch else "--resume"
     ck_path = out / CHECKPOINT_NAME
     if out.exists() and not out.is_dir():
-        raise RunDirError(f"--out {out} exists and is not a directory")
+        raise RunDirError(f"{'--branch-from' if branch else '--out'} {out} exists and is not a directory")
     if not resume:
         if ck_path.exists():
             raise RunDirError(
@@ -226,7 +230,9 @@ def _check_run_dir(
             )
         return None
     if not ck_path.exists():
-        raise RunDirError(f"--resume: {out} has no {CHECKPOINT_NAME} to resume; drop --resume to start a new run")
+        raise RunDirError(f"--branch-from: {out} has no {CHECKPOINT_NAME} to branch from; train it first"
+                          if branch else
+                          f"--resume: {out} has no {CHECKPOINT_NAME} to resume; drop --resume to start a new run")
     ck = read_checkpoint(ck_path)
     old = Fingerprint.from_dict(ck["fingerprint"])
     fp_diff = old.diff(fingerprint, "episodes")
@@ -236,28 +242,54 @@ def _check_run_dir(
         fp_diff = []
     elif hash_only:
         raise RunDirError(
-            f"--resume: {out} was trained on other joint values ({fp_diff[0]}; run vs given) of the same "
+            f"{flag}: {out} was trained on other joint values ({fp_diff[0]}; run vs given) of the same "
             "episodes; its checkpoint predates the joint moments that tell float noise from a change. "
             "Recollect with the run's code and libraries, or pass --allow-joint-drift to continue on "
             f"this data (logged in {DATA_HISTORY_NAME})"
         )
     if fp_diff:
         raise RunDirError(
-            f"--resume: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
-            "resume with the same --data"
+            f"{flag}: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
+            f"{'branch' if branch else 'resume'} with the same --data"
         )
     diff = VPCConfig.from_dict(ck["config"]).diff(config)
-    if diff:
+    if diff and not branch:
         raise RunDirError(
             f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
-            "pass the same --preset and flags, or choose another --out"
+            "pass the same --preset and flags, or choose another --out (or --branch-from it)"
         )
     if int(ck["epoch"]) > epochs:
         raise RunDirError(
-            f"--resume: {out} already has {ck['epoch']} epochs, more than --epochs {epochs}; --epochs is the "
+            f"{flag}: {out} already has {ck['epoch']} epochs, more than --epochs {epochs}; --epochs is the "
             f"total, not the number to add: pass --epochs {int(ck['epoch']) + epochs} to train {epochs} more"
         )
     return ck
+
+
+def _branch(model: VPCNetwork, optimizer: torch.optim.Optimizer, ck: dict[str, Any], cfg: VPCConfig,
+            source: Path) -> list[str]:
+    """Load the source run's weights and optimiser state into a branch with config ``cfg``; the
+    learning rates and weight decays are the branch's. Returns the config changes."""
+    changes = VPCConfig.from_dict(ck["config"]).diff(cfg)
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        first = str(e).splitlines()[1].strip() if len(str(e).splitlines()) > 1 else str(e)
+        raise RunDirError(
+            f"--branch-from {source}: the config change ({'; '.join(changes) or 'none'}) changes the network's "
+            f"parameters ({first}); a branch may only change what keeps the weights (recipe, memory_init, "
+            "...): start a new run for another architecture"
+        ) from None
+    fresh = {g["name"]: (g["base_lr"], g["weight_decay"]) for g in optimizer.param_groups}
+    try:
+        optimizer.load_state_dict(ck["optimizer"])
+    except (ValueError, KeyError) as e:
+        raise RunDirError(f"--branch-from {source}: its optimiser state does not fit this config ({e}); "
+                          "start a new run") from None
+    for g in optimizer.param_groups:
+        g["base_lr"], g["weight_decay"] = fresh[g["name"]]
+        g["lr"] = g["base_lr"]
+    return changes
 
 
 def cpu_has_native_bf16(cpuinfo: str | Path = "/proc/cpuinfo") -> bool | None:
@@ -289,6 +321,7 @@ def train(
     probe: Callable[[VPCNetwork, int], dict[str, Any]] | None = None,
     probe_every: int = 0,
     allow_joint_drift: bool = False,
+    branch_from: str | Path | None = None,
 ) -> TrainResult:
     """Train (or resume training) a VPC network and write the run directory.
 
@@ -312,6 +345,11 @@ def train(
             moments on a recollection of its episodes whose joint hash differs (float noise of
             another machine cannot be told from a change there); a row with both fingerprints
             goes to ``RUN_DIR/data_history.jsonl``.
+        branch_from: start the new run ``out`` from another run's last checkpoint (weights,
+            optimiser state, epoch count, metrics and probe rows) under a changed ``config``
+            (e.g. a recipe or ``memory_init`` change; not one that changes the parameters): a
+            fine-tune whose history stays one line of epochs. ``RUN_DIR/branch.json`` names the
+            source, its epoch and the config changes. Not with ``resume``.
 
     Raises:
         DatasetError, ConfigError, RunDirError: bad input; nothing is written.
@@ -332,7 +370,14 @@ def train(
         raise ConfigError(f"dataset frames are {ds.image_size}x{ds.image_size}; the model needs {config.image_size}")
     cfg = config_for_data(config, ds)
     out = Path(out)
+    source = None if branch_from is None else Path(branch_from)
+    if source is not None and resume:
+        raise RunDirError("--branch-from starts a new run from another one; drop --resume (or --branch-from)")
     ck = _check_run_dir(out, cfg, ds.fingerprint, resume, epochs, allow_joint_drift)
+    if source is not None:
+        if source.resolve() == out.resolve():
+            raise RunDirError(f"--branch-from {source} is --out itself; choose another --out for the branch")
+        ck = _check_run_dir(source, cfg, ds.fingerprint, True, epochs, allow_joint_drift, branch=True)
     drift = ck is not None and Fingerprint.from_dict(ck["fingerprint"]).diff(ds.fingerprint, "episodes")
 
     torch.manual_seed(seed)
@@ -350,19 +395,33 @@ def train(
     start = 0
     metrics: list[dict[str, Any]] = []
     probe_rows: list[dict[str, Any]] = []
+    changes: list[str] = []
     if ck is not None:
-        model.load_state_dict(ck["model"])
-        optimizer.load_state_dict(ck["optimizer"])
-        for g in optimizer.param_groups:  # checkpoints before the warm-up had no base_lr
-            g.setdefault("base_lr", {"weights": cfg.lr, "prior": cfg.lr, "posteriors": cfg.lr_posterior,
-                                     "encoder": cfg.lr_encoder}[g["name"]])
+        if source is not None:
+            changes = _branch(model, optimizer, ck, cfg, source)
+        else:
+            model.load_state_dict(ck["model"])
+            optimizer.load_state_dict(ck["optimizer"])
+            for g in optimizer.param_groups:  # checkpoints before the warm-up had no base_lr
+                g.setdefault("base_lr", {"weights": cfg.lr, "prior": cfg.lr, "posteriors": cfg.lr_posterior,
+                                         "encoder": cfg.lr_encoder}[g["name"]])
         start = int(ck["epoch"])
-        metrics = _read_metrics(out / METRICS_NAME, start)
-        probe_rows = _read_metrics(out / PROBE_NAME, start)
+        history = out if source is None else source
+        metrics = _read_metrics(history / METRICS_NAME, start)
+        probe_rows = _read_metrics(history / PROBE_NAME, start)
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(out)  # left by a kill during a write
         atomic_write_json(out / CONFIG_NAME, cfg.to_dict())
+        if source is not None:
+            atomic_write_json(out / BRANCH_NAME, {"from": str(source), "epoch": start, "config_changes": changes})
+            atomic_write_text(out / METRICS_NAME, "".join(json.dumps(r) + "\n" for r in metrics))
+            if probe_rows:
+                atomic_write_text(out / PROBE_NAME, "".join(json.dumps(r) + "\n" for r in probe_rows))
+            save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, start, optimizer, seed)
+            if progress:
+                print(f"branch of {source} at epoch {start}; config changes (source vs branch): "
+                      f"{'; '.join(changes) or 'none'}", file=sys.stderr)
         if drift:
             row = {"epoch": start, "change": drift, "before": ck["fingerprint"], "after": ds.fingerprint.to_dict()}
             with open(out / DATA_HISTORY_NAME, "a") as f:
