@@ -143,6 +143,23 @@ def test_plan_batch_plans_episodes_independently(untrained):
     assert not np.array_equal(plans[0].frames, plans[1].frames)
 
 
+def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
+    """patience=E: the search stops once every episode's best loss has not fallen by
+    min_improvement for E epochs; the plan keeps the best found and says how many epochs ran.
+    With lr 1e-9 nothing moves, so the search must stop right after the patience window; with a
+    huge min_improvement it stops as early, and with patience 0 it runs every epoch."""
+    model, ds = untrained
+    args = (model, ds.images[0], ds.joints[0], ds.images[0, -1])
+    kw = dict(epochs=12, samples=2, restarts=2, seed=1)
+    full = vpc.plan(*args, **kw)
+    assert full.protocol["epochs_run"] == 12 and len(full.loss_history) == 12
+    stuck = vpc.plan(*args, lr=1e-9, patience=3, min_improvement=0.5, **kw)
+    assert stuck.protocol["epochs_run"] == 4 and stuck.restart_loss_history.shape == (4, 2)
+    assert stuck.loss == pytest.approx(stuck.loss_history.min())
+    with pytest.raises(PlanningError, match="patience must be >= 0"):
+        vpc.plan(*args, patience=-1, **kw)
+
+
 def test_protocol_defaults_are_the_papers():
     torch.manual_seed(0)
     joints = np.random.default_rng(0).normal(size=(2, 8, 8)).astype(np.float32)
@@ -150,6 +167,7 @@ def test_protocol_defaults_are_the_papers():
     det = vpc.VPCNetwork.for_data(tiny(stochastic=False), joints)
     p = Protocol().resolved(sto)
     assert (p.epochs, p.samples, p.restarts, p.beta, p.prefix_len, p.steps) == (50, 16, 6, 1e-5, 5, 8)
+    assert p.patience == 0  # the paper's fixed epochs: no early stopping by default
     q = Protocol().resolved(det)
     assert (q.epochs, q.samples, q.restarts) == (500, 1, 6)
     amo = vpc.VPCNetwork.for_data(tiny(intention="amortised"), joints)

@@ -131,6 +131,10 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
                    help=f"samples of s0 per restart and epoch ({default(base.samples, Protocol.samples)})")
     p.add_argument("--restarts", type=int, default=base.restarts,
                    help=f"independent restarts ({default(base.restarts, Protocol.restarts)})")
+    p.add_argument("--patience", type=int, default=base.patience, metavar="E",
+                   help=f"early stopping: end the search once no episode's best loss has fallen by "
+                        f"{Protocol.min_improvement:g} (relative) for E epochs (default {base.patience}: off, "
+                        "the paper's fixed epochs)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; 1 when other "
                         "jobs share the cores)")
@@ -139,7 +143,8 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
 def protocol_from_args(args: argparse.Namespace) -> Protocol:
     """The :class:`~vpc.planning.Protocol` of the flags of :func:`add_search_flags` (and
     ``--lr``/``--beta`` where the subcommand has them)."""
-    fields = {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts}
+    fields = {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts,
+              "patience": getattr(args, "patience", 0)}
     fields.update({k: getattr(args, k) for k in ("lr", "beta") if hasattr(args, k)})
     return Protocol(**fields)
 

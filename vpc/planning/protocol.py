@@ -48,6 +48,8 @@ class ProtocolFields(TypedDict, total=False):
     beta: float | None
     prefix_len: int | None
     steps: int | None
+    patience: int
+    min_improvement: float
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,10 @@ class Protocol:
         beta: KL weight (None: the model's ``config.beta``, paper 1e-5).
         prefix_len: Tg, the observed steps (None: the model's ``config.prefix_len``, 5).
         steps: T, the length of the planned sequence (None: the model's ``config.seq_len``; Te = T - 1).
+        patience: early stopping (0: off, the paper's fixed epochs): the search ends once no
+            episode's best loss has fallen by more than ``min_improvement`` (relative) for this
+            many epochs in a row. Every epoch costs the same, so the epochs it saves are time saved.
+        min_improvement: the relative fall of an episode's best loss that counts as progress.
     """
 
     epochs: int | None = None
@@ -73,6 +79,8 @@ class Protocol:
     beta: float | None = None
     prefix_len: int | None = None
     steps: int | None = None
+    patience: int = 0
+    min_improvement: float = 1e-3
 
     def with_fields(self, **changes: Any) -> Protocol:
         """This protocol with ``changes`` (field names of :class:`ProtocolFields`); an unknown
@@ -96,6 +104,8 @@ class Protocol:
             beta=float(cfg.beta if self.beta is None else self.beta),
             prefix_len=int(cfg.prefix_len if self.prefix_len is None else self.prefix_len),
             steps=int(cfg.seq_len if self.steps is None else self.steps),
+            patience=int(self.patience),
+            min_improvement=float(self.min_improvement),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -111,6 +121,10 @@ class Protocol:
                 raise PlanningError(f"{name} must be >= {low}, not {getattr(self, name)}")
         if not self.lr > 0:
             raise PlanningError(f"lr must be > 0, not {self.lr}")
+        if self.patience < 0:
+            raise PlanningError(f"patience must be >= 0 (0: no early stopping), not {self.patience}")
+        if not self.min_improvement >= 0:
+            raise PlanningError(f"min_improvement must be >= 0, not {self.min_improvement}")
         if not self.beta >= 0:
             raise PlanningError(f"beta must be >= 0, not {self.beta}")
         if self.steps < 2:

@@ -229,7 +229,8 @@ def _search(
     start_loss = history[0].min(-1)  # (N,)
     seconds = (time.perf_counter() - t_start) / N
     proto = {**p.to_dict(), "batched": batched, "grad_pass": grad_pass, "seed": int(seed),
-             "start": "encoder" if intention.amortised else "prior", "episodes_in_batch": N}
+             "start": "encoder" if intention.amortised else "prior", "episodes_in_batch": N,
+             "epochs_run": int(history.shape[0]) if p.epochs else 0}
     ep_index = torch.arange(N, device=dev)
     with torch.no_grad():
         ro = generate(model, best.s0.to(dev), pb, ep_index, record=None)
@@ -322,7 +323,21 @@ def _regress(
                 bar.set_postfix(best_loss=f"{mean_best:.5g}", refresh=False)
             if callback is not None:
                 callback(epoch + 1, mean_best)
+            if p.patience and _stalled(history[: epoch + 1], p.patience, p.min_improvement):
+                history = history[: epoch + 1]
+                break
     finally:
         if bar is not None:
             bar.close()
     return best, history
+
+
+def _stalled(history: np.ndarray, patience: int, min_improvement: float) -> bool:
+    """Early stopping: True when, for every episode, the best loss of the last ``patience``
+    epochs is not ``min_improvement`` (relative) below the best before them. ``history``
+    ``(epochs so far, N, R)``."""
+    if history.shape[0] <= patience:
+        return False
+    best = history.min(-1)  # (E, N)
+    before, recent = best[:-patience].min(0), best[-patience:].min(0)
+    return bool(np.all(recent > before - min_improvement * np.abs(before)))
