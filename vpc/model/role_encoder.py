@@ -135,6 +135,13 @@ class RoleEncoder(nn.Module):
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
 
+    def warm_start_stage(self, progress: float) -> None:
+        """The base's cue at ``progress`` in [0, 1] of the supervised warm start
+        (:func:`vpc.training.loop.pretrain_layout`): goal cues use "the base stays" for the
+        first half, then "the lowest of the tower", which they keep; still cues never change."""
+        if self.cues == "goal":
+            self.base_cue = "still" if progress < 0.5 else "low"
+
     def points(self, frame: Tensor) -> tuple[Tensor, Tensor]:
         """``(B, 3, H, W)`` -> soft-argmax points and spreads, ``(B, K, 2)`` each."""
         x = frame - frame.mean((2, 3), keepdim=True)  # the table's colour -> 0: blocks stand out

@@ -123,16 +123,18 @@ def pretrain_layout(
                             weight_decay=model.config.weight_decay)
     gen = torch.Generator().manual_seed(_epoch_seed(seed, -1))
     loss = torch.zeros(())
-    staged = getattr(enc, "cues", None) == "goal"  # the role encoder's goal cues: warm up on "the base stays"
+    stage = getattr(enc, "warm_start_stage", None)  # an encoder whose cues change during the warm start
     for step in tqdm(range(steps), desc="layout warm start", unit="step", disable=not progress, dynamic_ncols=True):
-        if staged:
-            enc.base_cue = "still" if step < steps // 2 else "low"
+        if stage is not None:
+            stage(step / steps)
         idx = torch.randint(0, len(data), (model.config.batch_size,), generator=gen).to(dev)
         mu, _ = enc(last[idx], goal[idx], motor[idx])
         loss = head.loss(mu, layout_all[idx].to(dev)).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+    if stage is not None:
+        stage(1.0)
     return float(loss.detach())
 
 
