@@ -17,7 +17,8 @@ from ..model.checkpoint import checkpoint_path, read_checkpoint
 
 
 def export_run(run: str | Path, out: str | Path, half: bool = True) -> Path:
-    """Write ``out/checkpoint.pt`` (+ config.json, metrics.jsonl) from the run ``run``."""
+    """Write ``out/checkpoint.pt`` from the run ``run``, with the run's config.json,
+    metrics.jsonl, probe.jsonl and branch.json where it has them."""
     src = checkpoint_path(run)
     ck = read_checkpoint(src)
     ck["optimizer"] = None
@@ -27,7 +28,7 @@ def export_run(run: str | Path, out: str | Path, half: bool = True) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "checkpoint.pt", lambda tmp: torch.save(ck, tmp))
-    for name in ("config.json", "metrics.jsonl"):
+    for name in ("config.json", "metrics.jsonl", "probe.jsonl", "branch.json"):
         if (src.parent / name).exists():
             shutil.copyfile(src.parent / name, out / name)
     return out / "checkpoint.pt"
