@@ -92,7 +92,10 @@ def test_no_background_memory_has_no_memory_path():
 def test_observed_memory_init_reads_the_first_observed_frame():
     """memory_init="observed": bg_0 is the first observed frame, so the first read memory is
     (1 - g_f) * frame_0 and a closed foreground gate shows the scene's own colours; without a
-    prefix, and with the default "grey", bg_0 stays 0."""
+    prefix, and with the paper's "grey" (and a saved config that predates the field), bg_0 stays 0."""
+    assert VPCConfig().memory_init == "observed" and PAPER_RECIPE["memory_init"] == "grey"
+    saved = {k: v for k, v in VPCConfig.from_preset("tiny").to_dict().items() if k != "memory_init"}
+    assert VPCConfig.from_dict({**saved, "n_sequences": 3}).memory_init == "grey"
     model = build(memory_init="observed")
     frames, motor = data(model, B=1)
     s0 = torch.randn(3, model.config.s0_dim)
@@ -102,7 +105,7 @@ def test_observed_memory_init_reads_the_first_observed_frame():
         assert torch.allclose(ro.read_memory[:, 0], (1 - ro.foreground[:, 0]) * bg0, atol=1e-6)
         free = model.rollout(s0, 4)  # no prefix: grey
         assert free.read_memory[:, 0].abs().max() == 0
-        grey = build()
+        grey = build()  # the paper's recipe
         assert grey.config.memory_init == "grey"
         g = grey.rollout(s0, 4, frames[:, :2], motor[:, :2])
         assert g.read_memory[:, 0].abs().max() == 0

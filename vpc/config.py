@@ -112,11 +112,13 @@ class VPCConfig:
 
     Behaviour:
         background_memory: False = the paper's ablation (no memory, no read-memory input).
-        memory_init: the background memory's initial image bg_0: ``"grey"`` (default; 0 in
-            [-1, 1], what the paper's equations leave it at, and what configs saved before this
-            field read as) or ``"observed"`` (the first observed frame when a prefix is given,
-            grey without one): the memory then holds the scene's colours from the first step,
-            which the streams' prediction of 2-pixel blocks does not keep (docs/training.md).
+        memory_init: the background memory's initial image bg_0: ``"observed"`` (default: the
+            first observed frame when a prefix is given, grey without one), so that the memory
+            holds the scene's colours from the first step, which the streams' prediction of
+            2-pixel blocks does not keep; or ``"grey"`` (0 in [-1, 1], the paper's, what
+            ``--paper-training`` and configs saved before this field use). Measured as a
+            30-epoch branch of a grey-memory run: colours kept 0.00 -> 0.21, vision loss -8 %,
+            plans as good (2026-12-17, docs/training.md).
         observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
             input (blending starts at t = prefix_len); False = paper-exact (prefix only in the loss).
         prefix_len: Tg, the number of observed steps (5).
@@ -196,7 +198,7 @@ class VPCConfig:
     beta: float = 1e-5
     # behaviour
     background_memory: bool = True
-    memory_init: str = "grey"
+    memory_init: str = "observed"
     observe_prefix: bool = True
     prefix_len: int = 5
     teacher_weight: float = 0.1
@@ -384,10 +386,11 @@ PAPER_TRAINING: dict[str, Any] = dict(
     teacher_weight_start=0.1,
     teacher_anneal_epochs=0,
     autocast_bf16=False,
+    memory_init="grey",
 )
 
 #: Non-paper fields whose saved value predates them: what such a checkpoint was trained with.
-SAVED_BEFORE: dict[str, Any] = dict(role_cues="still", memory_init="grey")
+SAVED_BEFORE: dict[str, Any] = dict(role_cues="still")
 
 #: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
 PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}
