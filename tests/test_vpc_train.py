@@ -117,16 +117,16 @@ def test_a_branch_continues_the_source_under_a_changed_config(dataset, tmp_path)
     cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", src, "--batch-size", 2)
     before = snapshot(src)
     cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", br, "--batch-size", 2,
-        "--branch-from", src, "--set", "memory_init=observed", "--set", "lr=1e-4")
+        "--branch-from", src, "--set", "memory_init=grey", "--set", "lr=1e-4")
     a, b = read_checkpoint(src), read_checkpoint(br)  # 0 epochs to add: the branch is the source's state
-    assert b["epoch"] == 2 and b["config"]["memory_init"] == "observed" and b["config"]["lr"] == 1e-4
+    assert b["epoch"] == 2 and b["config"]["memory_init"] == "grey" and b["config"]["lr"] == 1e-4
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
     info = json.loads((br / "branch.json").read_text())
     assert info["from"] == str(src) and info["epoch"] == 2
-    assert info["config_changes"] == ['memory_init: "grey" vs "observed"', "lr: 0.002 vs 0.0001"]
+    assert info["config_changes"] == ['memory_init: "observed" vs "grey"', "lr: 0.002 vs 0.0001"]
     cli("--data", dataset, "--preset", "tiny", "--epochs", 3, "--out", br, "--batch-size", 2,
-        "--resume", "--set", "memory_init=observed", "--set", "lr=1e-4")
+        "--resume", "--set", "memory_init=grey", "--set", "lr=1e-4")
     b = read_checkpoint(br)
     assert b["epoch"] == 3 and not torch.equal(a["model"]["motor_head.net.3.weight"], b["model"]["motor_head.net.3.weight"])
     assert [g["base_lr"] for g in b["optimizer"]["param_groups"] if g["name"] == "weights"] == [1e-4]
