@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from executor.evaluate import goal_identification
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
@@ -180,22 +181,10 @@ def colour_kept(pred: np.ndarray, true: np.ndarray, near: int = 2) -> float:
     for p, t in zip(pred, true):
         m_p, m_t = colour_masks(p), colour_masks(t)
         n_t = m_t.sum((1, 2))
-        n_p = (m_p & _dilate(m_t, near)).sum((1, 2))
+        near_t = binary_dilation(m_t, np.ones((1, 2 * near + 1, 2 * near + 1), bool)) if near > 0 else m_t
+        n_p = (m_p & near_t).sum((1, 2))
         ratios += [min(1.0, a / b) for a, b in zip(n_p, n_t) if b > 0]
     return float(np.mean(ratios)) if ratios else float("nan")
-
-
-def _dilate(masks: np.ndarray, r: int) -> np.ndarray:
-    """Boolean masks (..., H, W) dilated by r pixels (a (2r+1)^2 square)."""
-    if r <= 0:
-        return masks
-    H, W = masks.shape[-2:]
-    pad = np.pad(masks, [(0, 0)] * (masks.ndim - 2) + [(r, r), (r, r)])
-    out = np.zeros_like(masks)
-    for dy in range(2 * r + 1):
-        for dx in range(2 * r + 1):
-            out |= pad[..., dy:dy + H, dx:dx + W]
-    return out
 
 
 def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: bool = False):
