@@ -113,6 +113,37 @@ def test_observed_memory_init_reads_the_first_observed_frame():
         build(memory_init="first")
 
 
+def test_the_colour_weight_counts_the_block_pixels_more_and_reports_the_plain_vision_loss():
+    """vision_colour_weight: saturated target pixels (the blocks) weigh 1 + lambda_c, grey and
+    beige ones 1; the objective grows by exactly the weighted excess on those pixels, while the
+    reported L_v (and everything else) is the unweighted one, as with lambda_c = 0 (the paper)."""
+    from vpc.model.pixel_weight import colour_weights
+
+    px = torch.tensor([[1.0, -1.0, -1.0], [0.0, 0.0, 0.0], [0.7, 0.5, 0.2], [0.45, -0.3, -0.3]])  # red, grey, beige, half-way
+    w = colour_weights(px.T.reshape(3, 1, 4), 20.0).flatten()
+    assert w.tolist() == pytest.approx([21.0, 1.0, 1.0, 11.0])
+    assert PAPER_RECIPE["vision_colour_weight"] == 0 and VPCConfig().vision_colour_weight == 0
+    plain, weighted = build(), build(vision_colour_weight=20.0)
+    frames, motor = data(plain)
+    frames[:, :, :, :8, :8] = torch.tensor([1.0, -1.0, -1.0]).view(3, 1, 1)  # a red block in the target
+    torch.manual_seed(3)
+    a = plain(frames, motor, torch.tensor([0, 1]))
+    torch.manual_seed(3)
+    b = weighted(frames, motor, torch.tensor([0, 1]))
+    assert torch.allclose(a.vision, b.vision) and torch.allclose(a.motor, b.motor)
+    extra = b.loss - a.loss
+    with torch.no_grad():
+        torch.manual_seed(3)
+        s0 = plain.intention.sample(plain.posterior(frames, motor, torch.tensor([0, 1])))
+        ro = plain.training_rollout(s0, frames, motor)
+        err = (ro.frame - frames) ** 2 + (ro.peripheral - frames) ** 2
+        k = plain.loss_start
+        expect = ((colour_weights(frames, 20.0) - 1) * err)[:, k:].sum((1, 2, 3, 4)).mean()
+    assert extra.item() == pytest.approx(expect.item(), rel=1e-4) and expect > 0
+    with pytest.raises(Exception, match="vision_colour_weight >= 0"):
+        build(vision_colour_weight=-1.0)
+
+
 def test_a_batch_of_intentions_equals_one_rollout_per_intention():
     model = build()
     frames, motor = data(model, B=1)

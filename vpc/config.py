@@ -135,6 +135,10 @@ class VPCConfig:
         motor_weight: lambda_m in L = L_v + lambda_m L_m + beta KL (paper: 1). L_v sums 2 x 3 x 64 x 64
             squared pixel errors per step, L_m 8 per-joint KLs, so unweighted the vision term's
             gradient dwarfs the motor term's (the measured norms: docs/training.md, finding 1).
+        vision_colour_weight: lambda_c, extra weight of the target's saturated (block) pixels in
+            L_v (:mod:`vpc.model.pixel_weight`; 0 = the paper's unweighted sum). The blocks cover
+            ~1.4 % of a frame, so unweighted a dark blob of the mean colour costs almost nothing.
+            The reported vision loss stays unweighted.
         layout_weight: weight of an auxiliary loss that reads the goal-ordered initial block
             positions (base, middle, top; xy, standardised) linearly off the intention's mean
             (:class:`vpc.model.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
@@ -210,6 +214,7 @@ class VPCConfig:
     grad_clip: float = 0.2
     # training levers (issue 10; see PAPER_TRAINING)
     motor_weight: float = 100.0
+    vision_colour_weight: float = 0.0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = 0
     layout_pretrain_lr: float = 2e-3
@@ -261,6 +266,8 @@ class VPCConfig:
             problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
         if self.motor_weight <= 0 or self.layout_weight < 0:
             problems.append("need motor_weight > 0 and layout_weight >= 0")
+        if self.vision_colour_weight < 0:
+            problems.append("need vision_colour_weight >= 0 (0: the paper's unweighted vision loss)")
         if not 0.0 <= self.teacher_weight_start <= 1.0:
             problems.append("teacher_weight_start must be in [0, 1]")
         if self.warmup_updates < 0 or self.teacher_anneal_epochs < 0 or self.layout_pretrain_steps < 0:
@@ -377,6 +384,7 @@ PAPER_TRAINING: dict[str, Any] = dict(
     encoder="conv",
     lr_encoder=0.0,
     motor_weight=1.0,
+    vision_colour_weight=0.0,
     layout_weight=0.0,
     layout_pretrain_steps=0,
     layout_pretrain_lr=2e-3,

@@ -46,6 +46,7 @@ from .integration import IntegrationLSTM
 from .intention import Gaussian, Intention
 from .layout import LayoutHead
 from .memory import VisualPredictionModule
+from .pixel_weight import colour_weights
 from .motor import SparseMotorEncoding, encoding_from_data
 from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
 
@@ -329,15 +330,16 @@ class VPCNetwork(nn.Module):
 
     # ------------------------------------------------------------------ losses
     @staticmethod
-    def step_losses(rollout: Rollout, frames: Tensor, motor: Tensor) -> tuple[Tensor, Tensor]:
+    def step_losses(rollout: Rollout, frames: Tensor, motor: Tensor,
+                    pixel_weight: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Per-step loss terms ``(B, T)`` each (targets may have batch 1):
 
-            L_v,t = sum_px (v_t - v~_t)^2 + (up(pv_t) - v~_t)^2
+            L_v,t = sum_px w_px [(v_t - v~_t)^2 + (up(pv_t) - v~_t)^2]   (w = 1 unless given:
+                    training's colour weight, :mod:`vpc.model.pixel_weight`)
             L_m,t = sum_joints KL(m~_t || m_t) = sum p~ (log p~ - log p)
         """
-        vision = ((rollout.frame - frames) ** 2).sum((2, 3, 4)) + ((rollout.peripheral - frames) ** 2).sum(
-            (2, 3, 4)
-        )
+        err = (rollout.frame - frames) ** 2 + (rollout.peripheral - frames) ** 2
+        vision = (err if pixel_weight is None else err * pixel_weight).sum((2, 3, 4))
         motor_kl = (torch.special.xlogy(motor, motor) - motor * rollout.motor_logp).sum((2, 3))
         return vision, motor_kl.expand_as(vision)
 
@@ -387,7 +389,11 @@ class VPCNetwork(nn.Module):
         lv = vision[:, k:].float().sum(1).mean()
         lm = motor_kl[:, k:].float().sum(1).mean()
         kl = self.intention.kl(q).mean()
-        loss = lv + cfg.motor_weight * lm + cfg.beta * kl
+        lv_objective = lv
+        if cfg.vision_colour_weight > 0:  # the reported L_v stays unweighted, comparable across recipes
+            w = colour_weights(frames, cfg.vision_colour_weight)
+            lv_objective = self.step_losses(ro, frames, motor, w)[0][:, k:].float().sum(1).mean()
+        loss = lv_objective + cfg.motor_weight * lm + cfg.beta * kl
         lb = None
         if self.layout is not None:
             if layout_xy is None:
