@@ -23,7 +23,8 @@ sys.path.insert(0, str(ROOT))
 
 SHOWN = ("intention", "encoder", "motor_weight", "layout_weight", "layout_pretrain_steps", "optimizer", "lr",
          "lr_encoder", "warmup_updates", "feedback_grad", "teacher_weight_start", "teacher_anneal_epochs",
-         "posterior_sigma_init", "batch_size", "autocast_bf16", "encoder_channels")
+         "posterior_sigma_init", "batch_size", "autocast_bf16", "encoder_channels", "role_cues", "memory_init",
+         "vision_colour_weight")
 
 
 def _rows(path: Path) -> list[dict]:
