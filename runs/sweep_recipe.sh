@@ -18,3 +18,7 @@ run batch5 $t40 --batch-size 5
 run data300 --data data/train.h5 --epochs 8 --probe-every 4 --batch-size 10
 # the vision pathway's share back (the mental simulation's colours): a smaller motor weight (run 2026-12-17: no colours, worse motor fit)
 run motor30 $t40 --batch-size 10 --set motor_weight=30.0
+# more data at the same 240 updates: 1,200 episodes of the same train split (2 epochs), with the recipe
+# the runs above had (role_cues=still, memory_init=grey were the defaults then; run 2026-12-18)
+[ -f data/train1200.h5 ] || .venv/bin/vpc-stack collect --split train --episodes 1200 --seed 0 --out data/train1200.h5 --no-progress
+run data1200 --data data/train1200.h5 --epochs 2 --probe-every 1 --batch-size 10 --set role_cues=still --set memory_init=grey
