@@ -330,18 +330,24 @@ class VPCNetwork(nn.Module):
 
     # ------------------------------------------------------------------ losses
     @staticmethod
-    def step_losses(rollout: Rollout, frames: Tensor, motor: Tensor,
-                    pixel_weight: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def pixel_errors(rollout: Rollout, frames: Tensor) -> Tensor:
+        """``(B, T, 3, H, W)`` per-pixel vision errors (v_t - v~_t)^2 + (up(pv_t) - v~_t)^2."""
+        return (rollout.frame - frames) ** 2 + (rollout.peripheral - frames) ** 2
+
+    @staticmethod
+    def step_losses(rollout: Rollout, frames: Tensor, motor: Tensor) -> tuple[Tensor, Tensor]:
         """Per-step loss terms ``(B, T)`` each (targets may have batch 1):
 
-            L_v,t = sum_px w_px [(v_t - v~_t)^2 + (up(pv_t) - v~_t)^2]   (w = 1 unless given:
-                    training's colour weight, :mod:`vpc.model.pixel_weight`)
+            L_v,t = sum_px (v_t - v~_t)^2 + (up(pv_t) - v~_t)^2      (:meth:`pixel_errors`)
             L_m,t = sum_joints KL(m~_t || m_t) = sum p~ (log p~ - log p)
         """
-        err = (rollout.frame - frames) ** 2 + (rollout.peripheral - frames) ** 2
-        vision = (err if pixel_weight is None else err * pixel_weight).sum((2, 3, 4))
-        motor_kl = (torch.special.xlogy(motor, motor) - motor * rollout.motor_logp).sum((2, 3))
-        return vision, motor_kl.expand_as(vision)
+        vision = VPCNetwork.pixel_errors(rollout, frames).sum((2, 3, 4))
+        return vision, VPCNetwork.motor_kl(rollout, motor).expand_as(vision)
+
+    @staticmethod
+    def motor_kl(rollout: Rollout, motor: Tensor) -> Tensor:
+        """``(B, T)`` L_m,t = sum_joints KL(m~_t || m_t)."""
+        return (torch.special.xlogy(motor, motor) - motor * rollout.motor_logp).sum((2, 3))
 
     @property
     def loss_start(self) -> int:
@@ -384,15 +390,15 @@ class VPCNetwork(nn.Module):
         q = self.posterior(frames, motor, index)
         s0 = self.intention.sample(q)
         ro = self.training_rollout(s0, frames, motor, record=LOSS_FIELDS, teacher_weight=teacher_weight)
-        vision, motor_kl = self.step_losses(ro, frames, motor)
         k = self.loss_start
-        lv = vision[:, k:].float().sum(1).mean()
-        lm = motor_kl[:, k:].float().sum(1).mean()
+        err = self.pixel_errors(ro, frames)[:, k:].float()  # the terms of step_losses, computed once
+        lv = err.sum((1, 2, 3, 4)).mean()
+        lm = self.motor_kl(ro, motor)[:, k:].float().sum(1).mean()
         kl = self.intention.kl(q).mean()
         lv_objective = lv
         if cfg.vision_colour_weight > 0:  # the reported L_v stays unweighted, comparable across recipes
-            w = colour_weights(frames, cfg.vision_colour_weight)
-            lv_objective = self.step_losses(ro, frames, motor, w)[0][:, k:].float().sum(1).mean()
+            w = colour_weights(frames[:, k:], cfg.vision_colour_weight)
+            lv_objective = (w * err).sum((1, 2, 3, 4)).mean()
         loss = lv_objective + cfg.motor_weight * lm + cfg.beta * kl
         lb = None
         if self.layout is not None:
