@@ -12,10 +12,17 @@ weights. :class:`Deconv` keeps ``nn.ConvTranspose2d``'s parameters (``weight`` i
 way: oneDNN's direct convolution is faster on CPU than PyTorch's transposed convolution for
 these small maps (docs/measurements.md; ``tests/test_vpc_deconv.py`` checks the numbers are
 the same). Other kernel/stride/padding combinations fall back to the transposed convolution.
+
+When no gradient can flow to the weights (planning freezes them; evaluation runs under
+``no_grad``), the re-arranged weights are computed once and reused until the parameters change
+(their in-place version counter, storage, dtype or device): a rollout calls each deconvolution
+once per step, and re-arranging the 6x6 kernels each time was 4 of the ~25 operators per call
+and a quarter of the winners' pass at planning's batch of 6 (docs/planning_quality.md).
 """
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -42,8 +49,21 @@ class Deconv(nn.ConvTranspose2d):
         bias = None if self.bias is None else self.bias.repeat_interleave(4)
         return w, bias
 
+    def _phase_weight(self) -> tuple[Tensor, Tensor | None]:
+        """:meth:`subpixel_weight`, cached while no gradient can reach the parameters."""
+        params = [self.weight] + ([] if self.bias is None else [self.bias])
+        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            return self.subpixel_weight()  # training: the re-arrangement is part of the graph
+        key = tuple((p._version, p.data_ptr(), p.dtype, p.device) for p in params)
+        cached = self.__dict__.get("_phase_cache")
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                cached = (key, self.subpixel_weight())
+            self.__dict__["_phase_cache"] = cached  # not a buffer: never saved, rebuilt on change
+        return cached[1]
+
     def forward(self, x: Tensor, output_size: list[int] | None = None) -> Tensor:
         if output_size is not None or not self._subpixel():
             return super().forward(x, output_size)
-        w, b = self.subpixel_weight()
+        w, b = self._phase_weight()
         return F.pixel_shuffle(F.conv2d(x, w, b, padding=1), 2)
