@@ -55,6 +55,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -99,6 +101,7 @@ def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
         "peak_rss_over_base_mib": _rss_mib() - base,
         "parameters": model.num_parameters(),
         "loss_first_last": [float(p.loss_history[0]), float(p.loss_history[-1])],
+        "loss_history": [float(x) for x in p.loss_history],
         "threads": threads,
     }
 
@@ -138,21 +141,91 @@ def profile_epoch(preset: str, threads: int, T: int, top: int = 15) -> list[dict
                      "calls": e.count} for e in rows]}
 
 
-def run_child(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
-    cmd = [sys.executable, __file__, "--child", preset, mode, str(epochs), str(threads), str(T)]
+def count_flops(preset: str, threads: int, T: int) -> dict:
+    """Floating-point operations of the full protocol, counted by torch's FlopCounterMode over the
+    start's evaluation and one epoch (matrix products and convolutions, forward and backward; the
+    elementwise work, resampling by grid_sample and copies are not counted): per epoch and for 50."""
+    import numpy as np
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    import vpc
+    from vpc.synthetic import make_episode
+
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    ep = [make_episode(rng, T, 64, "RGB") for _ in range(2)]
+    joints = np.stack([e["joints"] for e in ep])
+    torch.manual_seed(0)
+    model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
+    frames, goal = ep[0]["images"], ep[0]["images"][-1]
+    kw = dict(samples=16, restarts=6, seed=0)
+    counts = []
+    for epochs in (1, 2):  # the difference is one epoch; the rest is the start and the final rollout
+        with FlopCounterMode(display=False) as fc:
+            vpc.plan(model, frames, joints[0], goal, epochs=epochs, **kw)
+        counts.append(fc.get_total_flops())
+    per_epoch = counts[1] - counts[0]
+    return {"flops_per_epoch": per_epoch, "flops_full_protocol": counts[0] + 49 * per_epoch}
+
+
+def gemm_peak(threads: int, n: int = 2048, repeats: int = 10) -> float:
+    """This machine's float32 matrix-product rate, GFLOP/s (an n x n GEMM, best of ``repeats``):
+    the peak the planner's operators could reach at most."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best / 1e9
+
+
+def run_child(preset: str, mode: str, epochs: int, threads: int, T: int, root: Path = ROOT) -> dict:
+    """One measurement in its own process, importing ``vpc`` from ``root`` (this tree, or the
+    baseline's copy for ``--baseline``)."""
+    cmd = [sys.executable, __file__, "--child", preset, mode, str(epochs), str(threads), str(T), str(root)]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
-    out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=root, env=env)
     if out.returncode != 0:
         raise RuntimeError(f"{preset}/{mode} failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+MODES = ("batched", "full_graph", "sequential")
+
+
+def _export(rev: str) -> Path:
+    """A copy of the tree at git revision ``rev`` (``git archive``) in a temporary folder."""
+    import tempfile
+
+    dest = Path(tempfile.mkdtemp(prefix="plan_latency_baseline_"))
+    archive = subprocess.run(["git", "archive", rev], cwd=ROOT, capture_output=True)
+    if archive.returncode != 0:
+        raise SystemExit(f"--baseline {rev}: git archive failed ({archive.stderr.decode().strip()}); "
+                         "give a revision of this repository, e.g. HEAD~1")
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive.stdout, check=True)
+    return dest
+
+
+def _print_row(r: dict, tree: str) -> None:
+    print(f"{r['preset']:5s} {r['mode']:10s} {tree:>18s}: {r['per_epoch_s']:7.3f} s/epoch -> full protocol "
+          f"{r['full_protocol_s']:7.1f} s{' (extrapolated from ' + str(r['epochs_timed']) + ' epochs)' if r['extrapolated'] else ''}; "
+          f"peak RSS +{r['peak_rss_over_base_mib']:.0f} MiB", flush=True)
+
+
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        preset, mode, epochs, threads, T = sys.argv[2:7]
-        sys.path.insert(0, str(ROOT))
+        preset, mode, epochs, threads, T, root = sys.argv[2:8]
+        sys.path.insert(0, root)
         if mode == "profile":
             print(json.dumps(profile_epoch(preset, int(threads), int(T))))
+        elif mode == "flops":
+            print(json.dumps({**count_flops(preset, int(threads), int(T)), "gemm_gflops": gemm_peak(int(threads))}))
         else:
             print(json.dumps(measure(preset, mode, int(epochs), int(threads), int(T))))
         return 0
@@ -166,10 +239,15 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--profile", action="store_true",
                     help="only profile one epoch of the full protocol per preset (top operators by self time)")
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,
+                    help="which implementations of the search to time (default: all three)")
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="also time the batched full protocol of git revision REV (e.g. HEAD~1), in the same "
+                         "run, alternating with this tree, and compare the loss histories")
     args = ap.parse_args()
     if args.profile:
         for preset in args.presets:
-            cmd = [sys.executable, __file__, "--child", preset, "profile", "1", str(args.threads), str(args.T)]
+            cmd = [sys.executable, __file__, "--child", preset, "profile", "1", str(args.threads), str(args.T), str(ROOT)]
             out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
                                  env={**os.environ, "OMP_NUM_THREADS": str(args.threads)})
             if out.returncode != 0:
@@ -185,29 +263,45 @@ def main() -> int:
             for r in prof["ops"]:
                 print(f"{r['op'][:40]:40s} {r['self_s']:8.3f} {100 * r['share']:5.1f}% {r['calls']:7d}")
         return 0
-    rows = []
+    baseline_root = _export(args.baseline) if args.baseline else None
+    rows, summary = [], {}
     for preset in args.presets:
-        for mode, epochs in (("batched", args.full_epochs), ("full_graph", args.probe_epochs),
-                             ("sequential", args.probe_epochs)):
+        flops = run_child(preset, "flops", 1, args.threads, args.T)
+        for mode in args.modes:
+            epochs = args.full_epochs if mode == "batched" else args.probe_epochs
+            if mode == "batched" and baseline_root is not None:
+                old = run_child(preset, mode, epochs, args.threads, args.T, baseline_root)
+                old["tree"] = args.baseline
+                rows.append(old)
+                _print_row(old, f"{args.baseline} (baseline)")
             r = run_child(preset, mode, epochs, args.threads, args.T)
+            r["tree"] = "this tree"
             rows.append(r)
-            print(f"{preset:5s} {mode:10s} {r['per_epoch_s']:7.3f} s/epoch -> full protocol {r['full_protocol_s']:7.1f} s"
-                  f"{' (extrapolated from ' + str(epochs) + ' epochs)' if r['extrapolated'] else ''}; "
-                  f"peak RSS +{r['peak_rss_over_base_mib']:.0f} MiB", flush=True)
-    summary = {}
-    for preset in args.presets:
-        by = {r["mode"]: r for r in rows if r["preset"] == preset}
-        summary[preset] = {
-            "full_protocol_batched_s": by["batched"]["full_protocol_s"],
-            "sequential_over_batched": by["sequential"]["per_epoch_s"] / by["batched"]["per_epoch_s"],
-            "full_graph_over_batched": by["full_graph"]["per_epoch_s"] / by["batched"]["per_epoch_s"],
-            "peak_rss_over_base_mib": {m: by[m]["peak_rss_over_base_mib"] for m in by},
-            "under_30_s": by["batched"]["full_protocol_s"] < 30.0,
-        }
-        s = summary[preset]
-        print(f"{preset}: full protocol (6x16x50) batched {s['full_protocol_batched_s']:.1f} s "
-              f"({'under' if s['under_30_s'] else 'over'} the 30 s target); sequential / batched = "
-              f"{s['sequential_over_batched']:.1f}x; full-graph / batched = {s['full_graph_over_batched']:.2f}x")
+            _print_row(r, "this tree")
+        by = {r["mode"]: r for r in rows if r["preset"] == preset and r["tree"] == "this tree"}
+        s = summary[preset] = {"peak_rss_over_base_mib": {m: by[m]["peak_rss_over_base_mib"] for m in by}, **flops}
+        if "batched" in by:
+            b = by["batched"]
+            s["full_protocol_batched_s"] = b["full_protocol_s"]
+            s["under_30_s"] = b["full_protocol_s"] < 30.0
+            s["achieved_gflops"] = flops["flops_full_protocol"] / b["full_protocol_s"] / 1e9
+            s["fraction_of_gemm_peak"] = s["achieved_gflops"] / flops["gemm_gflops"]
+            print(f"{preset}: full protocol (6x16x50) batched {b['full_protocol_s']:.1f} s "
+                  f"({'under' if s['under_30_s'] else 'over'} the 30 s target); "
+                  f"{flops['flops_full_protocol'] / 1e12:.2f} TFLOP of matrix products and convolutions = "
+                  f"{s['achieved_gflops']:.1f} GFLOP/s, {100 * s['fraction_of_gemm_peak']:.0f} % of this machine's "
+                  f"fp32 GEMM rate ({flops['gemm_gflops']:.0f} GFLOP/s, {args.threads} threads)")
+            for m in ("sequential", "full_graph"):
+                if m in by:
+                    s[f"{m}_over_batched"] = by[m]["per_epoch_s"] / b["per_epoch_s"]
+                    print(f"{preset}: {m} / batched = {s[f'{m}_over_batched']:.2f}x")
+            if baseline_root is not None:
+                old = next(r for r in rows if r["preset"] == preset and r["tree"] == args.baseline)
+                h_new, h_old = (np.array(x["loss_history"]) for x in (b, old))
+                s["baseline_over_this"] = old["full_protocol_s"] / b["full_protocol_s"]
+                s["loss_history_max_rel_diff"] = float(np.max(np.abs(h_new - h_old) / np.abs(h_old)))
+                print(f"{preset}: {args.baseline} / this tree = {s['baseline_over_this']:.2f}x; loss histories "
+                      f"differ by at most {s['loss_history_max_rel_diff']:.1e} (relative)")
     result = {"threads": args.threads, "T": args.T, "cpu_count": os.cpu_count(), "rows": rows, "summary": summary}
     if args.json:
         sys.path.insert(0, str(ROOT))
