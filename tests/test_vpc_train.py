@@ -109,6 +109,26 @@ def test_resume_gives_the_same_weights_as_one_run(dataset, tmp_path):
     assert not torch.equal(a["model"]["motor_head.net.3.weight"], c["model"]["motor_head.net.3.weight"])
 
 
+def test_resume_reads_the_runs_own_config(dataset, tmp_path):
+    """--resume continues under the config the run was trained with: no need to repeat --preset,
+    --batch-size or --set; a flag that is given must agree with the run (else one error that
+    names the field and the fix, and nothing is written)."""
+    run = tmp_path / "run"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", run, "--batch-size", 2,
+        "--set", "lr=1e-4", "--set", "memory_init=grey")
+    cli("--data", dataset, "--epochs", 2, "--out", run, "--resume")
+    ck = read_checkpoint(run)
+    assert ck["epoch"] == 2
+    assert (ck["config"]["preset"], ck["config"]["batch_size"], ck["config"]["lr"], ck["config"]["memory_init"]) == (
+        "tiny", 2, 1e-4, "grey")
+    cli("--data", dataset, "--epochs", 3, "--out", run, "--resume", "--preset", "tiny", "--set", "lr=1e-4")  # agrees
+    assert read_checkpoint(run)["epoch"] == 3
+    before = snapshot(run)
+    with pytest.raises(RunDirError, match=r"another config \(lr: 0.0001 vs 0.001.*--branch-from"):
+        cli("--data", dataset, "--epochs", 4, "--out", run, "--resume", "--set", "lr=1e-3")
+    assert snapshot(run) == before
+
+
 def test_a_branch_continues_the_source_under_a_changed_config(dataset, tmp_path):
     """--branch-from: the branch starts from the source's weights, optimiser state, epoch and
     history, trains under the new config, and leaves the source untouched; a branch whose

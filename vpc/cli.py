@@ -58,11 +58,13 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``train`` on an ``argparse`` subparsers object."""
     p = add_subcommand(subparsers, "train", run_train)
     p.add_argument("--data", required=True, help="training dataset (.h5) written by vpc-stack collect")
-    p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS),
-                   help=f"layer sizes (default: {DEFAULT_PRESET})")
+    p.add_argument("--preset", default=None, choices=list(PRESETS),
+                   help=f"layer sizes (default: {DEFAULT_PRESET}; with --resume: the run's)")
     p.add_argument("--epochs", type=int, required=True, help="total number of epochs")
     p.add_argument("--out", required=True, help="run directory (checkpoint.pt, config.json, metrics.jsonl)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out up to --epochs")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out up to --epochs, under the run's own config (flags that "
+                        "are given must agree with it; to change it, --branch-from the run)")
     p.add_argument("--branch-from", metavar="RUN", default=None,
                    help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
                         "this command's config, e.g. --set memory_init=observed; the changes go to "
@@ -149,8 +151,10 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
     return Protocol(**fields)
 
 
-def config_from_args(args: argparse.Namespace) -> VPCConfig:
-    """The config a ``train`` command line asks for (before the data-derived fields)."""
+def config_from_args(args: argparse.Namespace, base: VPCConfig | None = None) -> VPCConfig:
+    """The config a ``train`` command line asks for (before the data-derived fields): the
+    preset's (``--preset``, default :data:`DEFAULT_PRESET`) with the flags on top, or, given
+    ``base`` (``--resume``: the run's own config), ``base`` with the flags that were given on top."""
     from .config import PAPER_RECIPE
 
     overrides: dict[str, Any] = {**(PAPER_RECIPE if getattr(args, "paper_training", False) else {}),
@@ -166,7 +170,11 @@ def config_from_args(args: argparse.Namespace) -> VPCConfig:
         "batch_size": args.batch_size,
     }
     overrides.update({k: v for k, v in flags.items() if v is not None})
-    return VPCConfig.from_preset(args.preset, **overrides)
+    if base is None:
+        return VPCConfig.from_preset(args.preset or DEFAULT_PRESET, **overrides)
+    if args.preset is not None and args.preset != base.preset:  # another preset: train names the differences
+        overrides = {**PRESETS[args.preset], "preset": args.preset, **overrides}
+    return base.replace(**overrides)
 
 
 def warn(command: str, message: str) -> None:
@@ -193,9 +201,9 @@ def run_train(args: argparse.Namespace) -> int:
     the total: --epochs 4 --resume continues a 2-epoch run for 2 more epochs.
     """
     from .data import dataset_split
-    from .training.loop import train  # deferred: keeps `vpc-stack --help` fast
+    from .training.loop import run_config, train  # deferred: keeps `vpc-stack --help` fast
 
-    config = config_from_args(args)
+    config = config_from_args(args, run_config(args.out) if args.resume else None)
     if dataset_split(args.data) == "test":
         warn("train", f"--data {args.data} is a test split; train on the train split and keep the test "
                       "split for eval")

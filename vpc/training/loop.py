@@ -201,6 +201,19 @@ def _read_metrics(path: Path, upto: int) -> list[dict[str, Any]]:
     return [r for r in rows if r.get("epoch", 0) <= upto]
 
 
+def run_config(out: str | Path) -> VPCConfig | None:
+    """The config a run directory was trained with (its ``config.json``), for ``--resume``;
+    None where there is none (a new or empty directory: :func:`train` says what is missing)."""
+    path = Path(out) / CONFIG_NAME
+    if not path.is_file():
+        return None
+    try:
+        return VPCConfig.from_dict(json.loads(path.read_text()))
+    except (json.JSONDecodeError, ConfigError) as e:
+        raise RunDirError(f"--resume: {path} is not a readable run config ({e}); restore it from the run's "
+                          "commit, or pass --branch-from to start a new run from the checkpoint") from None
+
+
 def _check_counts(**counts: int | None) -> None:
     """Every given count (``epochs=...``, ``threads=...``) is an int >= 1 (None: not given)."""
     for name, v in counts.items():
@@ -258,7 +271,8 @@ def _check_run_dir(
     if diff and not branch:
         raise RunDirError(
             f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
-            "pass the same --preset and flags, or choose another --out (or --branch-from it)"
+            "--resume continues under the run's own config: drop the flags that differ, or --branch-from "
+            "the run into another --out to train under the changed config"
         )
     if int(ck["epoch"]) > epochs:
         raise RunDirError(
