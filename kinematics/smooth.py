@@ -69,6 +69,12 @@ _TCP_LIN_MARGIN = 5e-4
 # QP solver iterations per unit of max_iter: an ADMM / proximal iteration is a solve with a
 # factorisation made once, an IPOPT iteration a new factorisation
 _QP_ITERATIONS = 20
+# PROXQP's (the rounds with collision cuts): its iterations cost ~0.1 s each with 500-900 cut
+# rows. Measured on 9 test episodes' raw and grounded plans (2026-12-18): every cut QP it solved
+# took <= 0.07 s; those it did not ran to the limit, 2,000 iterations (20 x 100) taking up to
+# 245 s, before IPOPT decided anyway (docs/kinematics_speed.md). 2 x 100 bounds such a round at
+# ~25 s, deterministically, whatever the machine's load.
+_PROXQP_ITERATIONS = 2
 
 
 class SmoothInfo(NamedTuple):
@@ -246,7 +252,8 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = CONTRO
             convexification, as in TrajOpt).
         table_clearance: h_min (m); tcp_drop: delta (m); tcp_window: tau (s).
         max_iter: iteration limit of each solve: IPOPT's iterations; the QP solver gets
-            ``_QP_ITERATIONS`` times as many (see :func:`kinematics.smooth_qp.solve_qp`).
+            ``_QP_ITERATIONS`` times as many (OSQP), ``_PROXQP_ITERATIONS`` times with cut
+            rows (PROXQP; see :func:`kinematics.smooth_qp.solve_qp`).
         max_wall_time: wall-time limit (s) of the whole call: IPOPT gets what is left of it.
         max_rounds: rounds of lazy TCP-constraint generation.
         solver: "qp" solves every round as the QP of :mod:`kinematics.smooth_qp`, the TCP
@@ -296,8 +303,9 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = CONTRO
         if solver == "qp":
             lin = _tcp_cuts(P, c_init, fk_samples, zlb, _TCP_LIN_MARGIN) if len(fk_samples) \
                 else []
-            Cv, status, infeasible = solve_qp(P, cuts + lin,
-                                              max_iter=_QP_ITERATIONS * max_iter)
+            rows = cuts + lin
+            Cv, status, infeasible = solve_qp(
+                P, rows, max_iter=(_PROXQP_ITERATIONS if rows else _QP_ITERATIONS) * max_iter)
             if infeasible and not lin:
                 break  # the exact problem has no solution: IPOPT would only confirm it
         if Cv is None:  # IPOPT (exact TCP height): solver="ipopt", or the QP did not solve it
