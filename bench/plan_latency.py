@@ -17,10 +17,22 @@ memory before planning) is its own.
     .venv/bin/python bench/plan_latency.py [--presets tiny cpu] [--threads 2] [--probe-epochs 2]
         [--json runs/plan_latency.json]
     .venv/bin/python bench/plan_latency.py --presets cpu --profile    # where one epoch's time goes
+    .venv/bin/python bench/plan_latency.py --presets cpu --modes batched --baseline HEAD~1   # old vs new
+
+Every run also counts the protocol's matrix products and convolutions (torch's
+``FlopCounterMode``) and times this machine's fp32 GEMM, and prints the fraction of that rate
+the planner reaches. ``--baseline REV`` times the batched full protocol of git revision REV
+(``git archive`` into a temporary folder) in the same run and compares the loss histories.
 
 Measured (December 2026, this 2-core machine, idle, 2 threads): ``cpu`` batched 122 s for the
 full protocol (2.44 s/epoch; peak +0.5 GB), full graph 233 s (+3.4 GB), sequential 1061 s
 (8.7x the batched); ``tiny`` 112 / 196 / 902 s. The 30 s target is not met (docs/planning_quality.md, "Cost of the search").
+
+Measured 2026-12-18 (idle, 2 threads, ``--presets cpu --modes batched --baseline d9ebd20``, one
+run; this day the machine was 1.6x slower than the day before): 4.52 TFLOP of matrix products
+and convolutions; fp32 GEMM 181 GFLOP/s; this tree 187.3 s = 24.1 GFLOP/s = 13 % of it;
+``d9ebd20`` 197.3 s (1.05x: the sub-pixel weight cache), the same loss history (difference 0);
+peak RSS +0.5 GB. At 100 % of the GEMM rate the protocol would take 25 s.
 
 Profile (2026-12-17, idle, 2 threads, ``--presets cpu --profile``; the start's evaluation + one
 epoch = 9,900 rollout-steps): wall 7.21 s under the profiler, of which operators' self time
