@@ -6,8 +6,8 @@ cuts (cuts, the solver's status, seconds).
     MUJOCO_GL=egl python bench/raw_plan_kinematics.py --run runs/shipped --data data/test.h5 --episodes 6 10
 
 Measured 2026-12-18 (idle; docs/kinematics_speed.md): episode 6 took 251.7 s, 249 s of it one
-PROXQP solve with 565 cuts run to 2,000 iterations; with 200 (``_PROXQP_ITERATIONS``) 28.0 s,
-the same verdict.
+PROXQP solve with 565 cuts run to 2,000 iterations; with 200 (``_PROXQP_ITERATIONS``) 24-28 s
+(that solve 22 s), the same verdict.
 """
 
 from __future__ import annotations
