@@ -109,10 +109,11 @@ def test_resume_gives_the_same_weights_as_one_run(dataset, tmp_path):
     assert not torch.equal(a["model"]["motor_head.net.3.weight"], c["model"]["motor_head.net.3.weight"])
 
 
-def test_resume_reads_the_runs_own_config(dataset, tmp_path):
+def test_resume_and_branch_start_from_the_runs_own_config(dataset, tmp_path):
     """--resume continues under the config the run was trained with: no need to repeat --preset,
     --batch-size or --set; a flag that is given must agree with the run (else one error that
-    names the field and the fix, and nothing is written)."""
+    names the field and the fix, and nothing is written). --branch-from starts from the
+    source's config, with the flags given on top."""
     run = tmp_path / "run"
     cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", run, "--batch-size", 2,
         "--set", "lr=1e-4", "--set", "memory_init=grey")
@@ -127,6 +128,13 @@ def test_resume_reads_the_runs_own_config(dataset, tmp_path):
     with pytest.raises(RunDirError, match=r"another config \(lr: 0.0001 vs 0.001.*--branch-from"):
         cli("--data", dataset, "--epochs", 4, "--out", run, "--resume", "--set", "lr=1e-3")
     assert snapshot(run) == before
+    # a branch starts from the source's config too: only what its flags change changes
+    br = tmp_path / "br"
+    cli("--data", dataset, "--epochs", 3, "--out", br, "--branch-from", run, "--set", "memory_init=observed")
+    ck = read_checkpoint(br)
+    assert (ck["config"]["preset"], ck["config"]["batch_size"], ck["config"]["lr"], ck["config"]["memory_init"]) == (
+        "tiny", 2, 1e-4, "observed")
+    assert json.loads((br / "branch.json").read_text())["config_changes"] == ['memory_init: "grey" vs "observed"']
 
 
 def test_a_branch_continues_the_source_under_a_changed_config(dataset, tmp_path):

@@ -67,8 +67,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "are given must agree with it; to change it, --branch-from the run)")
     p.add_argument("--branch-from", metavar="RUN", default=None,
                    help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
-                        "this command's config, e.g. --set memory_init=observed; the changes go to "
-                        "OUT/branch.json")
+                        "RUN's config with this command's flags on top, e.g. --set memory_init=observed; the "
+                        "changes go to OUT/branch.json")
     p.add_argument("--allow-joint-drift", action="store_true",
                    help="with --resume: continue a run from before joint moments were recorded although "
                         "its joint hash differs from --data's (the same episodes recollected on another "
@@ -154,7 +154,8 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
 def config_from_args(args: argparse.Namespace, base: VPCConfig | None = None) -> VPCConfig:
     """The config a ``train`` command line asks for (before the data-derived fields): the
     preset's (``--preset``, default :data:`DEFAULT_PRESET`) with the flags on top, or, given
-    ``base`` (``--resume``: the run's own config), ``base`` with the flags that were given on top."""
+    ``base`` (the run's own config on ``--resume``, the source's on ``--branch-from``), ``base``
+    with the flags that were given on top."""
     from .config import PAPER_RECIPE
 
     overrides: dict[str, Any] = {**(PAPER_RECIPE if getattr(args, "paper_training", False) else {}),
@@ -203,7 +204,10 @@ def run_train(args: argparse.Namespace) -> int:
     from .data import dataset_split
     from .training.loop import run_config, train  # deferred: keeps `vpc-stack --help` fast
 
-    config = config_from_args(args, run_config(args.out) if args.resume else None)
+    # --resume continues under the run's own config, --branch-from starts from the source's; the
+    # flags given go on top (a resume then checks they change nothing)
+    source = args.out if args.resume else args.branch_from
+    config = config_from_args(args, None if source is None else run_config(source))
     if dataset_split(args.data) == "test":
         warn("train", f"--data {args.data} is a test split; train on the train split and keep the test "
                       "split for eval")

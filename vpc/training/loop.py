@@ -202,15 +202,16 @@ def _read_metrics(path: Path, upto: int) -> list[dict[str, Any]]:
 
 
 def run_config(out: str | Path) -> VPCConfig | None:
-    """The config a run directory was trained with (its ``config.json``), for ``--resume``;
-    None where there is none (a new or empty directory: :func:`train` says what is missing)."""
+    """The config a run directory was trained with (its ``config.json``), where ``--resume``
+    and ``--branch-from`` start; None where there is none (a new or empty directory:
+    :func:`train` says what is missing)."""
     path = Path(out) / CONFIG_NAME
     if not path.is_file():
         return None
     try:
         return VPCConfig.from_dict(json.loads(path.read_text()))
     except (json.JSONDecodeError, ConfigError) as e:
-        raise RunDirError(f"--resume: {path} is not a readable run config ({e}); restore it from the run's "
+        raise RunDirError(f"{path} is not a readable run config ({e}); restore it from the run's "
                           "commit, or pass --branch-from to start a new run from the checkpoint") from None
 
 
