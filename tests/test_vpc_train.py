@@ -135,6 +135,9 @@ def test_resume_and_branch_start_from_the_runs_own_config(dataset, tmp_path):
     assert (ck["config"]["preset"], ck["config"]["batch_size"], ck["config"]["lr"], ck["config"]["memory_init"]) == (
         "tiny", 2, 1e-4, "observed")
     assert json.loads((br / "branch.json").read_text())["config_changes"] == ['memory_init: "grey" vs "observed"']
+    (br / "config.json").write_text("{not json")
+    with pytest.raises(RunDirError, match="config.json is not a readable run config.*git show"):
+        cli("--data", dataset, "--epochs", 4, "--out", br, "--resume")
 
 
 def test_a_branch_continues_the_source_under_a_changed_config(dataset, tmp_path):

@@ -211,8 +211,8 @@ def run_config(out: str | Path) -> VPCConfig | None:
     try:
         return VPCConfig.from_dict(json.loads(path.read_text()))
     except (json.JSONDecodeError, ConfigError) as e:
-        raise RunDirError(f"{path} is not a readable run config ({e}); restore it from the run's "
-                          "commit, or pass --branch-from to start a new run from the checkpoint") from None
+        raise RunDirError(f"{path} is not a readable run config ({e}); restore it from the commit that "
+                          f"holds the run (git show REV:{path})") from None
 
 
 def _check_counts(**counts: int | None) -> None:
