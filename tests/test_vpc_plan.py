@@ -6,6 +6,7 @@ intention better than a random one.
 """
 
 import argparse
+import contextlib
 import json
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 import torch
 
 import vpc
+import vpc.training.loop
 from vpc.cli import add_eval_parser, add_plan_parser
 from vpc.errors import CheckpointError, VPCError
 from vpc.evaluation.evaluate import select_episodes
@@ -158,6 +160,28 @@ def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
     assert stuck.loss == pytest.approx(stuck.loss_history.min())
     with pytest.raises(PlanningError, match="patience must be >= 0"):
         vpc.plan(*args, patience=-1, **kw)
+
+
+def test_bfloat16_planning_runs_the_same_search_in_bf16_and_keeps_float32_plans(trained):
+    """precision="bfloat16": the rollouts run under bf16 autocast (so the numbers differ a little
+    from float32, and do differ), the losses, the intention and the plan's arrays stay float32,
+    and the plan is the float32 one up to bf16 rounding: same loss to a few per cent."""
+    model, ds = trained["model"], trained["ds"]
+    args = (model, ds.images[0], ds.joints[0], ds.images[0, -1])
+    kw = dict(epochs=3, samples=3, restarts=2, seed=2)
+    a = vpc.plan(*args, **kw)
+    with pytest.warns(RuntimeWarning, match="emulated") if vpc.training.loop.cpu_has_native_bf16() is False \
+            else contextlib.nullcontext():
+        b = vpc.plan(*args, precision="bfloat16", **kw)
+    assert b.protocol["precision"] == "bfloat16" and a.protocol["precision"] == "float32"
+    for x in (b.joints, b.s0, b.mu, b.loss_history):
+        assert x.dtype in (np.float32, np.float64) and np.isfinite(x).all()
+    assert b.frames.dtype == a.frames.dtype == np.uint8
+    assert not np.array_equal(a.loss_history, b.loss_history)  # it did run in bf16
+    np.testing.assert_allclose(b.loss_history, a.loss_history, rtol=0.05)
+    np.testing.assert_allclose(b.joints, a.joints, atol=0.05)
+    with pytest.raises(PlanningError, match="precision must be one of float32, bfloat16, not 'fp16'"):
+        vpc.plan(*args, precision="fp16", **kw)
 
 
 def test_protocol_defaults_are_the_papers():

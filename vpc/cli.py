@@ -39,7 +39,7 @@ from typing import Any
 
 from .config import DEFAULT_PRESET, PRESETS, VPCConfig, parse_overrides
 from .errors import VPCError
-from .planning.protocol import PAPER_EPOCHS, Protocol
+from .planning.protocol import PAPER_EPOCHS, PRECISIONS, Protocol
 
 
 def add_subcommand(subparsers: Any, name: str, func: Callable[[argparse.Namespace], int],
@@ -137,6 +137,9 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
                    help=f"early stopping: end the search once no episode's best loss has fallen by "
                         f"{Protocol.min_improvement:g} (relative) for E epochs (default {base.patience}: off, "
                         "the paper's fixed epochs)")
+    p.add_argument("--precision", choices=PRECISIONS, default=base.precision,
+                   help=f"arithmetic of the rollouts (default {base.precision}); bfloat16 autocast pays only "
+                        "on AMX / AVX512-BF16 CPUs and GPUs, elsewhere it is emulated and slower")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; 1 when other "
                         "jobs share the cores)")
@@ -146,7 +149,7 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
     """The :class:`~vpc.planning.Protocol` of the flags of :func:`add_search_flags` (and
     ``--lr``/``--beta`` where the subcommand has them)."""
     fields = {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts,
-              "patience": getattr(args, "patience", 0)}
+              "patience": getattr(args, "patience", 0), "precision": getattr(args, "precision", "float32")}
     fields.update({k: getattr(args, k) for k in ("lr", "beta") if hasattr(args, k)})
     return Protocol(**fields)
 

@@ -102,6 +102,11 @@ class Rollout:
         """Per-joint motor probabilities, ``(B, T, J, K)``."""
         return self.motor_logp.exp()
 
+    def float(self) -> Rollout:
+        """Every floating-point field in float32 (a rollout made under bfloat16 autocast)."""
+        return Rollout(**{f.name: (v.float() if isinstance(v := getattr(self, f.name), Tensor)
+                                   and v.is_floating_point() else v) for f in fields(self)})
+
     def __getitem__(self, index: int | slice | Tensor) -> Rollout:
         """Select along the batch dimension (e.g. the best of many samples)."""
         return Rollout(**{f.name: (None if (v := getattr(self, f.name)) is None else v[index]) for f in fields(self)})

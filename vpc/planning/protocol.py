@@ -50,6 +50,11 @@ class ProtocolFields(TypedDict, total=False):
     steps: int | None
     patience: int
     min_improvement: float
+    precision: str
+
+
+#: The arithmetic a search can run in (:attr:`Protocol.precision`).
+PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,10 @@ class Protocol:
             episode's best loss has fallen by more than ``min_improvement`` (relative) for this
             many epochs in a row. Every epoch costs the same, so the epochs it saves are time saved.
         min_improvement: the relative fall of an episode's best loss that counts as progress.
+        precision: ``"float32"`` (default) or ``"bfloat16"``: the rollouts run under bfloat16
+            autocast (convolutions and matrix products in bf16; the losses, the intention and
+            its Adam state stay float32). It pays where bf16 is native (AMX / AVX512-BF16 CPUs,
+            GPUs); elsewhere it is emulated and slower (docs/planning_quality.md).
     """
 
     epochs: int | None = None
@@ -81,6 +90,7 @@ class Protocol:
     steps: int | None = None
     patience: int = 0
     min_improvement: float = 1e-3
+    precision: str = "float32"
 
     def with_fields(self, **changes: Any) -> Protocol:
         """This protocol with ``changes`` (field names of :class:`ProtocolFields`); an unknown
@@ -106,6 +116,7 @@ class Protocol:
             steps=int(cfg.seq_len if self.steps is None else self.steps),
             patience=int(self.patience),
             min_improvement=float(self.min_improvement),
+            precision=str(self.precision),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -123,6 +134,8 @@ class Protocol:
             raise PlanningError(f"lr must be > 0, not {self.lr}")
         if self.patience < 0:
             raise PlanningError(f"patience must be >= 0 (0: no early stopping), not {self.patience}")
+        if self.precision not in PRECISIONS:
+            raise PlanningError(f"precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
         if not self.min_improvement >= 0:
             raise PlanningError(f"min_improvement must be >= 0, not {self.min_improvement}")
         if not self.beta >= 0:

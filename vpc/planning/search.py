@@ -27,7 +27,9 @@ which is what ``vpc-stack eval`` does.
 
 from __future__ import annotations
 
+import contextlib
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Unpack
@@ -220,22 +222,25 @@ def _search(
     intention = model.intention
     N, dev = pb.N, pb.goal.device
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
-    with torch.no_grad():
-        q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)  # (1 or N, D)
-    if p.epochs == 0:
-        best, history = _evaluate_start(model, pb, q0, p.restarts, batched)
-    else:
-        best, history = _regress(model, pb, p, q0, gen, batched, grad_pass, progress, callback)
+    with _precision(p, dev):
+        with torch.no_grad():
+            q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)  # (1 or N, D)
+            q0 = Gaussian(q0.mu.float(), q0.sigma.float())  # the intention stays float32
+        if p.epochs == 0:
+            best, history = _evaluate_start(model, pb, q0, p.restarts, batched)
+        else:
+            best, history = _regress(model, pb, p, q0, gen, batched, grad_pass, progress, callback)
     start_loss = history[0].min(-1)  # (N,)
     seconds = (time.perf_counter() - t_start) / N
     proto = {**p.to_dict(), "batched": batched, "grad_pass": grad_pass, "seed": int(seed),
              "start": "encoder" if intention.amortised else "prior", "episodes_in_batch": N,
              "epochs_run": int(history.shape[0]) if p.epochs else 0}
     ep_index = torch.arange(N, device=dev)
-    with torch.no_grad():
+    with torch.no_grad(), _precision(p, dev):
         ro = generate(model, best.s0.to(dev), pb, ep_index, record=None)
         terms = loss_terms(ro, pb, ep_index)
         kl_best = intention.kl(Gaussian(best.mu.to(dev), best.sigma.to(dev)))
+    ro = ro.float()  # the plan's arrays are float32 whatever the search's precision
     plans = []
     for n in range(N):
         t = {k: float(v[n]) for k, v in terms.items()}
@@ -249,6 +254,21 @@ def _search(
             )
         )
     return plans
+
+
+def _precision(p: Protocol, device: torch.device) -> contextlib.AbstractContextManager:
+    """bfloat16 autocast for ``precision="bfloat16"`` (a no-op context for float32). The losses
+    stay float32: the targets are float32 and the differences promote to it."""
+    if p.precision != "bfloat16":
+        return contextlib.nullcontext()
+    if device.type == "cpu":
+        from ..training.loop import cpu_has_native_bf16
+
+        if cpu_has_native_bf16() is False:
+            warnings.warn("precision='bfloat16' on a CPU without AMX-BF16 / AVX512-BF16: bf16 is emulated and "
+                          "planning is slower than in float32 (docs/planning_quality.md)", RuntimeWarning,
+                          stacklevel=4)
+    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 def _evaluate_start(model: VPCNetwork, pb: Problem, q0: Gaussian, R: int, batched: bool) -> tuple[_Best, np.ndarray]:
