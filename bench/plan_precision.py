@@ -37,7 +37,7 @@ def main() -> int:
 
     import vpc
     from executor.probe import PROBE_PROTOCOL, ProbeSet, plan_metrics, summarise
-    from vpc.training.loop import cpu_has_native_bf16
+    from vpc.hardware import cpu_has_native_bf16
 
     torch.set_num_threads(a.threads)
     model = vpc.load(a.run).model.eval()

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import vpc
-import vpc.training.loop
+import vpc.hardware
 from vpc.cli import add_eval_parser, add_plan_parser
 from vpc.errors import CheckpointError, VPCError
 from vpc.evaluation.evaluate import select_episodes
@@ -170,7 +170,7 @@ def test_bfloat16_planning_runs_the_same_search_in_bf16_and_keeps_float32_plans(
     args = (model, ds.images[0], ds.joints[0], ds.images[0, -1])
     kw = dict(epochs=3, samples=3, restarts=2, seed=2)
     a = vpc.plan(*args, **kw)
-    with pytest.warns(RuntimeWarning, match="emulated") if vpc.training.loop.cpu_has_native_bf16() is False \
+    with pytest.warns(RuntimeWarning, match="emulated") if vpc.hardware.cpu_has_native_bf16() is False \
             else contextlib.nullcontext():
         b = vpc.plan(*args, precision="bfloat16", **kw)
     assert b.protocol["precision"] == "bfloat16" and a.protocol["precision"] == "float32"

@@ -262,7 +262,7 @@ def _precision(p: Protocol, device: torch.device) -> contextlib.AbstractContextM
     if p.precision != "bfloat16":
         return contextlib.nullcontext()
     if device.type == "cpu":
-        from ..training.loop import cpu_has_native_bf16
+        from ..hardware import cpu_has_native_bf16
 
         if cpu_has_native_bf16() is False:
             warnings.warn("precision='bfloat16' on a CPU without AMX-BF16 / AVX512-BF16: bf16 is emulated and "

@@ -39,6 +39,7 @@ from tqdm.auto import tqdm
 from ..config import VPCConfig
 from ..data import EpisodeSet, Fingerprint, frames_to_tensor, read_dataset
 from ..errors import ConfigError, NonFiniteLossError, RunDirError
+from ..hardware import cpu_has_native_bf16
 from ..files import atomic_write_json, atomic_write_text, remove_stale_tmp
 from ..model.checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
 from ..model.layout import role_targets
@@ -307,20 +308,6 @@ def _branch(model: VPCNetwork, optimizer: torch.optim.Optimizer, ck: dict[str, A
         g["base_lr"], g["weight_decay"] = fresh[g["name"]]
         g["lr"] = g["base_lr"]
     return changes
-
-
-def cpu_has_native_bf16(cpuinfo: str | Path = "/proc/cpuinfo") -> bool | None:
-    """Whether this CPU computes bfloat16 natively (AMX-BF16 or AVX512-BF16 in its flags);
-    None where that cannot be read (not Linux). Without it, oneDNN falls back to emulation and
-    slow reference kernels: on the AVX2-only 2-core development machine (AMD Zen 3) a cpu-preset
-    training step ran 4.3x *slower* under bfloat16 autocast than in float32 (2026-12-17,
-    ``bench/train_throughput.py --presets cpu --ddp 0 --bf16``: 18.8 vs 4.4 s per batch)."""
-    try:
-        text = Path(cpuinfo).read_text()
-    except OSError:
-        return None
-    flags = {f for line in text.splitlines() if line.startswith("flags") for f in line.split(":", 1)[1].split()}
-    return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
 def train(
