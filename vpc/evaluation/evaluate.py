@@ -146,6 +146,15 @@ def evaluate_run(
     }
 
 
+def _seconds(aggregate: dict[str, Any]) -> str:
+    """Planning seconds per episode with 3 significant digits: a plan from the encoder's
+    intention takes hundredths of a second, the paper's search minutes."""
+    if aggregate["all"]["n"] == 0:
+        return "-"
+    s = aggregate["all"]["seconds"]["mean"]
+    return f"{s:.0f}" if s >= 100 else f"{s:.3g}"
+
+
 def comparison_table(results: list[dict[str, Any]]) -> str:
     """One row per run: DTW (all / seen / unseen), RMSE, SSIM, PSNR (sequence and final frame),
     planning seconds per episode (means; +- the standard deviation for DTW over all)."""
@@ -159,7 +168,7 @@ def comparison_table(results: list[dict[str, Any]]) -> str:
             r["name"], str(r["checkpoint_epoch"]), str(a["all"]["n"]),
             f"{f('all', 'dtw')} +- {a['all']['dtw']['std']:.3f}" if a["all"]["n"] else "-",
             f("seen", "dtw"), f("unseen", "dtw"), f("all", "rmse"), f("all", "ssim"), f("all", "psnr", 2),
-            f("all", "ssim_final"), f("all", "psnr_final", 2), f("all", "seconds", 1),
+            f("all", "ssim_final"), f("all", "psnr_final", 2), _seconds(a),
         ])
     widths = [max(len(h), *(len(x[i]) for x in lines)) if lines else len(h) for i, h in enumerate(head)]
     fmt = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
