@@ -162,6 +162,35 @@ def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
         vpc.plan(*args, patience=-1, **kw)
 
 
+def test_early_stopping_drops_each_stalled_restart_and_leaves_the_others_unchanged(untrained):
+    """Early stopping is per restart: a restart whose own best has stalled is no longer rolled
+    out (in a batch of episodes too), and every restart runs exactly the full search's epochs up
+    to its stop (same draws), then keeps its value; the plan is the full search's best over what
+    ran. Checked against the full search of the same seed, restart by restart."""
+    from vpc.planning.search import stalled_restarts
+
+    model, ds = untrained
+    args = (model, ds.images[:2], ds.joints[:2], ds.images[:2, -1])
+    kw = dict(epochs=10, samples=3, restarts=3, seed=5, lr=0.3)
+    full = vpc.plan_batch(*args, **kw)
+    P, mi = 2, 0.01
+    stopped = vpc.plan_batch(*args, patience=P, min_improvement=mi, **kw)
+    H = np.stack([p.restart_loss_history for p in full], 1)  # (E, N, R)
+    stop = np.full(H.shape[1:], H.shape[0])  # the epochs each restart runs, from the full history
+    for e in range(1, H.shape[0] + 1):
+        stop = np.where((stop == H.shape[0]) & stalled_restarts(H[:e], P, mi), e, stop)
+    assert stop.min() < stop.max(), stop  # restarts stop at different epochs: the test can fail
+    for n, (a, b) in enumerate(zip(full, stopped)):
+        assert b.protocol["restart_epochs_run"] == stop[n].tolist()
+        assert b.protocol["epochs_run"] == stop.max() == len(b.loss_history)
+        for r in range(3):
+            k = stop[n, r]
+            np.testing.assert_allclose(b.restart_loss_history[:k, r], a.restart_loss_history[:k, r], rtol=1e-4)
+            assert np.all(b.restart_loss_history[k:, r] == b.restart_loss_history[k - 1, r])
+        ran = np.concatenate([a.restart_loss_history[: stop[n, r], r] for r in range(3)])
+        assert b.loss == pytest.approx(ran.min(), rel=1e-4)
+
+
 def test_bfloat16_planning_runs_the_same_search_in_bf16_and_keeps_float32_plans(trained):
     """precision="bfloat16": the rollouts run under bf16 autocast (so the numbers differ a little
     from float32, and do differ), the losses, the intention and the plan's arrays stay float32,

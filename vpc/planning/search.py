@@ -31,7 +31,7 @@ import contextlib
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Unpack
 
 import numpy as np
@@ -228,8 +228,9 @@ def _search(
             q0 = Gaussian(q0.mu.float(), q0.sigma.float())  # the intention stays float32
         if p.epochs == 0:
             best, history = _evaluate_start(model, pb, q0, p.restarts, batched)
+            restart_epochs = np.zeros((N, p.restarts), dtype=int)
         else:
-            best, history = _regress(model, pb, p, q0, gen, batched, grad_pass, progress, callback)
+            best, history, restart_epochs = _regress(model, pb, p, q0, gen, batched, grad_pass, progress, callback)
     start_loss = history[0].min(-1)  # (N,)
     seconds = (time.perf_counter() - t_start) / N
     proto = {**p.to_dict(), "batched": batched, "grad_pass": grad_pass, "seed": int(seed),
@@ -250,7 +251,8 @@ def _search(
                 model, ro[n : n + 1], loss=float(best.loss[n]), loss_terms=t, loss_history=history[:, n].min(-1),
                 restart_loss_history=history[:, n], mu=best.mu[n].numpy(), sigma=best.sigma[n].numpy(),
                 s0=best.s0[n].numpy(), best_epoch=int(best.epoch[n]), best_restart=int(best.restart[n]),
-                start_loss=float(start_loss[n]), seconds=seconds, prefix_len=pb.prefix_len, protocol=proto,
+                start_loss=float(start_loss[n]), seconds=seconds, prefix_len=pb.prefix_len,
+                protocol={**proto, "restart_epochs_run": restart_epochs[n].tolist()},
             )
         )
     return plans
@@ -315,6 +317,8 @@ def _regress(
     one_epoch = _PASSES[grad_pass] if S > 1 else _single_pass
     best = _Best.empty(N, D)
     history = np.zeros((E, N, R))
+    active = torch.ones((N, R), dtype=torch.bool)  # early stopping drops the restarts that stalled
+    restart_epochs = np.zeros((N, R), dtype=int)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -328,11 +332,13 @@ def _regress(
                 eps = torch.randn((N, R, S, D), generator=gen).to(dev)
             else:
                 eps = torch.zeros((N, R, 1, D), device=dev)
-            step = one_epoch(model, pb, q, eps, kl, batched)
+            step = one_epoch(model, pb, q, eps, kl, batched) if bool(active.all()) else \
+                _active_pass(one_epoch, model, pb, q, eps, kl, batched, active)
             if not torch.isfinite(step.loss).all():
                 raise PlanningError(f"the planning loss became non-finite at epoch {epoch + 1}; lower lr (now {p.lr})")
-            restart_best = step.sample_losses.min(-1).values.cpu()  # (N, R)
-            history[epoch] = restart_best.numpy()
+            restart_best = step.sample_losses.min(-1).values.cpu()  # (N, R); inf where stopped
+            history[epoch] = np.where(active.numpy(), restart_best.numpy(), history[epoch - 1])
+            restart_epochs += active.numpy()
             best.update(restart_best, step, q, epoch)
             opt.zero_grad(set_to_none=True)
             step.loss.sum().backward()
@@ -343,21 +349,40 @@ def _regress(
                 bar.set_postfix(best_loss=f"{mean_best:.5g}", refresh=False)
             if callback is not None:
                 callback(epoch + 1, mean_best)
-            if p.patience and _stalled(history[: epoch + 1], p.patience, p.min_improvement):
-                history = history[: epoch + 1]
-                break
+            if p.patience:
+                active &= ~torch.from_numpy(stalled_restarts(history[: epoch + 1], p.patience, p.min_improvement))
+                if not active.any():
+                    history = history[: epoch + 1]
+                    break
     finally:
         if bar is not None:
             bar.close()
-    return best, history
+    return best, history, restart_epochs
 
 
-def _stalled(history: np.ndarray, patience: int, min_improvement: float) -> bool:
-    """Early stopping: True when, for every episode, the best loss of the last ``patience``
-    epochs is not ``min_improvement`` (relative) below the best before them. ``history``
-    ``(epochs so far, N, R)``."""
+def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor,
+                 kl: Tensor, batched: bool, active: Tensor) -> _Step:
+    """``one_epoch`` over the restarts still running only (early stopping), as one restart of
+    each of A sub-episodes; the result is scattered back to ``(N, R)``, ``inf`` where stopped.
+    Each restart's numbers are those of the full pass (same draws; Adam is elementwise)."""
+    N, R = active.shape
+    dev = pb.goal.device
+    n, r = (i.to(dev) for i in torch.nonzero(active, as_tuple=True))
+    sub = replace(pb, obs_frames=pb.obs_frames[n], obs_motor=pb.obs_motor[n], goal=pb.goal[n])
+    part = one_epoch(model, sub, Gaussian(q.mu[n, r][:, None], q.sigma[n, r][:, None]), eps[n, r][:, None],
+                     kl[n, r][:, None], batched)
+    losses = part.sample_losses.new_full((N, R, part.sample_losses.shape[-1]), float("inf"))
+    losses[n, r] = part.sample_losses[:, 0]
+    s0 = part.s0.new_zeros((N, R, part.s0.shape[-1]))
+    s0[n, r] = part.s0[:, 0].detach()
+    return _Step(part.loss, s0, losses)
+
+
+def stalled_restarts(history: np.ndarray, patience: int, min_improvement: float) -> np.ndarray:
+    """Early stopping, ``(N, R)`` bool: the restarts whose best loss of the last ``patience``
+    epochs is not ``min_improvement`` (relative) below their best before them. ``history``
+    ``(epochs so far, N, R)``: each restart's best sample per epoch."""
     if history.shape[0] <= patience:
-        return False
-    best = history.min(-1)  # (E, N)
-    before, recent = best[:-patience].min(0), best[-patience:].min(0)
-    return bool(np.all(recent > before - min_improvement * np.abs(before)))
+        return np.zeros(history.shape[1:], dtype=bool)
+    before, recent = history[:-patience].min(0), history[-patience:].min(0)
+    return recent > before - min_improvement * np.abs(before)
