@@ -4,12 +4,12 @@ next to the default one's, on validation episodes (issue 12, items 3 and "must s
 One search with the given protocol (default the paper's 6 restarts x 16 samples x 50 epochs,
 no early stopping) over K episodes of ``--data`` in one batch, and the default protocol (an
 amortised model: its encoder's intention, 0 epochs). For each patience E two stopping rules
-are applied to the full search's loss histories: the planner's, per episode
-(:func:`vpc.planning.search.stalled_episodes` on the episode's best over its restarts), and,
-for comparison, per restart (each restart stopped on its own stall). An episode or restart
-runs the same epochs as in the full search up to its stop (same seed, same draws; the planner
-drops stopped episodes from the batch, tested), so the early-stopped plan is the best over what
-ran. It is the *same plan* when the full search's best was found before its stop. Printed per
+are applied to the full search's loss histories: the planner's, per restart
+(:func:`vpc.planning.search.stalled_restarts`: each restart stopped on its own stall), and, for
+comparison, per episode (all its restarts stopped when the episode's best over them stalls). A
+restart runs the same epochs as in the full search up to its stop (same seed, same draws; the
+planner drops stopped restarts from the batch, tested), so the early-stopped plan is the best
+over what ran. It is the *same plan* when the full search's best was found before its stop. Printed per
 rule and patience: the epochs until the last stop (mean over episodes), the rollouts saved,
 plans identical, and the mean ratio of the stopped best loss to the full search's.
 The pick order and grasp error of the full search's plans and of the default protocol's come
@@ -36,15 +36,18 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 def stop_epochs(history: np.ndarray, patience: int, min_improvement: float, rule: str) -> np.ndarray:
     """Epochs each restart of an early-stopped search runs, ``(R,)``, from its ``(E, R)``
-    history: ``rule`` "episode" (the planner's) or "restart" (each restart on its own stall)."""
-    from vpc.planning.search import stalled_episodes
+    history: ``rule`` "restart" (the planner's: each restart on its own stall) or "episode"
+    (every restart when the best over them stalls)."""
+    from vpc.planning.search import stalled_restarts
 
     E, R = history.shape
     stop = np.full(R, E)
     for e in range(1, E + 1):
         h = history[:e, None]  # (e, 1, R): one episode
-        stalled = (np.repeat(stalled_episodes(h, patience, min_improvement), R) if rule == "episode" else
-                   np.array([stalled_episodes(h[..., r:r + 1], patience, min_improvement)[0] for r in range(R)]))
+        if rule == "restart":
+            stalled = stalled_restarts(h, patience, min_improvement)[0]
+        else:
+            stalled = np.repeat(stalled_restarts(h.min(-1, keepdims=True), patience, min_improvement)[0], R)
         stop = np.where((stop == E) & stalled, e, stop)
     return stop
 
@@ -99,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     print("\nrule | patience | epochs until the last stop (mean) | rollouts saved | same plan | "
           "stopped / full best loss")
     print("--- | --- | --- | --- | --- | ---")
-    for rule, E in [(rule, E) for rule in ("episode", "restart") for E in a.patience]:
+    for rule, E in [(rule, E) for rule in ("restart", "episode") for E in a.patience]:
         stops = [stop_epochs(p.restart_loss_history, E, a.min_improvement, rule) for p in full]
         same = [p.best_epoch < s[p.best_restart] for p, s in zip(full, stops)]
         ratio = [float(min(p.restart_loss_history[: s[r], r].min() for r in range(len(s))) / p.loss_history.min())
@@ -107,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         row = {"epochs_run": float(np.mean([s.max() for s in stops])),
                "saved": 1 - float(np.mean([s.mean() for s in stops])) / a.epochs,
                "same_plan": float(np.mean(same)), "loss_ratio": float(np.mean(ratio))}
-        out["patience"][f"{rule} {E}" if rule == "restart" else str(E)] = row
+        out["patience"][f"{rule} {E}"] = row
         print(f"{rule} | {E} | {row['epochs_run']:.1f} | {100 * row['saved']:.0f} % | {sum(same)}/{len(same)} | "
               f"{row['loss_ratio']:.4f}")
     if a.json:

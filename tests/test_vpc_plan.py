@@ -162,29 +162,27 @@ def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
         vpc.plan(*args, patience=-1, **kw)
 
 
-def test_early_stopping_drops_each_stalled_episode_from_the_batch_and_leaves_the_others_unchanged(untrained):
-    """Early stopping is per episode: in a batch, an episode whose best has stalled is no longer
-    rolled out while the others go on, and every episode runs exactly the full search's epochs
-    up to its stop (same draws), then keeps its values; its plan is the full search's best over
-    what ran. Checked against the full search of the same seed, restart by restart."""
-    from vpc.planning.search import stalled_episodes
+def test_early_stopping_drops_each_stalled_restart_and_leaves_the_others_unchanged(untrained):
+    """Early stopping is per restart: a restart whose own best has stalled is no longer rolled
+    out (in a batch of episodes too), and every restart runs exactly the full search's epochs up
+    to its stop (same draws), then keeps its value; the plan is the full search's best over what
+    ran. Checked against the full search of the same seed, restart by restart."""
+    from vpc.planning.search import stalled_restarts
 
     model, ds = untrained
     args = (model, ds.images[:2], ds.joints[:2], ds.images[:2, -1])
-    kw = dict(epochs=12, samples=3, restarts=3, seed=5, lr=0.3)
+    kw = dict(epochs=10, samples=3, restarts=3, seed=5, lr=0.3)
     full = vpc.plan_batch(*args, **kw)
     P, mi = 2, 0.01
     stopped = vpc.plan_batch(*args, patience=P, min_improvement=mi, **kw)
     H = np.stack([p.restart_loss_history for p in full], 1)  # (E, N, R)
-    E = H.shape[0]
-    ep_stop = np.full(H.shape[1], E)  # the epochs each episode runs, from the full history
-    for e in range(1, E + 1):
-        ep_stop = np.where((ep_stop == E) & stalled_episodes(H[:e], P, mi), e, ep_stop)
-    assert ep_stop.min() < ep_stop.max(), ep_stop  # the episodes stop at different epochs: the test can fail
-    stop = np.repeat(ep_stop[:, None], 3, 1)
+    stop = np.full(H.shape[1:], H.shape[0])  # the epochs each restart runs, from the full history
+    for e in range(1, H.shape[0] + 1):
+        stop = np.where((stop == H.shape[0]) & stalled_restarts(H[:e], P, mi), e, stop)
+    assert stop.min() < stop.max(), stop  # restarts stop at different epochs: the test can fail
     for n, (a, b) in enumerate(zip(full, stopped)):
         assert b.protocol["restart_epochs_run"] == stop[n].tolist()
-        assert b.protocol["epochs_run"] == ep_stop.max() == len(b.loss_history)
+        assert b.protocol["epochs_run"] == stop.max() == len(b.loss_history)
         for r in range(3):
             k = stop[n, r]
             np.testing.assert_allclose(b.restart_loss_history[:k, r], a.restart_loss_history[:k, r], rtol=1e-4)

@@ -134,8 +134,8 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
     p.add_argument("--restarts", type=int, default=base.restarts,
                    help=f"independent restarts ({default(base.restarts, Protocol.restarts)})")
     p.add_argument("--patience", type=int, default=base.patience, metavar="E",
-                   help=f"early stopping: an episode's search stops once its best loss has not fallen by "
-                        f"{Protocol.min_improvement:g} (relative) for E epochs; the others in the batch go on "
+                   help=f"early stopping: a restart stops once its best loss has not fallen by "
+                        f"{Protocol.min_improvement:g} (relative) for E epochs, the search when all have "
                         f"(default {base.patience}: off, the paper's fixed epochs)")
     p.add_argument("--precision", choices=PRECISIONS, default=base.precision,
                    help=f"arithmetic of the rollouts (default {base.precision}); bfloat16 autocast pays only "

@@ -71,11 +71,11 @@ class Protocol:
         beta: KL weight (None: the model's ``config.beta``, paper 1e-5).
         prefix_len: Tg, the observed steps (None: the model's ``config.prefix_len``, 5).
         steps: T, the length of the planned sequence (None: the model's ``config.seq_len``; Te = T - 1).
-        patience: early stopping (0: off, the paper's fixed epochs): an episode's search stops
-            once its best loss has not fallen by more than ``min_improvement`` (relative) for
-            this many epochs in a row, and its samples are no longer rolled out (in a batch of
-            episodes, the others go on); the search ends when every episode has stopped.
-        min_improvement: the relative fall of an episode's best loss that counts as progress.
+        patience: early stopping (0: off, the paper's fixed epochs): a restart stops once its
+            best loss has not fallen by more than ``min_improvement`` (relative) for this many
+            epochs in a row, and its samples are no longer rolled out (in a batch of episodes
+            too); the search ends when every restart has stopped. What it saves is rollouts.
+        min_improvement: the relative fall of a restart's best loss that counts as progress.
         precision: ``"float32"`` (default) or ``"bfloat16"``: the rollouts run under bfloat16
             autocast (convolutions and matrix products in bf16; the losses, the intention and
             its Adam state stay float32). It pays where bf16 is native (AMX / AVX512-BF16 CPUs,

@@ -350,7 +350,7 @@ def _regress(
             if callback is not None:
                 callback(epoch + 1, mean_best)
             if p.patience:
-                active[torch.from_numpy(stalled_episodes(history[: epoch + 1], p.patience, p.min_improvement))] = False
+                active &= ~torch.from_numpy(stalled_restarts(history[: epoch + 1], p.patience, p.min_improvement))
                 if not active.any():
                     history = history[: epoch + 1]
                     break
@@ -362,10 +362,9 @@ def _regress(
 
 def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor,
                  kl: Tensor, batched: bool, active: Tensor) -> _Step:
-    """``one_epoch`` over the restarts still running only (early stopping drops the episodes that
-    stalled), as one restart of each of A sub-episodes; the result is scattered back to
-    ``(N, R)``, ``inf`` where stopped. Each restart's numbers are those of the full pass (same
-    draws; Adam is elementwise)."""
+    """``one_epoch`` over the restarts still running only (early stopping), as one restart of
+    each of A sub-episodes; the result is scattered back to ``(N, R)``, ``inf`` where stopped.
+    Each restart's numbers are those of the full pass (same draws; Adam is elementwise)."""
     N, R = active.shape
     dev = pb.goal.device
     n, r = (i.to(dev) for i in torch.nonzero(active, as_tuple=True))
@@ -379,16 +378,17 @@ def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem
     return _Step(part.loss, s0, losses)
 
 
-def stalled_episodes(history: np.ndarray, patience: int, min_improvement: float) -> np.ndarray:
-    """Early stopping, ``(N,)`` bool: the episodes whose best loss (over all restarts) of the
-    last ``patience`` epochs is not ``min_improvement`` (relative) below their best before them.
-    ``history`` ``(epochs so far, N, R)``: each restart's best sample per epoch.
+def stalled_restarts(history: np.ndarray, patience: int, min_improvement: float) -> np.ndarray:
+    """Early stopping, ``(N, R)`` bool: the restarts whose best loss of the last ``patience``
+    epochs is not ``min_improvement`` (relative) below their best before them. ``history``
+    ``(epochs so far, N, R)``: each restart's best sample per epoch.
 
-    Per episode, not per restart: stopping each restart on its own stall saved more rollouts
-    but stopped restarts that later found the best (2026-12-18, 4 validation episodes, paper
-    protocol; docs/planning_quality.md)."""
+    Per restart rather than per episode (an episode stopped when its best over all restarts
+    stalls): on one paper-protocol search of 4 validation episodes (2026-12-18,
+    ``bench/early_stopping.py``, docs/planning_quality.md) the per-restart rule saved more
+    rollouts at a smaller loss cost at every patience (10: 57 % saved, best loss +1.5 %;
+    per episode 48 %, +1.6 %)."""
     if history.shape[0] <= patience:
-        return np.zeros(history.shape[1], dtype=bool)
-    best = history.min(-1)  # (E, N)
-    before, recent = best[:-patience].min(0), best[-patience:].min(0)
+        return np.zeros(history.shape[1:], dtype=bool)
+    before, recent = history[:-patience].min(0), history[-patience:].min(0)
     return recent > before - min_improvement * np.abs(before)
