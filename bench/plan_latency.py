@@ -76,9 +76,9 @@ def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
-    """One measurement, in this process."""
-    import numpy as np
+def _problem(preset: str, threads: int, T: int):
+    """The benchmark's planning problem: an untrained ``preset`` model (seed 0; the cost does not
+    depend on the weights) and a synthetic T-step episode's frames, joints ``(2, T, 8)`` and goal."""
     import torch
 
     import vpc
@@ -90,7 +90,14 @@ def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
     joints = np.stack([e["joints"] for e in ep])
     torch.manual_seed(0)
     model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
-    frames, goal = ep[0]["images"], ep[0]["images"][-1]
+    return model, ep[0]["images"], joints, ep[0]["images"][-1]
+
+
+def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
+    """One measurement, in this process."""
+    import vpc
+
+    model, frames, joints, goal = _problem(preset, threads, T)
     kw = dict(epochs=epochs, samples=16, restarts=6, seed=0)
     if mode == "sequential":
         kw["batched"] = False
@@ -121,20 +128,11 @@ def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
 def profile_epoch(preset: str, threads: int, T: int, top: int = 15) -> list[dict]:
     """torch.profiler over one epoch of the full protocol (batched): the top operators by
     self CPU time, with their share of the epoch and their call counts."""
-    import numpy as np
-    import torch
     from torch.profiler import ProfilerActivity, profile
 
     import vpc
-    from vpc.synthetic import make_episode
 
-    torch.set_num_threads(threads)
-    rng = np.random.default_rng(0)
-    ep = [make_episode(rng, T, 64, "RGB") for _ in range(2)]
-    joints = np.stack([e["joints"] for e in ep])
-    torch.manual_seed(0)
-    model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
-    frames, goal = ep[0]["images"], ep[0]["images"][-1]
+    model, frames, joints, goal = _problem(preset, threads, T)
     vpc.plan(model, frames, joints[0], goal, epochs=1, samples=2, restarts=1)  # warm-up
     t0 = time.perf_counter()
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
@@ -157,20 +155,11 @@ def count_flops(preset: str, threads: int, T: int) -> dict:
     """Floating-point operations of the full protocol, counted by torch's FlopCounterMode over the
     start's evaluation and one epoch (matrix products and convolutions, forward and backward; the
     elementwise work, resampling by grid_sample and copies are not counted): per epoch and for 50."""
-    import numpy as np
-    import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     import vpc
-    from vpc.synthetic import make_episode
 
-    torch.set_num_threads(threads)
-    rng = np.random.default_rng(0)
-    ep = [make_episode(rng, T, 64, "RGB") for _ in range(2)]
-    joints = np.stack([e["joints"] for e in ep])
-    torch.manual_seed(0)
-    model = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset(preset), joints).eval()
-    frames, goal = ep[0]["images"], ep[0]["images"][-1]
+    model, frames, joints, goal = _problem(preset, threads, T)
     kw = dict(samples=16, restarts=6, seed=0)
     counts = []
     for epochs in (1, 2):  # the difference is one epoch; the rest is the start and the final rollout
