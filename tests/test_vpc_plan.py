@@ -74,7 +74,7 @@ def test_planning_recovers_a_training_episodes_intention(trained):
         h = p.loss_history
         assert h.shape == (20,) and p.restart_loss_history.shape == (20, 2)
         assert h[-5:].min() < 0.9 * h[0], h
-        assert p.loss == pytest.approx(h.min(), rel=1e-4)
+        assert p.loss == pytest.approx(min(h.min(), p.start_loss), rel=1e-4)
         assert p.loss <= p.start_loss
 
 
@@ -145,6 +145,39 @@ def test_plan_batch_plans_episodes_independently(untrained):
     assert not np.array_equal(plans[0].frames, plans[1].frames)
 
 
+def test_error_regression_returns_its_start_when_no_evaluated_sample_beats_it(untrained, monkeypatch):
+    """The start's mean is the search's first candidate: the plan is the best of the start and
+    every sample. With every sample made worse than the start (the selection's losses raised by
+    a constant), the plan is the start's mean itself with its own loss (best_epoch -1); without
+    that, on several seeds and a large step, L_p(plan) <= L_p(start) and start_loss is L_p of
+    the start's mean as simulate() computes it."""
+    import vpc.planning.search as search
+
+    model, ds = untrained
+    args = (model, ds.images[:2], ds.joints[:2], ds.images[:2, -1])
+    prior = model.intention.prior()
+    mu0 = prior.mu[0].detach().numpy()
+    start = vpc.simulate(model, mu0, ds.images[0], ds.joints[0], ds.images[0, -1], mu=mu0,
+                         sigma=prior.sigma[0].detach().numpy())
+    free = vpc.plan_batch(*args, epochs=4, samples=3, restarts=2, seed=0, lr=0.5)
+    assert free[0].start_loss == pytest.approx(start.loss, rel=1e-4)
+    real = search.sample_losses
+    monkeypatch.setattr(search, "sample_losses", lambda *a, **k: real(*a, **k) + 1e6)
+    worse = vpc.plan_batch(*args, epochs=4, samples=3, restarts=2, seed=0, lr=0.5)
+    for p in worse:
+        assert p.best_epoch == -1 and p.loss == pytest.approx(p.start_loss, rel=1e-5)
+        np.testing.assert_allclose(p.s0, mu0, atol=1e-6)
+        assert p.loss_history.min() > p.start_loss  # every sample was worse, and none was returned
+    np.testing.assert_allclose(worse[0].joints, start.joints, atol=1e-5)
+    monkeypatch.setattr(search, "sample_losses", real)
+    improved = 0
+    for seed in range(4):
+        for p in vpc.plan_batch(*args, epochs=4, samples=3, restarts=2, seed=seed, lr=0.5):
+            assert p.loss <= p.start_loss
+            improved += p.best_epoch >= 0
+    assert improved > 0  # the samples can win too: the start is a candidate, not the answer
+
+
 def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
     """patience=E: the search stops once every episode's best loss has not fallen by
     min_improvement for E epochs; the plan keeps the best found and says how many epochs ran.
@@ -157,7 +190,7 @@ def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
     assert full.protocol["epochs_run"] == 12 and len(full.loss_history) == 12
     stuck = vpc.plan(*args, lr=1e-9, patience=3, min_improvement=0.5, **kw)
     assert stuck.protocol["epochs_run"] == 4 and stuck.restart_loss_history.shape == (4, 2)
-    assert stuck.loss == pytest.approx(stuck.loss_history.min())
+    assert stuck.loss == pytest.approx(min(stuck.loss_history.min(), stuck.start_loss))
     with pytest.raises(PlanningError, match="patience must be >= 0"):
         vpc.plan(*args, patience=-1, **kw)
 
@@ -188,7 +221,7 @@ def test_early_stopping_drops_each_stalled_restart_and_leaves_the_others_unchang
             np.testing.assert_allclose(b.restart_loss_history[:k, r], a.restart_loss_history[:k, r], rtol=1e-4)
             assert np.all(b.restart_loss_history[k:, r] == b.restart_loss_history[k - 1, r])
         ran = np.concatenate([a.restart_loss_history[: stop[n, r], r] for r in range(3)])
-        assert b.loss == pytest.approx(ran.min(), rel=1e-4)
+        assert b.loss == pytest.approx(min(ran.min(), b.start_loss), rel=1e-4)
 
 
 def test_bfloat16_planning_runs_the_same_search_in_bf16_and_keeps_float32_plans(trained):

@@ -46,8 +46,10 @@ class Plan:
 
     ``loss_history[e]`` is the lowest L_p of epoch e over all restarts and samples;
     ``restart_loss_history[e, r]`` that of restart r. ``loss`` is the plan's own L_p (the lowest
-    seen), ``loss_terms`` its parts. ``mu, sigma`` are the intention of the restart that produced
-    the plan at the epoch it was drawn, ``s0`` the drawn initial state itself.
+    of everything the search evaluated: the start's mean and every sample), ``loss_terms`` its
+    parts, ``start_loss`` L_p of the start's mean (``loss <= start_loss``). ``mu, sigma`` are the
+    intention of the restart that produced the plan at the epoch it was drawn, ``s0`` the drawn
+    initial state itself; ``best_epoch = -1``: the plan is the start's mean.
     """
 
     frames: np.ndarray

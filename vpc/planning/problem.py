@@ -2,14 +2,23 @@ r"""The planning problem of N episodes and its loss L_p (the paper's planning lo
 
 .. math::
 
-    L_p = \sum_{t=k}^{T_g - 1} (L_{v,t} + L_{m,t}) \;+\; L_{v,T_e} \;+\; \beta\, \mathrm{KL}(q \,\|\, p)
+    L_p = \sum_{t=k}^{T_g - 1} (L^w_{v,t} + L_{m,t}) \;+\; L^w_{v,T_e} \;+\; \beta\, \mathrm{KL}(q \,\|\, p),
+    \qquad L^w_{v,t} = \sum_{px} (1 + \lambda_c\, r_{px}(\tilde v_t))\, e_{t,px}
 
-with :math:`L_{v,t}, L_{m,t}` as in training (:meth:`VPCNetwork.step_losses`), :math:`T_e = T - 1`,
+with :math:`e_{t,px}` the per-pixel vision error of training (:meth:`VPCNetwork.pixel_errors`),
+:math:`r` the chroma ramp of the target image (:func:`vpc.model.pixel_weight.colour_weights`,
+0 on the table and the arm, 1 on the blocks), :math:`\lambda_c` the protocol's
+``colour_weight`` (0: the paper's loss), :math:`L_{m,t}` as in training, :math:`T_e = T - 1`,
 :math:`k` = :attr:`VPCNetwork.loss_start` (1 for a model trained with ``observe_prefix``, whose
 first frame is an input, not a prediction; 0 paper-exact) and :math:`p` the learned prior. The
 goal term compares both the predicted frame and the peripheral image at :math:`T_e` with the
 goal image. A model trained with ``observe_prefix`` is fed the observed prefix for
 :math:`t < T_g` here too (:meth:`VPCNetwork.rollout`).
+
+Each vision term is kept in two parts, the plain sum (``*_vision``) and its block part
+:math:`\sum_{px} r_{px} e_{t,px}` (``*_colour``), so that :math:`L_p` of any
+:math:`\lambda_c` and :math:`\beta` is a sum of recorded terms (:func:`total`; the planning-loss
+bench ranks plans under many of them from one set of rollouts).
 
 Only the steps the loss reads are kept in the rollouts of the search (:func:`loss_steps`):
 the prefix :math:`k..T_g-1` and :math:`T_e`.
@@ -18,7 +27,7 @@ the prefix :math:`k..T_g-1` and :math:`T_e`.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,6 +37,7 @@ from torch import Tensor
 from ..data import frames_to_tensor
 from ..errors import PlanningError
 from ..model.network import Rollout, VPCNetwork
+from ..model.pixel_weight import colour_weights
 from .protocol import Protocol
 
 #: The rollout fields the planning loss needs.
@@ -45,6 +55,13 @@ class Problem:
     prefix_len: int
     loss_start: int
     beta: float
+    colour_weight: float = 0.0
+    obs_ramp: Tensor = field(init=False)  # (N, Tg, 1, H, W) chroma ramp r of the observed frames
+    goal_ramp: Tensor = field(init=False)  # (N, 1, H, W) that of the goal images
+
+    def __post_init__(self) -> None:
+        self.obs_ramp = colour_weights(self.obs_frames, 1.0) - 1
+        self.goal_ramp = colour_weights(self.goal, 1.0) - 1
 
     @property
     def N(self) -> int:
@@ -106,7 +123,7 @@ def prepare(
     with torch.no_grad():
         obs_motor = model.encode_joints(torch.from_numpy(np.stack([j[:Tg] for j in js])).to(dev))
     goal = frames_to_tensor(np.stack(gs)).to(dev)
-    return Problem(obs_frames, obs_motor, goal, p.steps, Tg, model.loss_start, p.beta), p
+    return Problem(obs_frames, obs_motor, goal, p.steps, Tg, model.loss_start, p.beta, p.colour_weight), p
 
 
 def loss_steps(pb: Problem) -> list[int]:
@@ -129,7 +146,8 @@ def generate(
 
 def loss_terms(ro: Rollout, pb: Problem, episode: Tensor) -> dict[str, Tensor]:
     """Per-rollout planning-loss terms ``(B,)`` (without the KL), from a whole rollout or one
-    that kept only the :func:`loss_steps`."""
+    that kept only the :func:`loss_steps`: ``prefix_vision``, ``prefix_colour``,
+    ``prefix_motor``, ``goal_vision`` and ``goal_colour`` (module docstring)."""
     k, Tg = pb.loss_start, pb.prefix_len
     steps = loss_steps(pb)
     pos = (lambda t: t) if ro.frame.shape[1] == pb.steps else steps.index  # noqa: E731
@@ -141,21 +159,27 @@ def loss_terms(ro: Rollout, pb: Problem, episode: Tensor) -> dict[str, Tensor]:
             background=None, read_memory=None, foreground=None, attention=None,
             motor_logp=ro.motor_logp[:, a:b], inputs=None, input_motor=None,
         )
-        v, m = VPCNetwork.step_losses(sub, pb.obs_frames[episode, k:Tg], pb.obs_motor[episode, k:Tg])
-        terms["prefix_vision"], terms["prefix_motor"] = v.sum(1), m.sum(1)
+        err = VPCNetwork.pixel_errors(sub, pb.obs_frames[episode, k:Tg])
+        terms["prefix_vision"] = err.sum((1, 2, 3, 4))
+        terms["prefix_colour"] = (pb.obs_ramp[episode, k:Tg] * err).sum((1, 2, 3, 4))
+        terms["prefix_motor"] = VPCNetwork.motor_kl(sub, pb.obs_motor[episode, k:Tg]).sum(1)
     else:
         zero = ro.frame.new_zeros(ro.frame.shape[0])
-        terms["prefix_vision"], terms["prefix_motor"] = zero, zero
+        terms["prefix_vision"], terms["prefix_colour"], terms["prefix_motor"] = zero, zero, zero
     goal = pb.goal[episode]
-    terms["goal_vision"] = ((ro.frame[:, -1] - goal) ** 2).sum((1, 2, 3)) + (
-        (ro.peripheral[:, -1] - goal) ** 2
-    ).sum((1, 2, 3))
+    err = (ro.frame[:, -1] - goal) ** 2 + (ro.peripheral[:, -1] - goal) ** 2
+    terms["goal_vision"] = err.sum((1, 2, 3))
+    terms["goal_colour"] = (pb.goal_ramp[episode] * err).sum((1, 2, 3))
     return terms
 
 
-def total(terms: dict[str, Tensor], kl: Tensor, beta: float) -> Tensor:
-    """L_p from its terms and the KL."""
-    return terms["prefix_vision"] + terms["prefix_motor"] + terms["goal_vision"] + beta * kl
+def total(terms: dict[str, Tensor], kl: Tensor, beta: float, colour_weight: float = 0.0) -> Tensor:
+    """L_p from its terms and the KL (module docstring): ``beta`` the KL weight, ``colour_weight``
+    lambda_c of the block pixels in both vision terms."""
+    vision = terms["prefix_vision"] + terms["goal_vision"]
+    if colour_weight:
+        vision = vision + colour_weight * (terms["prefix_colour"] + terms["goal_colour"])
+    return vision + terms["prefix_motor"] + beta * kl
 
 
 def sample_losses(model: VPCNetwork, pb: Problem, s0: Tensor, kl: Tensor, batched: bool) -> Tensor:
@@ -167,13 +191,13 @@ def sample_losses(model: VPCNetwork, pb: Problem, s0: Tensor, kl: Tensor, batche
     flat = s0.reshape(-1, D)
     if batched:
         ro = generate(model, flat, pb, episode, PLAN_LOSS_FIELDS, loss_only=True)
-        out = total(loss_terms(ro, pb, episode), kl_all, pb.beta)
+        out = total(loss_terms(ro, pb, episode), kl_all, pb.beta, pb.colour_weight)
     else:
         parts = []
         for i in range(flat.shape[0]):
             e = episode[i : i + 1]
             ro = generate(model, flat[i : i + 1], pb, e, PLAN_LOSS_FIELDS, loss_only=True)
-            parts.append(total(loss_terms(ro, pb, e), kl_all[i : i + 1], pb.beta))
+            parts.append(total(loss_terms(ro, pb, e), kl_all[i : i + 1], pb.beta, pb.colour_weight))
         out = torch.cat(parts)
     return out.reshape(N, R, S)
 

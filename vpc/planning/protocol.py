@@ -51,6 +51,7 @@ class ProtocolFields(TypedDict, total=False):
     patience: int
     min_improvement: float
     precision: str
+    colour_weight: float
 
 
 #: The arithmetic a search can run in (:attr:`Protocol.precision`).
@@ -80,6 +81,9 @@ class Protocol:
             autocast (convolutions and matrix products in bf16; the losses, the intention and
             its Adam state stay float32). It pays where bf16 is native (AMX / AVX512-BF16 CPUs,
             GPUs); elsewhere it is emulated and slower (docs/planning_quality.md).
+        colour_weight: lambda_c of L_p's vision terms: the block pixels (the target's chroma
+            ramp, as in training's ``vision_colour_weight``) weigh ``1 + colour_weight``
+            (:mod:`vpc.planning.problem`); 0 is the paper's unweighted loss.
     """
 
     epochs: int | None = None
@@ -92,6 +96,7 @@ class Protocol:
     patience: int = 0
     min_improvement: float = 1e-3
     precision: str = "float32"
+    colour_weight: float = 0.0
 
     def with_fields(self, **changes: Any) -> Protocol:
         """This protocol with ``changes`` (field names of :class:`ProtocolFields`); an unknown
@@ -118,6 +123,7 @@ class Protocol:
             patience=int(self.patience),
             min_improvement=float(self.min_improvement),
             precision=str(self.precision),
+            colour_weight=float(self.colour_weight),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -139,6 +145,8 @@ class Protocol:
             raise PlanningError(f"precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
         if not self.min_improvement >= 0:
             raise PlanningError(f"min_improvement must be >= 0, not {self.min_improvement}")
+        if not self.colour_weight >= 0:
+            raise PlanningError(f"colour_weight must be >= 0 (0: the paper's unweighted vision loss), not {self.colour_weight}")
         if not self.beta >= 0:
             raise PlanningError(f"beta must be >= 0, not {self.beta}")
         if self.steps < 2:

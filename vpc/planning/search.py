@@ -2,8 +2,13 @@
 
 Only the intention (mu, sigma) of s0 is optimised, by Adam, with the network's weights frozen.
 Every epoch of a restart draws ``samples`` s0 = mu + eps sigma; the one with the lowest L_p
-(:mod:`vpc.planning.problem`) drives that restart's update, and the lowest-L_p sample seen over
-all epochs and restarts is the plan.
+(:mod:`vpc.planning.problem`) drives that restart's update.
+
+**The plan is the best of everything the search evaluated.** The start's mean s0 = mu_0 is
+evaluated first and is a candidate like every sample: the plan is the lowest-L_p s0 among the
+start's mean and all samples of all epochs and restarts (ties keep the earlier one). So
+L_p(plan) <= L_p(start) always, and a search that finds nothing better returns its start
+(``best_epoch = -1``). ``start_loss`` is L_p of the start's mean, ``loss`` that of the plan.
 
 Where it starts: the prior (``intention="free"``, the paper), or the amortised encoder's output
 for (observed prefix, goal image) (``intention="amortised"``: semi-amortised inference). Every
@@ -187,9 +192,16 @@ class _Best:
     restart: Tensor
 
     @classmethod
-    def empty(cls, N: int, D: int) -> _Best:
-        return cls(torch.full((N,), float("inf")), torch.zeros(N, D), torch.zeros(N, D), torch.zeros(N, D),
-                   torch.full((N,), -1, dtype=torch.long), torch.full((N,), -1, dtype=torch.long))
+    def start(cls, model: VPCNetwork, pb: Problem, q0: Gaussian, batched: bool) -> _Best:
+        """The start's mean s0 = mu_0 of each episode, evaluated under L_p (with the KL of q_0):
+        the first candidate of every search (``epoch = -1``, restart 0)."""
+        N, D = pb.N, q0.mu.shape[-1]
+        mu, sigma = q0.mu.expand(N, D), q0.sigma.expand(N, D)
+        with torch.no_grad():
+            kl0 = model.intention.kl(Gaussian(mu, sigma))
+            loss = restart_losses(model, pb, mu[:, None], kl0[:, None], batched)[:, 0].float().cpu()
+        never = torch.full((N,), -1, dtype=torch.long)
+        return cls(loss, mu.cpu().clone(), mu.cpu().clone(), sigma.cpu().clone(), never, torch.zeros(N, dtype=torch.long))
 
     def update(self, restart_best: Tensor, step: _Step, q: Gaussian, epoch: int) -> None:
         """Keep each episode's best of ``restart_best`` ``(N, R)`` where it beats the best so far."""
@@ -226,12 +238,13 @@ def _search(
         with torch.no_grad():
             q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)  # (1 or N, D)
             q0 = Gaussian(q0.mu.float(), q0.sigma.float())  # the intention stays float32
-        if p.epochs == 0:
-            best, history = _evaluate_start(model, pb, q0, p.restarts, batched)
+        best = _Best.start(model, pb, q0, batched)
+        start_loss = best.loss.clone()  # (N,) L_p of the start's mean
+        if p.epochs == 0:  # the plan is the start's mean; its loss is the history's one row
+            history = start_loss.numpy()[None, :, None].repeat(p.restarts, -1)
             restart_epochs = np.zeros((N, p.restarts), dtype=int)
         else:
-            best, history, restart_epochs = _regress(model, pb, p, q0, gen, batched, grad_pass, progress, callback)
-    start_loss = history[0].min(-1)  # (N,)
+            history, restart_epochs = _regress(model, pb, p, q0, best, gen, batched, grad_pass, progress, callback)
     seconds = (time.perf_counter() - t_start) / N
     proto = {**p.to_dict(), "batched": batched, "grad_pass": grad_pass, "seed": int(seed),
              "start": "encoder" if intention.amortised else "prior", "episodes_in_batch": N,
@@ -273,31 +286,21 @@ def _precision(p: Protocol, device: torch.device) -> contextlib.AbstractContextM
     return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
-def _evaluate_start(model: VPCNetwork, pb: Problem, q0: Gaussian, R: int, batched: bool) -> tuple[_Best, np.ndarray]:
-    """No search: the plan is the start's mean (the amortised encoder's output); its loss is
-    the history's one row ``(1, N, R)``."""
-    N, D = pb.N, q0.mu.shape[-1]
-    mu, sigma = q0.mu.expand(N, D), q0.sigma.expand(N, D)
-    with torch.no_grad():
-        kl0 = model.intention.kl(Gaussian(mu, sigma))
-        start = restart_losses(model, pb, mu[:, None], kl0[:, None], batched)[:, 0].cpu()
-    zero = torch.zeros(N, dtype=torch.long)
-    best = _Best(start, mu.cpu(), mu.cpu(), sigma.cpu(), zero, zero.clone())
-    return best, start.numpy()[None, :, None].repeat(R, -1)
-
-
 def _regress(
     model: VPCNetwork,
     pb: Problem,
     p: Protocol,
     q0: Gaussian,
+    best: _Best,
     gen: torch.Generator,
     batched: bool,
     grad_pass: str,
     progress: bool,
     callback: Callable[[int, float], None] | None,
-) -> tuple[_Best, np.ndarray]:
-    """The epochs of error regression; the best sample and the history ``(E, N, R)``."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The epochs of error regression from ``q0``; ``best`` (the start's mean, evaluated) is
+    updated in place with every sample that beats it. Returns the history ``(E, N, R)`` (each
+    restart's best sample per epoch) and the epochs each restart ran ``(N, R)``."""
     intention = model.intention
     stochastic = intention.stochastic
     N, R, S, E = pb.N, p.restarts, p.samples, p.epochs
@@ -315,7 +318,6 @@ def _regress(
         params.append(raw)
     opt = torch.optim.Adam(params, lr=p.lr)
     one_epoch = _PASSES[grad_pass] if S > 1 else _single_pass
-    best = _Best.empty(N, D)
     history = np.zeros((E, N, R))
     active = torch.ones((N, R), dtype=torch.bool)  # early stopping drops the restarts that stalled
     restart_epochs = np.zeros((N, R), dtype=int)
@@ -357,7 +359,7 @@ def _regress(
     finally:
         if bar is not None:
             bar.close()
-    return best, history, restart_epochs
+    return history, restart_epochs
 
 
 def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor,
