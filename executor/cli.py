@@ -126,7 +126,7 @@ def _cmd_view(args) -> int:
     from executor.viewer import Viewer
 
     res = json.loads((d / "result.json").read_text())
-    v = Viewer()
+    v = Viewer(host=args.host)
     blocks = np.zeros((3, 7))
     blocks[:, :3] = res["scene"]["blocks"]
     blocks[:, 3] = 1
@@ -307,7 +307,10 @@ def _add_view_parser(sub) -> None:
 
     v = add_subcommand(sub, "view", _cmd_view)
     v.add_argument("result_dir", help="directory written by vpc-stack run or demo")
-    v.add_argument("--serve", action="store_true", help="start a live meshcat server on 127.0.0.1")
+    v.add_argument("--serve", action="store_true", help="start a live meshcat server (on --host)")
+    v.add_argument("--host", default="127.0.0.1",
+                   help="interface the live server binds (default 127.0.0.1: this machine only; "
+                        "0.0.0.0 exposes it to the network)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,17 +2,25 @@
 optional ghost of the planned motion, standalone HTML export (:func:`save_replay` for a
 plan-then-execute result) and a live server.
 
-The meshcat wheel bundles its viewer JavaScript, so both the live server (127.0.0.1) and the
-exported page work offline. ``static_html()`` inlines everything into one file.
+The meshcat wheel bundles its viewer JavaScript, so both the live server and the exported page
+work offline. ``static_html()`` inlines everything into one file. The server is
+:mod:`executor.meshcat_server`: bound to 127.0.0.1 unless ``host`` says otherwise, ended with
+its parent, and with ``web=False`` (the standalone-page export of ``run`` and ``demo``) it opens
+no network port at all (the scene travels over a ZeroMQ IPC socket).
 """
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from executor import meshcat_server
+from executor.errors import ExecutorError
+from executor.meshcat_server import LOCALHOST
 from robots import panda
 from robots.scene import (BLOCK_COLORS, BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, TABLE_CENTER,
                           TABLE_HALF_SIZE)
@@ -40,14 +48,25 @@ class Viewer:
     Args:
         zmq_url: connect to a running meshcat server instead of starting one.
         ghost: also load a translucent second robot (its collision meshes) for the planned motion.
+        host: the interface the started server's web page binds (default 127.0.0.1 only).
+        web: serve the page over HTTP (a live viewer); False opens no port (HTML export only).
     """
 
-    def __init__(self, zmq_url: str | None = None, ghost: bool = False):
+    def __init__(self, zmq_url: str | None = None, ghost: bool = False, host: str = LOCALHOST,
+                 web: bool = True):
         import meshcat
         import meshcat.geometry as g
         from pinocchio.visualize import MeshcatVisualizer
 
-        self.vis = meshcat.Visualizer(zmq_url=zmq_url) if zmq_url else meshcat.Visualizer()
+        self._server: meshcat_server.Server | None = None
+        self._ipc_dir: str | None = None
+        if zmq_url is None:
+            if not web:
+                self._ipc_dir = tempfile.mkdtemp(prefix="vpc-meshcat-")
+            self._server = meshcat_server.start(
+                host=host, web=web, zmq_url=None if web else f"ipc://{self._ipc_dir}/meshcat.ipc")
+            zmq_url = self._server.zmq_url
+        self.vis = meshcat.Visualizer(zmq_url=zmq_url)
         self.robot = panda.build_pinocchio()
         self._viz = MeshcatVisualizer(self.robot.model, self.robot.collision_model,
                                       self.robot.visual_model)
@@ -76,6 +95,11 @@ class Viewer:
 
     @property
     def url(self) -> str:
+        """The live viewer's web address (a viewer made with ``web=False`` has none)."""
+        if self._server is not None:
+            if self._server.web_url is None:
+                raise ExecutorError("this viewer serves no web page (web=False); export it with save_html")
+            return self._server.web_url
         return self.vis.url()
 
     def _node_transforms(self, viz, q8: np.ndarray) -> dict[str, np.ndarray]:
@@ -136,17 +160,18 @@ class Viewer:
         return atomic_write_text(path, self.static_html())
 
     def close(self) -> None:
-        proc = getattr(self.vis.window, "server_proc", None)
-        if proc is not None:
-            proc.kill()
-            proc.wait()
+        """Stop the server this viewer started (a connected one is left running)."""
+        if self._server is not None:
+            self._server.stop()
+        if self._ipc_dir is not None:
+            shutil.rmtree(self._ipc_dir, ignore_errors=True)
 
 
 def save_replay(result: Result, path: str | Path) -> Path:
     """The standalone replay page of a plan-then-execute result: the executed rollout, and the
     plan as a translucent ghost. A plan that was not executed is shown alone, the blocks where
     they start."""
-    v = Viewer(ghost=True)
+    v = Viewer(ghost=True, web=False)  # an export: no network port
     try:
         planned = result.planned
         if result.rollout is not None:

@@ -100,3 +100,59 @@ def test_html_renders_robot_in_headless_chromium(replay_html, tmp_path):
     blockish = ((img[..., 0] > 150) & (img[..., 1] < 80) & (img[..., 2] < 80)).sum()
     assert grey[40:].sum() > 300, grey.sum()  # skip the "Open Controls" bar at the top
     assert blockish > 5
+
+
+def _listening(pid: int) -> list[tuple[str, int]]:
+    import psutil
+
+    return [(c.laddr.ip, c.laddr.port) for c in psutil.Process(pid).net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN]
+
+
+def test_view_serve_binds_localhost_only_and_its_server_dies_with_the_parent(tmp_path):
+    """`vpc-stack view --serve`: every socket the meshcat server listens on is 127.0.0.1, and
+    after a SIGKILL of vpc-stack the server exits and its ports close within 5 s. A viewer that
+    only exports the standalone page (run, demo) listens on no network port at all."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    from executor.viewer import Viewer
+
+    d = tmp_path / "out"
+    d.mkdir()
+    (d / "replay.html").write_text("<html></html>")
+    (d / "result.json").write_text(json.dumps({"scene": {"blocks": [[0.5, -0.1, 0.025], [0.5, 0.0, 0.025],
+                                                                   [0.5, 0.1, 0.025]]}}))
+    cli = subprocess.Popen([sys.executable, "-m", "executor.cli", "view", str(d), "--serve"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        while not lines or "meshcat server at" not in lines[-1]:
+            lines.append(cli.stdout.readline())
+            assert lines[-1], (lines, cli.stderr.read())  # it exited before serving
+        assert "meshcat server at http://127.0.0.1:" in lines[-1], lines
+        (server,) = psutil.Process(cli.pid).children()
+        ports = _listening(server.pid)
+        assert ports and all(ip == "127.0.0.1" for ip, _ in ports), ports
+    finally:
+        cli.kill()
+        cli.wait()
+    t0 = time.monotonic()
+    while server.is_running() and server.status() != psutil.STATUS_ZOMBIE and time.monotonic() - t0 < 5:
+        time.sleep(0.1)
+    assert not server.is_running() or server.status() == psutil.STATUS_ZOMBIE, "the server outlived its parent"
+    busy = {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+    assert not busy & set(ports), busy & set(ports)
+
+    v = Viewer(web=False)
+    try:
+        assert _listening(v._server.proc.pid) == []
+        with pytest.raises(Exception, match="serves no web page"):
+            v.url
+        assert len(v.static_html()) > 100_000
+    finally:
+        v.close()
