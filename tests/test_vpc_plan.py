@@ -178,6 +178,29 @@ def test_error_regression_returns_its_start_when_no_evaluated_sample_beats_it(un
     assert improved > 0  # the samples can win too: the start is a candidate, not the answer
 
 
+def test_the_planning_loss_weighs_the_block_pixels_as_training_did(untrained):
+    """L_p's vision terms weigh the target's block pixels by 1 + colour_weight: the loss of one
+    intention is the plain loss plus colour_weight times the recorded block parts; by default
+    the weight is the model's training vision_colour_weight, the paper's protocol keeps 0."""
+    model, ds = untrained
+    args = (model, ds.images[0], ds.joints[0], ds.images[0, -1])
+    plain = vpc.plan(*args, epochs=0, colour_weight=0.0)
+    weighted = vpc.plan(*args, epochs=0, colour_weight=20.0)
+    t = plain.loss_terms
+    assert {"prefix_colour", "goal_colour"} <= set(t) and t["goal_colour"] > 0 and t["prefix_colour"] > 0
+    assert t["goal_colour"] < t["goal_vision"]  # the block part of the goal error, a share of it
+    assert weighted.loss == pytest.approx(plain.loss + 20 * (t["prefix_colour"] + t["goal_colour"]), rel=1e-4)
+    np.testing.assert_array_equal(weighted.joints, plain.joints)  # the same intention, scored otherwise
+    again = vpc.simulate(model, plain.s0, *args[1:], mu=plain.mu, sigma=plain.sigma, colour_weight=20.0)
+    assert again.loss == pytest.approx(weighted.loss, rel=1e-4)
+    assert Protocol().resolved(model).colour_weight == model.config.vision_colour_weight == 0.0
+    trained_weighted = vpc.VPCNetwork.for_data(tiny(vision_colour_weight=5.0), ds.joints)
+    assert Protocol().resolved(trained_weighted).colour_weight == 5.0
+    assert vpc.paper_protocol(trained_weighted).resolved(trained_weighted).colour_weight == 0.0
+    with pytest.raises(PlanningError, match="colour_weight must be >= 0"):
+        vpc.plan(*args, epochs=0, colour_weight=-1.0)
+
+
 def test_early_stopping_ends_the_search_when_no_episode_improves(untrained):
     """patience=E: the search stops once every episode's best loss has not fallen by
     min_improvement for E epochs; the plan keeps the best found and says how many epochs ran.

@@ -140,6 +140,9 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
     p.add_argument("--precision", choices=PRECISIONS, default=base.precision,
                    help=f"arithmetic of the rollouts (default {base.precision}); bfloat16 autocast pays only "
                         "on AMX / AVX512-BF16 CPUs and GPUs, elsewhere it is emulated and slower")
+    p.add_argument("--colour-weight", dest="colour_weight", type=float, default=base.colour_weight,
+                   metavar="W", help="weight of the block pixels in the planning loss's vision terms "
+                                     "(default: the model's training vision_colour_weight; paper: 0)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; 1 when other "
                         "jobs share the cores)")
@@ -149,7 +152,8 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
     """The :class:`~vpc.planning.Protocol` of the flags of :func:`add_search_flags` (and
     ``--lr``/``--beta`` where the subcommand has them)."""
     fields = {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts,
-              "patience": getattr(args, "patience", 0), "precision": getattr(args, "precision", "float32")}
+              "patience": getattr(args, "patience", 0), "precision": getattr(args, "precision", "float32"),
+              "colour_weight": getattr(args, "colour_weight", None)}
     fields.update({k: getattr(args, k) for k in ("lr", "beta") if hasattr(args, k)})
     return Protocol(**fields)
 

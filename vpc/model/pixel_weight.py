@@ -17,8 +17,9 @@ that their role in the task has. :math:`a = 0.25, b = 0.5`: outside the blocks t
 percentile of the chroma is 0.25 (beige table, grey arm) and inside it the median is 0.58, so
 the ramp selects the blocks without a colour model. :math:`\lambda_c = 0` is the paper's loss.
 
-Only training reads it: error regression keeps the paper's unweighted loss, so a plan's loss
-means the same under every recipe.
+Training weighs its vision loss with it (``vision_colour_weight``; the reported vision loss
+stays unweighted), and so does error regression's planning loss (``Protocol.colour_weight``,
+by default the model's training weight; :mod:`vpc.planning.problem`).
 """
 
 from __future__ import annotations

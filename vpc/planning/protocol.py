@@ -25,11 +25,12 @@ PAPER_EPOCHS, DETERMINISTIC_EPOCHS = 50, 500
 def default_epochs(model: VPCNetwork) -> int:
     """Error-regression epochs when none are given.
 
-    The amortised intention: 0, the encoder's intention as it is. Measured on the validation
-    split in every amortised run that had learnt to plan (docs/training.md), error regression
-    from the encoder's start made plans worse, not better: the planning loss (observed prefix
-    + goal frame) does not rank plans by correctness. The free intention starts from the prior
-    and must search: the paper's 50 epochs (500 for the deterministic model).
+    The amortised intention: 0, the encoder's intention as it is. Error regression from the
+    encoder's start makes the plans worse, not better: near the encoder's intention the planning
+    loss (observed prefix + goal frame, with or without the colour weight) does not rank plans
+    by their grasp error (``bench/planning_loss.py``, docs/planning_quality.md). The free
+    intention starts from the prior and must search: the paper's 50 epochs (500 for the
+    deterministic model).
     :func:`paper_protocol` is the paper's protocol for any model.
     """
     cfg = model.config
@@ -51,7 +52,7 @@ class ProtocolFields(TypedDict, total=False):
     patience: int
     min_improvement: float
     precision: str
-    colour_weight: float
+    colour_weight: float | None
 
 
 #: The arithmetic a search can run in (:attr:`Protocol.precision`).
@@ -82,8 +83,12 @@ class Protocol:
             its Adam state stay float32). It pays where bf16 is native (AMX / AVX512-BF16 CPUs,
             GPUs); elsewhere it is emulated and slower (docs/planning_quality.md).
         colour_weight: lambda_c of L_p's vision terms: the block pixels (the target's chroma
-            ramp, as in training's ``vision_colour_weight``) weigh ``1 + colour_weight``
-            (:mod:`vpc.planning.problem`); 0 is the paper's unweighted loss.
+            ramp, as in training) weigh ``1 + colour_weight`` (:mod:`vpc.planning.problem`);
+            None: the model's training weight ``config.vision_colour_weight``, so planning
+            scores the pixels as training did; 0 is the paper's unweighted loss. On the
+            planning-loss bench the weighted loss ranks plans by their grasp, release and order
+            errors better than the unweighted one (docs/planning_quality.md, "What the planning
+            loss sees").
     """
 
     epochs: int | None = None
@@ -96,7 +101,7 @@ class Protocol:
     patience: int = 0
     min_improvement: float = 1e-3
     precision: str = "float32"
-    colour_weight: float = 0.0
+    colour_weight: float | None = None
 
     def with_fields(self, **changes: Any) -> Protocol:
         """This protocol with ``changes`` (field names of :class:`ProtocolFields`); an unknown
@@ -123,7 +128,7 @@ class Protocol:
             patience=int(self.patience),
             min_improvement=float(self.min_improvement),
             precision=str(self.precision),
-            colour_weight=float(self.colour_weight),
+            colour_weight=float(cfg.vision_colour_weight if self.colour_weight is None else self.colour_weight),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -171,5 +176,5 @@ class Protocol:
 
 def paper_protocol(model: VPCNetwork) -> Protocol:
     """The paper's protocol for ``model``, whatever its intention: 6 restarts x 16 samples x 50
-    epochs (a deterministic model: 6 x 1 x 500)."""
-    return Protocol(epochs=PAPER_EPOCHS if model.config.stochastic else DETERMINISTIC_EPOCHS)
+    epochs (a deterministic model: 6 x 1 x 500) of the paper's unweighted L_p."""
+    return Protocol(epochs=PAPER_EPOCHS if model.config.stochastic else DETERMINISTIC_EPOCHS, colour_weight=0.0)

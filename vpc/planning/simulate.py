@@ -26,7 +26,7 @@ def simulate(
     prefix_len: int | None = None,
     steps: int | None = None,
     beta: float | None = None,
-    colour_weight: float = 0.0,
+    colour_weight: float | None = None,
     mu: np.ndarray | Tensor | None = None,
     sigma: np.ndarray | Tensor | None = None,
 ) -> Plan:
@@ -36,7 +36,7 @@ def simulate(
     posterior after another episode's prefix.
 
     ``loss`` is L_p of this s0 for ``goal_image`` (the goal term is 0 without one; the block pixels
-    weighed by ``colour_weight``, as in :class:`Protocol`), with the KL
+    weighed by ``colour_weight``, as in :class:`Protocol`: None is the model's training weight), with the KL
     of (``mu``, ``sigma``) (default: a point at s0 with the prior's sigma, i.e. only the mean term).
     """
     cfg = model.config

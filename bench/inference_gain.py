@@ -1,0 +1,98 @@
+"""Does error regression improve the encoder's plan? (issue 24, steps 2 and 4)
+
+Plans the same episodes with the amortised encoder's intention alone (0 epochs) and with error
+regression from it, under each given planning-loss colour weight, with the same checkpoint and
+seed, in one run. Per protocol: the pick-and-place order (seen / unseen combos), the grasp and
+release xy errors (:func:`executor.probe.plan_metrics`), the share of plans with
+L_p(plan) <= L_p(start) (the sound search: always), the share where the best *sample* alone was
+worse than the start (what a search that returned its best sample, as before, would have
+returned), the share that kept the start, and the planning seconds per episode (in the batch,
+and one episode alone).
+
+    MUJOCO_GL=egl python bench/inference_gain.py runs/shipped --data data/val.h5 --episodes 45 \\
+        [--protocol 1x8x10] [--colour-weights 0 20] [--threads 2] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--episodes", type=int, default=45)
+    ap.add_argument("--protocol", default="1x8x10", help="RESTARTSxSAMPLESxEPOCHS of the error regression")
+    ap.add_argument("--colour-weights", type=float, nargs="+", default=[0.0, 20.0])
+    ap.add_argument("--lr", type=float, default=None, help="Adam lr of the search (default: the protocol's)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+
+    import numpy as np
+    import torch
+
+    import vpc
+    from executor.probe import ProbeSet, plan_metrics, summarise
+    from vpc.evaluation.evaluate import UNSEEN_COMBOS
+
+    torch.set_num_threads(a.threads)
+    model = vpc.load(a.run).model.eval()
+    ps = ProbeSet.from_dataset(vpc.read_dataset(a.data), a.episodes)
+    seen = [g not in UNSEEN_COMBOS for g in ps.goals]
+    Tg = model.config.prefix_len
+    args = (list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]))
+    R, S, E = (int(x) for x in a.protocol.split("x"))
+    extra = {} if a.lr is None else {"lr": a.lr}
+    runs = {"encoder": vpc.Protocol(epochs=0)}
+    for w in a.colour_weights:
+        runs[f"ER {a.protocol}, colour {w:g}"] = vpc.Protocol(epochs=E, samples=S, restarts=R, colour_weight=w,
+                                                             **extra)
+    out: dict = {"run": a.run, "data": a.data, "episodes": ps.index, "threads": a.threads, "rows": {}}
+    print(f"{a.run} on {len(ps.index)} episodes of {a.data}, seed {a.seed}, {a.threads} threads")
+    for name, protocol in runs.items():
+        t0 = time.perf_counter()
+        plans = vpc.plan_batch(model, *args, protocol, seed=a.seed, progress=True)
+        wall = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        vpc.plan(model, args[0][0], args[1][0], args[2][0], protocol, seed=a.seed)
+        alone = time.perf_counter() - t1
+        rows = [plan_metrics(p.joints, b, g) for p, b, g in zip(plans, ps.blocks0, ps.goals)]
+        s = summarise(rows, seen=seen)
+        lp = np.asarray([p.loss for p in plans])
+        start = np.asarray([p.start_loss for p in plans])
+        best_sample = np.asarray([p.loss_history.min() if p.protocol["epochs_run"] else p.start_loss
+                                  for p in plans])
+        r = out["rows"][name] = {
+            **{k: s[k] for k in ("order", "order_seen", "order_unseen", "grasp_xy_cm", "grasp_z_cm",
+                                 "release_xy_cm")},
+            "lp_not_above_start": float(np.mean(lp <= start * (1 + 1e-6))),
+            "best_sample_worse_than_start": float(np.mean(best_sample > start)),
+            "kept_start": float(np.mean([p.best_epoch == -1 for p in plans])),
+            "lp_start_mean": float(start.mean()), "lp_plan_mean": float(lp.mean()),
+            "seconds_per_episode_in_batch": wall / len(plans), "seconds_one_episode_alone": alone,
+            "protocol": plans[0].protocol,
+        }
+        print(f"{name:26s} order {100 * r['order']:5.1f} % (seen {100 * r['order_seen']:.0f}, unseen "
+              f"{100 * r['order_unseen']:.0f})  grasp xy {r['grasp_xy_cm']:.2f} cm  release xy "
+              f"{r['release_xy_cm']:.2f} cm  L_p {r['lp_start_mean']:.1f} -> {r['lp_plan_mean']:.1f}  "
+              f"L_p(plan) <= L_p(start) {100 * r['lp_not_above_start']:.0f} %  best sample worse "
+              f"{100 * r['best_sample_worse_than_start']:.0f} %  kept start {100 * r['kept_start']:.0f} %  "
+              f"{r['seconds_per_episode_in_batch']:.2f} s/ep batched, {alone:.2f} s alone", flush=True)
+    if a.json:
+        from vpc.files import atomic_write_json
+
+        atomic_write_json(a.json, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,379 @@
+"""What the planning loss sees: does L_p rank plans by correctness? (issue 24, step 1)
+
+For K validation episodes, many intentions s0 are rolled out after the episode's observed prefix
+and scored twice: by every term of the planning loss (:func:`vpc.planning.problem.loss_terms`:
+prefix vision and its block part, prefix motor, goal vision and its block part, the KL) plus
+candidate terms that are not in L_p today, and by the plan's task error
+(:func:`executor.probe.plan_metrics`: the grasp and release xy error to the blocks in cm, the
+pick-and-place order). The intentions of one episode:
+
+- ``encoder``: the amortised encoder's mean (for a free model, the prior's mean);
+- ``near``: samples mu + eps sigma of the encoder's own sigma;
+- ``wide``: samples mu + eps d, d a quarter of the encoder means' spread over the episodes;
+- ``path``: the points of an error regression from the encoder's mean (Adam on s0, today's L_p,
+  no sampling, the protocol's lr);
+- ``other``: the encoder's means of other episodes (other layouts, other goals).
+
+Candidate terms beside L_p's: ``goal_vacated`` (the goal error on the pixels where a block
+stood in the first observed frame), ``kl_to_start`` (the squared distance to the encoder's mean
+in its own sigmas, the KL to the encoder's posterior up to a constant), ``motor_entropy`` (of
+the plan's motor distributions after the prefix), ``vacated_late`` / ``vacated_all`` (the error
+against the goal image on the places a moved block left, in the last 10 predicted frames / all
+frames after the prefix), ``closed_prefix_vision`` / ``closed_prefix_motor`` (the prefix
+predicted in closed loop from s0 and the first observed frame only, against the observed
+prefix: then the prefix constrains s0) and ``goal_pool4`` / ``goal_pool8`` (the goal term on
+4x4 / 8x8 average-pooled images: a displaced block costs in proportion to its displacement
+instead of saturating once it no longer overlaps). All are the network's own predictions against
+the observed and goal images; nothing reads the simulator.
+
+The rank correlation of each term, and of each candidate loss (a weighted sum of terms), with
+the plan error is Spearman's rho *pooled within episodes*: each episode's values are ranked
+among that episode's intentions, and the ranks of all episodes are pooled (Pearson of the
+pooled ranks). It is given over all intentions and over the ``local`` ones (encoder, near,
+wide, path: what a search from the encoder sees). ``argmin`` says what minimising the loss over
+the local intentions gives: the mean grasp error and order of each episode's lowest-loss
+intention, against the encoder's.
+
+``coupling`` asks whether the mental simulation follows the motion: the tower the plan's motion
+builds (from its grasps and releases) against the tower its last imagined frame shows (the
+colours ordered by image row; measured with the project's colour masks, which the planner never
+sees). A vision loss can steer the motion only where the two agree.
+
+    MUJOCO_GL=egl python bench/planning_loss.py runs/shipped --data data/val.h5 --episodes 20 \\
+        [--threads 2] [--json runs/planning_loss.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+#: Candidate planning losses: weights of the recorded terms (``beta`` multiplies ``kl``).
+#: ``today`` is L_p as the paper (and this project until now) defines it.
+CANDIDATES: dict[str, dict[str, float]] = {
+    "today (paper L_p)": {"prefix_vision": 1, "prefix_motor": 1, "goal_vision": 1, "kl": 1e-5},
+    "colour 5": {"prefix_vision": 1, "prefix_colour": 5, "prefix_motor": 1, "goal_vision": 1, "goal_colour": 5,
+                 "kl": 1e-5},
+    "colour 20": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
+                  "goal_colour": 20, "kl": 1e-5},
+    "colour 100": {"prefix_vision": 1, "prefix_colour": 100, "prefix_motor": 1, "goal_vision": 1,
+                   "goal_colour": 100, "kl": 1e-5},
+    "goal only": {"goal_vision": 1},
+    "goal colour 20 only": {"goal_vision": 1, "goal_colour": 20},
+    "closed prefix": {"closed_prefix_vision": 1, "closed_prefix_motor": 1, "goal_vision": 1, "kl": 1e-5},
+    "closed prefix + colour 20": {"closed_prefix_vision": 1, "closed_prefix_motor": 1, "goal_vision": 1,
+                                  "goal_colour": 20, "kl": 1e-5},
+    "goal pooled 4": {"prefix_vision": 1, "prefix_motor": 1, "goal_pool4": 1, "kl": 1e-5},
+    "goal pooled 8": {"prefix_vision": 1, "prefix_motor": 1, "goal_pool8": 1, "kl": 1e-5},
+    "colour 20 + vacated 20": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
+                               "goal_colour": 20, "goal_vacated": 20, "kl": 1e-5},
+    "today, beta 1e-2": {"prefix_vision": 1, "prefix_motor": 1, "goal_vision": 1, "kl": 1e-2},
+    "today, beta 1": {"prefix_vision": 1, "prefix_motor": 1, "goal_vision": 1, "kl": 1.0},
+    "colour 20, beta 1": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
+                          "goal_colour": 20, "kl": 1.0},
+}
+
+ERRORS = ("grasp_xy_cm", "release_xy_cm", "order_wrong")
+KINDS = ("encoder", "near", "wide", "path", "other")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--near", type=int, default=8)
+    ap.add_argument("--wide", type=int, default=8)
+    ap.add_argument("--path", type=int, default=10, help="error-regression steps recorded")
+    ap.add_argument("--other", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+
+    import numpy as np
+    import torch
+
+    import vpc
+    from executor.probe import ProbeSet
+
+    torch.set_num_threads(a.threads)
+    model = vpc.load(a.run).model.eval()
+    for q in model.parameters():
+        q.requires_grad_(False)
+    ps = ProbeSet.from_dataset(vpc.read_dataset(a.data), a.episodes)
+    t0 = time.perf_counter()
+    rows = measure(model, ps, a)
+    wall = time.perf_counter() - t0
+    table = rank_table(rows, np.asarray([r["episode"] for r in rows]))
+    out = {"run": a.run, "data": a.data, "episodes": ps.index, "intentions_per_episode": len(rows) // len(ps.index),
+           "wall_s": wall, "candidates": CANDIDATES, "table": table, "rows": rows}
+    print_table(table, len(ps.index), len(rows) // len(ps.index), wall)
+    if a.json:
+        from vpc.files import atomic_write_json
+
+        atomic_write_json(a.json, out)
+    return 0
+
+
+def measure(model, ps, a) -> list[dict]:
+    """One row per (episode, intention): its kind, every loss term and its plan errors."""
+    import numpy as np
+    import torch
+    from tqdm.auto import tqdm
+
+    import vpc
+    from executor.probe import plan_metrics
+    from vpc.model.intention import Gaussian
+    from vpc.planning.problem import generate, loss_terms, prepare, total
+
+    cfg = model.config
+    Tg, T = cfg.prefix_len, ps.images.shape[1]
+    K = len(ps.index)
+    proto = vpc.Protocol(epochs=1)
+    pb, p = prepare(model, list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]), proto)
+    gen = torch.Generator().manual_seed(a.seed)
+    with torch.no_grad():
+        q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)
+        mu = q0.mu.expand(K, -1).clone()
+        sigma = q0.sigma.expand(K, -1).clone()
+    spread = mu.std(0) if K > 1 else torch.ones_like(mu[0])
+    path = error_regression_path(model, pb, mu, sigma, p.beta, p.lr, a.path)  # (steps, K, D)
+    rows: list[dict] = []
+    for n in tqdm(range(K), desc="episodes", unit="ep"):
+        cands = [("encoder", mu[n])]
+        cands += [("near", mu[n] + torch.randn(mu.shape[1], generator=gen) * sigma[n]) for _ in range(a.near)]
+        cands += [("wide", mu[n] + torch.randn(mu.shape[1], generator=gen) * spread / 4) for _ in range(a.wide)]
+        cands += [("path", path[e, n]) for e in range(path.shape[0])]
+        others = [j for j in range(K) if j != n]
+        pick = np.random.default_rng(a.seed + n).choice(others, size=min(a.other, len(others)), replace=False)
+        cands += [("other", mu[j]) for j in pick]
+        s0 = torch.stack([c for _, c in cands])
+        B = s0.shape[0]
+        ep = torch.full((B,), n, dtype=torch.long)
+        with torch.no_grad():
+            ro = generate(model, s0, pb, ep, record=("frame", "peripheral", "motor_logp"))
+            terms = loss_terms(ro, pb, ep)
+            terms["kl"] = model.intention.kl(Gaussian(s0, sigma[n].expand_as(s0)))
+            terms["lp_today"] = total(terms, terms["kl"], p.beta)
+            goal = pb.goal[ep]
+            for f in (4, 8):
+                pool = lambda x: torch.nn.functional.avg_pool2d(x, f)  # noqa: E731
+                terms[f"goal_pool{f}"] = (((pool(ro.frame[:, -1]) - pool(goal)) ** 2).sum((1, 2, 3))
+                                          + ((pool(ro.peripheral[:, -1]) - pool(goal)) ** 2).sum((1, 2, 3))) * f * f
+            terms.update(closed_prefix_terms(model, s0, pb, ep))
+            # the goal error on the pixels where a block stood in the first observed frame (a
+            # moved block must have left them), and two terms of the intention alone
+            err = (ro.frame[:, -1] - goal) ** 2 + (ro.peripheral[:, -1] - goal) ** 2
+            terms["goal_vacated"] = (pb.obs_ramp[ep, 0] * err).sum((1, 2, 3))
+            terms["kl_to_start"] = (((s0 - mu[n]) / sigma[n]) ** 2).sum(1) / 2
+            logp = ro.motor_logp[:, Tg:]
+            terms["motor_entropy"] = -(logp.exp() * logp).sum((1, 2, 3))
+            # the places a moved block left (a block at t = 0, none in the goal), over the last
+            # 10 predicted steps and over all steps after the prefix
+            left = (pb.obs_ramp[ep, 0] * (1 - pb.goal_ramp[ep]))[:, None]
+            err_t = (ro.frame - goal[:, None]) ** 2 + (ro.peripheral - goal[:, None]) ** 2
+            terms["vacated_late"] = (left * err_t[:, -10:]).sum((1, 2, 3, 4))
+            terms["vacated_all"] = (left * err_t[:, Tg:]).sum((1, 2, 3, 4))
+            last = vpc.tensor_to_frames(ro.frame[:, -1])
+            joints = model.decode_motor(ro.motor_logp.exp()).numpy().astype(np.float64)
+        joints[:, :Tg] = ps.joints[n, :Tg]
+        for b, (kind, _) in enumerate(cands):
+            m = plan_metrics(joints[b], ps.blocks0[n], ps.goals[n])
+            g = np.abs(np.asarray(m["grasp_xy_cm"], float))
+            r = np.abs(np.asarray(m["release_xy_cm"], float))
+            rows.append({
+                "episode": int(ps.index[n]), "goal": ps.goals[n], "kind": kind,
+                **{k: float(v[b]) for k, v in terms.items()},
+                # a missing grasp (or release) is as wrong as a plan can be: 30 cm, beyond any grasp
+                "grasp_xy_cm": float(np.nanmean(np.where(np.isfinite(g), g, 30.0))),
+                "release_xy_cm": float(np.nanmean(np.where(np.isfinite(r), r, 30.0))),
+                "order_wrong": float(not m["order"]),
+                "motor_tower": motor_tower(m), "imagined_tower": imagined_tower(last[b]),
+            })
+    return rows
+
+
+def motor_tower(m: dict) -> str | None:
+    """The tower the plan's motion builds, base first (None unless it stacks two blocks)."""
+    picks, places = m["picks"] or [], m["places"] or []
+    if len(picks) == 2 and len(places) == 2 and places[1] == picks[0]:
+        return places[0] + picks[0] + picks[1]
+    return None
+
+
+def imagined_tower(frame) -> str | None:
+    """The tower the mental simulation's last frame shows, base first: the colours ordered by
+    their pixels' mean image row, the lowest in the image first (measurement only: the
+    project's colour masks, which the planner never sees). None unless all three are seen."""
+    import numpy as np
+
+    from executor.grounding import colour_masks
+    from robots.scene import BLOCK_NAMES
+
+    rows = []
+    for name, mask in zip(BLOCK_NAMES, colour_masks(frame)):
+        if mask.sum() < 3:
+            return None
+        rows.append((-np.nonzero(mask)[0].mean(), name))
+    return "".join(name for _, name in sorted(rows))
+
+
+def error_regression_path(model, pb, mu, sigma, beta: float, lr: float, steps: int):
+    """The points of ``steps`` Adam steps on s0 (= mu, no sampling) under today's L_p, from the
+    encoder's means ``mu`` (K, D): ``(steps, K, D)`` (each point after its step)."""
+    import torch
+
+    from vpc.model.intention import Gaussian
+    from vpc.planning.problem import restart_losses
+
+    s = mu.clone().requires_grad_(True)
+    opt = torch.optim.Adam([s], lr=lr)
+    out = []
+    for _ in range(steps):
+        kl = model.intention.kl(Gaussian(s, sigma))
+        loss = restart_losses(model, pb, s[:, None], kl[:, None], True)
+        opt.zero_grad()
+        loss.sum().backward()
+        opt.step()
+        out.append(s.detach().clone())
+    return torch.stack(out)
+
+
+def closed_prefix_terms(model, s0, pb, ep) -> dict:
+    """The prefix predicted in closed loop: s0's rollout fed only the first observed step (its
+    input at t = 0; the background memory starts from it as in planning), then its own
+    predictions, scored against the observed steps k..Tg-1 (vision and motor)."""
+    from vpc.model.network import VPCNetwork
+
+    k, Tg = pb.loss_start, pb.prefix_len
+    first = max(k, 1)
+    ro = model.rollout(s0, Tg, pb.obs_frames[ep, :first], pb.obs_motor[ep, :first],
+                       record=("frame", "peripheral", "motor_logp"))
+    v, m = VPCNetwork.step_losses(_steps(ro, k, Tg), pb.obs_frames[ep, k:Tg], pb.obs_motor[ep, k:Tg])
+    return {"closed_prefix_vision": v.sum(1), "closed_prefix_motor": m.sum(1)}
+
+
+def _steps(ro, a: int, b: int):
+    from vpc.model.network import Rollout
+
+    return Rollout(frame=ro.frame[:, a:b], peripheral=ro.peripheral[:, a:b], central=None, write_mask=None,
+                   background=None, read_memory=None, foreground=None, attention=None,
+                   motor_logp=ro.motor_logp[:, a:b], inputs=None, input_motor=None)
+
+
+# ----------------------------------------------------------------------------- statistics
+def pooled_spearman(x, y, episode) -> float:
+    """Spearman's rho pooled within episodes: ranks within each episode, Pearson of the pooled
+    ranks (centred per episode, so between-episode offsets do not count)."""
+    import numpy as np
+    from scipy.stats import rankdata
+
+    rx, ry = [], []
+    for e in np.unique(episode):
+        sel = episode == e
+        if sel.sum() < 3:
+            continue
+        a, b = rankdata(x[sel]), rankdata(y[sel])
+        rx.append(a - a.mean())
+        ry.append(b - b.mean())
+    rx, ry = np.concatenate(rx), np.concatenate(ry)
+    d = np.sqrt((rx ** 2).sum() * (ry ** 2).sum())
+    return float((rx * ry).sum() / d) if d > 0 else float("nan")
+
+
+def candidate_values(rows: list[dict], weights: dict[str, float]):
+    import numpy as np
+
+    return np.asarray([sum(w * r[k] for k, w in weights.items()) for r in rows])
+
+
+def rank_table(rows: list[dict], episode) -> dict:
+    """rho of every term and candidate with every error, over all and local intentions, and
+    what the argmin over the local intentions gives."""
+    import numpy as np
+
+    local = np.asarray([r["kind"] != "other" for r in rows])
+    err = {e: np.asarray([r[e] for r in rows]) for e in ERRORS}
+    term_names = [k for k in rows[0] if k not in ("episode", "goal", "kind", "motor_tower", "imagined_tower",
+                                                  *ERRORS)]
+    out: dict = {"terms": {}, "candidates": {}, "by_kind": {}}
+
+    def rhos(v):
+        return {f"{e} {subset}": pooled_spearman(v[sel], err[e][sel], episode[sel])
+                for e in ERRORS for subset, sel in (("all", np.ones_like(local)), ("local", local))}
+
+    for t in term_names:
+        out["terms"][t] = rhos(np.asarray([r[t] for r in rows]))
+    enc = np.asarray([r["kind"] == "encoder" for r in rows])
+    for name, w in CANDIDATES.items():
+        v = candidate_values(rows, w)
+        res = rhos(v)
+        picks = []
+        for e in np.unique(episode):
+            sel = np.flatnonzero((episode == e) & local)
+            picks.append(sel[np.argmin(v[sel])])
+        res["argmin_grasp_xy_cm"] = float(err["grasp_xy_cm"][picks].mean())
+        res["argmin_order_right"] = float(1 - err["order_wrong"][picks].mean())
+        res["argmin_is_encoder"] = float(enc[picks].mean())
+        out["candidates"][name] = res
+    out["encoder_grasp_xy_cm"] = float(err["grasp_xy_cm"][enc].mean())
+    out["encoder_order_right"] = float(1 - err["order_wrong"][enc].mean())
+    best_local = [np.flatnonzero((episode == e) & local) for e in np.unique(episode)]
+    out["oracle_local_grasp_xy_cm"] = float(np.mean([err["grasp_xy_cm"][s].min() for s in best_local]))
+    motor_right = np.asarray([r["motor_tower"] == r["goal"] for r in rows])
+    imagined_right = np.asarray([r["imagined_tower"] == r["goal"] for r in rows])
+    out["coupling"] = {
+        "motor_right": float(motor_right.mean()), "imagined_right": float(imagined_right.mean()),
+        "imagined_tower_seen": float(np.mean([r["imagined_tower"] is not None for r in rows])),
+        "imagined_right_if_motor_right": float(imagined_right[motor_right].mean()) if motor_right.any() else None,
+        "imagined_right_if_motor_wrong": float(imagined_right[~motor_right].mean()) if (~motor_right).any() else None,
+        "imagined_equals_motor": float(np.mean([r["imagined_tower"] is not None and r["imagined_tower"] == r["motor_tower"]
+                                                for r in rows])),
+    }
+    for kind in KINDS:
+        sel = np.asarray([r["kind"] == kind for r in rows])
+        if sel.any():
+            out["by_kind"][kind] = {"n": int(sel.sum()), "grasp_xy_cm": float(err["grasp_xy_cm"][sel].mean()),
+                                    "order_right": float(1 - err["order_wrong"][sel].mean()),
+                                    "lp_today": float(np.mean([r["lp_today"] for r, s in zip(rows, sel) if s]))}
+    return out
+
+
+def print_table(t: dict, K: int, per: int, wall: float) -> None:
+    print(f"{K} episodes x {per} intentions, {wall:.0f} s. Spearman rho pooled within episodes "
+          "(positive: a lower value goes with a smaller error)")
+    print(f"{'':34s} {'grasp all':>9s} {'grasp loc':>9s} {'rel all':>8s} {'order all':>9s}")
+    for section in ("terms", "candidates"):
+        print(f"-- {section}")
+        for name, r in t[section].items():
+            line = (f"{name:34s} {r['grasp_xy_cm all']:9.2f} {r['grasp_xy_cm local']:9.2f} "
+                    f"{r['release_xy_cm all']:8.2f} {r['order_wrong all']:9.2f}")
+            if "argmin_grasp_xy_cm" in r:
+                line += (f"   argmin(local): grasp {r['argmin_grasp_xy_cm']:.2f} cm, order "
+                         f"{100 * r['argmin_order_right']:.0f} %, = encoder {100 * r['argmin_is_encoder']:.0f} %")
+            print(line)
+    print(f"encoder: grasp {t['encoder_grasp_xy_cm']:.2f} cm, order {100 * t['encoder_order_right']:.0f} %; "
+          f"best local intention (oracle): grasp {t['oracle_local_grasp_xy_cm']:.2f} cm")
+    c = t["coupling"]
+    print(f"imagination vs motion: motion builds the goal tower {100 * c['motor_right']:.0f} %, the last imagined "
+          f"frame shows it {100 * c['imagined_right']:.0f} % (a tower seen {100 * c['imagined_tower_seen']:.0f} %); "
+          f"imagined right when the motion is right {_pct(c['imagined_right_if_motor_right'])}, when it is wrong "
+          f"{_pct(c['imagined_right_if_motor_wrong'])}; the same tower {100 * c['imagined_equals_motor']:.0f} %")
+    for kind, r in t["by_kind"].items():
+        print(f"  {kind:8s} n={r['n']:4d} grasp {r['grasp_xy_cm']:.2f} cm order {100 * r['order_right']:.0f} % "
+              f"L_p {r['lp_today']:.1f}")
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f} %"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
