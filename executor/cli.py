@@ -50,6 +50,20 @@ def _cmd_collect(args) -> int:
     return 0
 
 
+def save_result_set(res, out) -> None:
+    """Write ``res``'s result.json, replay.html and figures/ into ``out`` as one set
+    (:func:`vpc.files.replace_directory_set`): a kill leaves the old set or, during the final
+    renames, a set without result.json; never new figures beside an old result.json."""
+    from vpc.files import replace_directory_set
+
+    def write(d) -> None:
+        res.save_figures(d / "figures")
+        res.save_html(d / "replay.html")
+        res.save_json(d / "result.json")
+
+    replace_directory_set(out, write, last="result.json")
+
+
 def _run_and_save(scene, args, out) -> int:
     from executor.pipeline import plan_then_execute
     from vpc.cli import check_out, protocol_from_args, setup_torch
@@ -60,10 +74,7 @@ def _run_and_save(scene, args, out) -> int:
                             seed=args.seed, execute_infeasible=args.execute_infeasible,
                             refine=not args.no_refine, smooth=not args.no_smooth,
                             protocol=protocol_from_args(args), progress=not args.no_progress)
-    out.mkdir(parents=True, exist_ok=True)
-    res.save_figures(out / "figures")
-    res.save_html(out / "replay.html")
-    res.save_json(out / "result.json")
+    save_result_set(res, out)
     j = res.to_json()
     print(f"goal {res.goal}: {'SUCCESS' if res.outcome.success else 'FAILED'} - {res.outcome.reason}")
     if res.report is not None:
@@ -104,6 +115,32 @@ def _cmd_demo(args) -> int:
     return _run_and_save(scene, args, args.out)
 
 
+def result_blocks(path) -> np.ndarray:
+    """The (3, 3) start positions of the blocks (``scene.blocks``) of a run's result.json.
+
+    Raises:
+        ExecutorError: the file is unreadable, no JSON, or has no finite (3, 3) ``scene.blocks``.
+    """
+    import numpy as np
+
+    fix = f"run `vpc-stack run ... --out {path.parent}` again to rewrite it"
+    try:
+        res = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        from vpc.errors import first_line
+
+        raise ExecutorError(f"{path} is not a readable result ({first_line(e)}); {fix}") from None
+    blocks = res.get("scene", {}).get("blocks") if isinstance(res, dict) and isinstance(
+        res.get("scene"), dict) else None
+    try:
+        a = np.asarray(blocks, dtype=float)
+    except (TypeError, ValueError):
+        a = np.zeros(0)
+    if blocks is None or a.shape != (3, 3) or not np.isfinite(a).all():
+        raise ExecutorError(f"{path} has no scene.blocks of 3 finite (x, y, z) positions; {fix}")
+    return a
+
+
 def _cmd_view(args) -> int:
     """Show a run's result in meshcat.
 
@@ -118,6 +155,9 @@ def _cmd_view(args) -> int:
     page = d / "replay.html"
     if not page.exists():
         raise ExecutorError(f"{page} not found: run `vpc-stack run ... --out {d}` first")
+    if not (d / "result.json").exists():
+        raise ExecutorError(f"{d} holds no result.json: its run was interrupted while saving; run "
+                            f"`vpc-stack run ... --out {d}` again")
     if not args.serve:
         print(f"open {page.resolve().as_uri()} in a browser (standalone page), or pass --serve")
         return 0
@@ -125,11 +165,10 @@ def _cmd_view(args) -> int:
 
     from executor.viewer import Viewer
 
-    res = json.loads((d / "result.json").read_text())
-    v = Viewer(host=args.host)
     blocks = np.zeros((3, 7))
-    blocks[:, :3] = res["scene"]["blocks"]
+    blocks[:, :3] = result_blocks(d / "result.json")
     blocks[:, 3] = 1
+    v = Viewer(host=args.host)
     v.display(np.asarray(__import__("robots.panda", fromlist=["home"]).home()), blocks)
     print(f"meshcat server at {v.url} (Ctrl-C to stop); the full replay is in {page}")
     try:
@@ -341,8 +380,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vpc-stack {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"vpc-stack {args.command}: interrupted (rerun with --resume to continue)",
-              file=sys.stderr)
+        again = "rerun with --resume to continue" if hasattr(args, "resume") else "nothing half-written is left"
+        print(f"vpc-stack {args.command}: interrupted ({again})", file=sys.stderr)
         return 130
 
 

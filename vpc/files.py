@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import json
 import os
 import re
@@ -20,6 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from .errors import LockedError, VPCError
+
+
+class DiskFullError(VPCError):
+    """A write failed because the disk is full or a file-size limit was hit; the file written
+    is as it was before (:func:`atomic_write`)."""
 
 
 def _fsync_path(path: Path, directory: bool = False) -> None:
@@ -39,26 +45,177 @@ def _fsync_path(path: Path, directory: bool = False) -> None:
         os.close(fd)
 
 
+#: The longest file name (one path component) this project writes, in bytes: Linux's NAME_MAX.
+NAME_MAX = 255
+#: The room that ``.<pid>.tmp`` may take after a temporary file's stem (a pid has <= 10 digits).
+_TMP_SUFFIX_ROOM = len(".4294967295.tmp")
+
+
+def tmp_stem(name: str) -> str:
+    """The stem of the temporary names of ``name``: ``name`` itself when ``<name>.<pid>.tmp``
+    fits in :data:`NAME_MAX` bytes, else a prefix of it and a hash of the whole name, so that
+    the temporary name of a valid name always fits (and is the same in every process)."""
+    if len(name.encode()) + _TMP_SUFFIX_ROOM <= NAME_MAX:
+        return name
+    import hashlib
+
+    digest = hashlib.sha256(name.encode()).hexdigest()[:12]
+    keep = NAME_MAX - _TMP_SUFFIX_ROOM - len(digest) - 1
+    prefix = name.encode()[:keep].decode(errors="ignore")
+    return f"{prefix}~{digest}"
+
+
+def tmp_path(path: str | Path, pid: int | None = None) -> Path:
+    """The temporary sibling ``<name>.<pid>.tmp`` of ``path`` (the stem per :func:`tmp_stem`)."""
+    path = Path(path)
+    return path.with_name(f"{tmp_stem(path.name)}.{os.getpid() if pid is None else pid}.tmp")
+
+
+def remove_stale_siblings(path: str | Path) -> list[Path]:
+    """Remove the temporary siblings ``<name>.<pid>.tmp`` of ``path`` (files, or directories of
+    :func:`replace_directory_set`) whose process is gone: those a kill during a write left
+    behind. A live process's temporary file stays. Returns the removed paths."""
+    import shutil
+
+    path = Path(path)
+    stem = tmp_stem(path.name)
+    removed = []
+    try:
+        candidates = list(path.parent.glob(f"{glob.escape(stem)}.*.tmp"))
+    except OSError:
+        return removed
+    for p in candidates:
+        m = _TMP_NAME.match(p.name)
+        if not m or m["name"] != stem or int(m["pid"]) == os.getpid() or _pid_alive(int(m["pid"])):
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(p)
+    return removed
+
+
+def glob_escape(text: str) -> str:
+    """``text`` with the glob metacharacters ``*?[`` quoted (``glob.escape`` for pathlib)."""
+    return re.sub(r"([*?[])", r"[\1]", text)
+
+
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Call ``write(tmp_path)`` and move the result onto ``path`` in one ``os.replace``.
 
-    The temporary file is ``fsync``-ed before the rename, and the directory after it. A crash at
-    any point leaves either the old file or the new one, never half of one; the temporary file
-    is removed if ``write`` raises (one left by a killed process is removed by
-    :func:`remove_stale_tmp`).
+    The temporary file (:func:`tmp_path`: its name fits even when ``path``'s is near the
+    limit) is ``fsync``-ed before the rename, and the directory after it. A crash at any point
+    leaves either the old file or the new one, never half of one; the temporary file is
+    removed if ``write`` raises, and the ones that killed processes left beside ``path`` are
+    removed after a successful write (:func:`remove_stale_siblings`). A full disk (or a hit
+    file-size limit) raises :class:`DiskFullError`, the old file kept.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp = tmp_path(path)
     try:
-        write(tmp)
-        _fsync_path(tmp)
+        try:
+            write(tmp)
+            _fsync_path(tmp)
+        except Exception as e:
+            if is_disk_full(e):
+                raise DiskFullError(disk_full_message(path)) from e
+            raise
         os.replace(tmp, path)
         _fsync_path(path.parent, directory=True)
     finally:
         if tmp.exists():
             tmp.unlink()
+    remove_stale_siblings(path)
     return path
+
+
+#: The errnos of a full disk, an exceeded quota and an exceeded file-size limit (``ulimit -f``).
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+
+
+def is_disk_full(e: BaseException) -> bool:
+    """Whether ``e`` (or an error it was raised from) says the disk is full or a file-size
+    limit was hit: an ``OSError`` with one of :data:`DISK_FULL_ERRNOS`, or a library's error
+    that only quotes it (torch's ``PytorchStreamWriter failed writing file``, HDF5's ``file
+    write failed ... errno = 27``)."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, DiskFullError):
+            return True
+        if isinstance(e, OSError) and e.errno in DISK_FULL_ERRNOS:
+            return True
+        text = str(e)
+        if any(f"errno = {n}," in text or f"[Errno {n}]" in text for n in DISK_FULL_ERRNOS) or any(
+                s in text for s in ("No space left on device", "File too large", "Disk quota exceeded",
+                                    "PytorchStreamWriter failed writing file")):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def disk_full_message(path: str | Path) -> str:
+    """One line: writing ``path`` failed on a full disk (or file-size limit), the old file kept."""
+    why = "the disk is full or the file-size limit (ulimit -f) was hit"
+    return (f"cannot write {path}: {why}; nothing was half-written ({Path(path).name} is as it was "
+            "before); free some space and run the command again")
+
+
+def replace_directory_set(out: str | Path, write: Callable[[Path], None], last: str) -> Path:
+    """Replace the set of files and directories that ``write(tmp_dir)`` makes inside ``out``,
+    so that no kill leaves a mixed set (new files beside an old ``last``).
+
+    ``write`` fills a temporary sibling directory (:func:`tmp_path` of ``out``); a kill then
+    leaves ``out`` as it was (and the temporary directory, removed by the next call). The
+    commit: when ``out`` is absent, one rename; otherwise ``out/last`` (the file that makes the
+    set a result, e.g. ``result.json``) is removed first and written last, each other entry
+    renamed into place in between; a kill during the commit leaves ``out`` without ``last``,
+    an incomplete set, never a mixed one. Files of ``out`` that ``write`` does not make stay.
+    """
+    import shutil
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_siblings(out)
+    tmp = tmp_path(out)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        try:
+            write(tmp)
+        except Exception as e:
+            if is_disk_full(e):
+                raise DiskFullError(f"cannot write {out}: the disk is full or the file-size limit "
+                                    f"(ulimit -f) was hit; {out} is as it was before; free some space "
+                                    "and run the command again") from e
+            raise
+        if not (tmp / last).is_file():
+            raise FileNotFoundError(f"{tmp / last} was not written")
+        if not out.exists():
+            os.rename(tmp, out)
+            _fsync_path(out.parent, directory=True)
+            return out
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(out / last)  # from here on, out is no result until last is back
+        _fsync_path(out, directory=True)
+        trash = tmp / f".old.{os.getpid()}"
+        trash.mkdir()
+        for entry in sorted(tmp.iterdir()):
+            if entry.name == last or entry == trash:
+                continue
+            target = out / entry.name
+            if (entry.is_dir() or target.is_dir()) and (target.exists() or target.is_symlink()):
+                os.rename(target, trash / entry.name)  # os.replace cannot replace a directory
+            os.replace(entry, target)
+        os.replace(tmp / last, out / last)
+        _fsync_path(out, directory=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

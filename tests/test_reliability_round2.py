@@ -1,0 +1,191 @@
+"""Reliability, round 2 (issue 28): kills while saving, stale temporary files, outputs checked
+before any work, long names, full disks, bad seeds, bad result files, scene and API misuse."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from executor.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def error_line(capsys):
+    lines = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def dead_pid():
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+
+
+def listing(d):
+    return sorted((str(p.relative_to(d)), p.read_text() if p.is_file() else None) for p in d.rglob("*"))
+
+
+class FakeResult:
+    """What ``_run_and_save`` needs of a :class:`executor.pipeline.Result`; every file it writes
+    holds ``tag``, so that a mixed set shows. ``kill_at`` raises KeyboardInterrupt (a kill) when
+    that file is about to be written."""
+
+    def __init__(self, tag, kill_at=None):
+        from types import SimpleNamespace
+
+        self.tag, self.kill_at = tag, kill_at
+        self.goal, self.report, self.goal_identification = tag, None, None
+        self.outcome = SimpleNamespace(success=True, reason="ok")
+
+    def _write(self, what, path):
+        if what == self.kill_at:
+            raise KeyboardInterrupt
+        path.write_text(self.tag)
+
+    def save_figures(self, d):
+        d.mkdir(parents=True, exist_ok=True)
+        self._write("figures", d / "plan.png")
+        (d / f"{self.tag}.png").write_text(self.tag)
+
+    def save_html(self, path):
+        self._write("html", path)
+
+    def save_json(self, path):
+        if self.kill_at == "json":
+            raise KeyboardInterrupt
+        path.write_text(json.dumps({"goal": self.tag, "scene": {"blocks": [[0.5, 0, 0.025]] * 3}}))
+
+    def to_json(self):
+        return {"timings_s": {}}
+
+
+def fake_run(monkeypatch, out, result):
+    import executor.pipeline
+
+    monkeypatch.setattr(executor.pipeline, "plan_then_execute", lambda *a, **kw: result)
+    return main(["run", "--goal", "GBR", "--out", str(out), "--threads", "1", "--no-progress"])
+
+
+def tags(out):
+    """The tags of the files of a run's output set (one tag: a consistent set)."""
+    found = {p.read_text() if p.suffix != ".json" else json.loads(p.read_text())["goal"]
+             for p in out.rglob("*") if p.is_file() and p.name != "note.txt"}
+    found |= {p.stem for p in (out / "figures").glob("*.png") if p.stem != "plan"}
+    return found
+
+
+@pytest.mark.parametrize("kill_at", ["figures", "html", "json", "commit"])
+def test_a_killed_run_never_leaves_a_mixed_result(tmp_path, monkeypatch, capsys, kill_at):
+    """Item 2: the kill lands while the new set is written (figures, page, result.json) or
+    while it is renamed into place: OUT holds the old set, or no result.json (which view
+    refuses); never new figures or a new page beside the old result.json."""
+    out = tmp_path / "OUT"
+    assert fake_run(monkeypatch, out, FakeResult("old")) == 0
+    (out / "note.txt").write_text("mine")  # a user's file stays
+    before = listing(out)
+    if kill_at == "commit":
+        real = os.replace
+        monkeypatch.setattr(os, "replace", lambda a, b: (_ for _ in ()).throw(KeyboardInterrupt)
+                            if Path(b).name == "replay.html" else real(a, b))
+        assert fake_run(monkeypatch, out, FakeResult("new")) == 130
+        monkeypatch.setattr(os, "replace", real)
+        assert not (out / "result.json").exists()  # new figures, no result: incomplete, not mixed
+        capsys.readouterr()
+        assert main(["view", str(out)]) == 2
+        assert "no result.json" in error_line(capsys)
+    else:
+        assert fake_run(monkeypatch, out, FakeResult("new", kill_at=kill_at)) == 130
+        assert listing(out) == before  # the old set, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["OUT"]  # no temporary directory left
+    assert fake_run(monkeypatch, out, FakeResult("new")) == 0
+    assert tags(out) == {"new"} and (out / "note.txt").read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["OUT"]
+
+
+def test_a_run_killed_by_sigkill_leaves_a_temporary_directory_that_the_next_run_removes(tmp_path, monkeypatch):
+    """Item 2: kill -9 skips every clean-up; the dead process's directory goes with the next run."""
+    out = tmp_path / "OUT"
+    stale = tmp_path / f"OUT.{dead_pid()}.tmp"
+    (stale / "figures").mkdir(parents=True)
+    (stale / "replay.html").write_text("half")
+    assert fake_run(monkeypatch, out, FakeResult("new")) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["OUT"] and tags(out) == {"new"}
+
+
+# --------------------------------------------------------------------------- item 15
+
+QUICK = ["--plan-epochs", "1", "--samples", "1", "--restarts", "1", "--threads", "1", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny model trained one epoch on 4 synthetic episodes: (run directory, its training data)."""
+    import torch
+
+    import vpc
+    from vpc.synthetic import write_synthetic_dataset
+
+    d = tmp_path_factory.mktemp("round2")
+    data = write_synthetic_dataset(d / "train.h5", n_episodes=4, T=10)
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        vpc.train(data, d / "run", vpc.VPCConfig.from_preset("tiny", batch_size=2), epochs=1, progress=False)
+    finally:
+        torch.set_num_threads(n)
+    return d / "run", data
+
+
+KILL_BEFORE_RENAME = """
+import os, signal, sys
+import vpc.files
+real = vpc.files._fsync_path
+def fsync_then_die(path, directory=False):
+    real(path, directory)
+    if str(path).endswith(".tmp") and not directory:
+        os.kill(os.getpid(), signal.SIGKILL)  # the temporary file is whole, the rename not done
+vpc.files._fsync_path = fsync_then_die
+from executor.cli import main
+main(sys.argv[1:])
+"""
+
+
+def killed_at_the_rename(argv):
+    r = subprocess.run([sys.executable, "-c", KILL_BEFORE_RENAME, *map(str, argv)], cwd=ROOT,
+                       env=dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1"), capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == -9, r.stderr
+
+
+@pytest.mark.parametrize("command", ["plan", "eval"])
+def test_temporary_files_of_killed_commands_go_with_the_next_write(trained, tmp_path, command, capsys):
+    """Item 15: kill -9 between writing PLAN.npz.<pid>.tmp (or E.json.<pid>.tmp) and its rename;
+    the next successful write of the same output removes it (a live process's stays)."""
+    run, data = trained
+    out = tmp_path / ("p.npz" if command == "plan" else "e.json")
+    argv = (["plan", "--run", run, "--data", data, "--episode", 0, "--out", out] if command == "plan" else
+            ["eval", "--run", run, "--data", data, "--episodes", 1, "--json", out]) + QUICK
+    killed_at_the_rename(argv)
+    stale = [p.name for p in tmp_path.iterdir()]
+    assert len(stale) == 1 and stale[0].startswith(out.name + ".") and stale[0].endswith(".tmp"), stale
+    mine = tmp_path / f"{out.name}.1.tmp"  # pid 1 is alive: not stale
+    mine.write_text("")
+    assert main([str(x) for x in argv]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, mine.name]), list(tmp_path.iterdir())
+
+
+def test_a_stale_temporary_file_of_a_dead_pid_goes_with_the_next_atomic_write(tmp_path):
+    """Item 15 (the helper every output goes through): only ``<name>.<dead pid>.tmp`` goes."""
+    from vpc.files import atomic_write_text
+
+    pid = dead_pid()
+    stale = tmp_path / f"e.json.{pid}.tmp"
+    stale.write_text("half")
+    other = tmp_path / f"other.json.{pid}.tmp"  # another output's: left to that output's writes
+    other.write_text("half")
+    atomic_write_text(tmp_path / "e.json", "{}\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.json", other.name]
