@@ -189,3 +189,26 @@ def test_a_stale_temporary_file_of_a_dead_pid_goes_with_the_next_atomic_write(tm
     other.write_text("half")
     atomic_write_text(tmp_path / "e.json", "{}\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e.json", other.name]
+
+
+# --------------------------------------------------------------------------- item 11
+
+
+@pytest.mark.parametrize("content, says", [
+    ("{not json", "is not a readable result"),
+    (json.dumps({"scene": {"split": "test"}}), "has no scene.blocks"),
+    (json.dumps({"scene": {"blocks": [[0, 0]]}}), "has no scene.blocks"),
+    (json.dumps([1, 2]), "has no scene.blocks"),
+    (b"\xff\xfe", "is not a readable result"),
+])
+def test_view_serve_of_a_bad_result_json_is_one_line(tmp_path, monkeypatch, capsys, content, says):
+    """Item 11: a JSONDecodeError or KeyError traceback before; one line, and no server started."""
+    import executor.viewer
+
+    monkeypatch.setattr(executor.viewer, "Viewer", lambda *a, **kw: pytest.fail("started a server"))
+    (tmp_path / "replay.html").write_text("<html></html>")
+    f = tmp_path / "result.json"
+    f.write_bytes(content if isinstance(content, bytes) else content.encode())
+    assert main(["view", str(tmp_path), "--serve"]) == 2
+    line = error_line(capsys)
+    assert line.startswith("vpc-stack view: error: ") and str(f) in line and says in line, line
