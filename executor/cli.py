@@ -329,7 +329,7 @@ def _add_demo_parser(sub) -> None:
 
 def _add_probe_parser(sub) -> None:
     from executor.probe import PROBE_PROTOCOL
-    from vpc.cli import add_search_flags, add_subcommand
+    from vpc.cli import add_progress_flag, add_search_flags, add_subcommand
 
     pr = add_subcommand(sub, "probe", _cmd_probe)
     pr.add_argument("--run", required=True, help="run directory")
@@ -339,6 +339,7 @@ def _add_probe_parser(sub) -> None:
     add_search_flags(pr, PROBE_PROTOCOL)  # the cheap error regression
     pr.add_argument("--seed", type=int, default=0, help="seeds the error regression's samples (default 0)")
     pr.add_argument("--json", default=None, help="also write the row to this file")
+    add_progress_flag(pr)  # every subcommand takes it (the probe prints no progress)
 
 
 def _add_view_parser(sub) -> None:

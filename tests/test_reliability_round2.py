@@ -212,3 +212,19 @@ def test_view_serve_of_a_bad_result_json_is_one_line(tmp_path, monkeypatch, caps
     assert main(["view", str(tmp_path), "--serve"]) == 2
     line = error_line(capsys)
     assert line.startswith("vpc-stack view: error: ") and str(f) in line and says in line, line
+
+
+# --------------------------------------------------------------------------- item 19
+
+
+def test_every_subcommand_that_works_for_a_while_takes_no_progress():
+    """Item 19: the README promises --no-progress everywhere; probe refused it."""
+    from executor.cli import build_parser
+
+    p = build_parser()
+    subs = p._subparsers._group_actions[0].choices
+    for name, s in subs.items():
+        if name != "view":  # view does no work to report
+            assert "--no-progress" in s.format_help(), name
+    a = p.parse_args(["probe", "--run", "r", "--train", "t.h5", "--no-progress"])
+    assert a.no_progress
