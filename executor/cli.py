@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -23,6 +24,29 @@ def error_roots() -> tuple[type[Exception], ...]:
 
     return (RobotsError, KinematicsError, VPCError, ExecutorError, FileExistsError,
             FileNotFoundError, PermissionError)
+
+
+def error_message(e: Exception, args: argparse.Namespace) -> str | None:
+    """The one line printed for ``e`` (None: a bug, which keeps its traceback): the message of
+    an :func:`error_roots` error; for a name over the system's limit, or a full disk (or a hit
+    file-size limit) that a library reported in its own words, a line naming the cause, what
+    was kept and the fix."""
+    import errno
+
+    from vpc.errors import first_line
+    from vpc.files import NAME_MAX, is_disk_full
+
+    if isinstance(e, OSError) and e.errno == errno.ENAMETOOLONG:
+        name = max(Path(str(e.filename or "")).parts or [""], key=len)
+        return (f"a file name is too long ({len(name.encode())} bytes, over the system's limit of "
+                f"{NAME_MAX}): {name[:40]}...; choose a shorter name")
+    if is_disk_full(e) and not isinstance(e, error_roots()):
+        again = "run it again with --resume to continue" if hasattr(args, "resume") else "run it again"
+        return (f"the disk is full or the file-size limit (ulimit -f) was hit ({first_line(e)[:120]}); "
+                f"the files written before are kept whole, none is half-written; free some space and {again}")
+    if isinstance(e, error_roots()):
+        return str(e)
+    return None
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -67,8 +91,11 @@ def save_result_set(res, out) -> None:
 def _run_and_save(scene, args, out) -> int:
     from executor.pipeline import plan_then_execute
     from vpc.cli import check_out, protocol_from_args, setup_torch
+    from vpc.files import probe_writable
 
     out = check_out(args.command, out, "--out", "dir")  # before the minutes of planning
+    if out.exists():  # its new set is written beside it, then renamed in (save_result_set)
+        probe_writable(out.parent, "--out", out)
     setup_torch(args)
     res = plan_then_execute(scene, goal=args.goal, model=args.run, ground=args.ground,
                             seed=args.seed, execute_infeasible=args.execute_infeasible,
@@ -96,6 +123,9 @@ def _cmd_run(args) -> int:
     """
     from robots.scene import Scene
 
+    if args.seed < 0:
+        raise ExecutorError(f"--seed must be an integer >= 0 (it seeds the scene and the planning), "
+                            f"not {args.seed}")
     return _run_and_save(Scene.sample(args.split, seed=args.seed), args, args.out)
 
 
@@ -211,6 +241,9 @@ def _train_with_probe(vpc_train):
         if args.probe_every < 0:
             raise ExecutorError(f"--probe-every must be >= 0, not {args.probe_every}; pass 0 (no probe) "
                                 "or a number of epochs")
+        if args.probe_episodes < 1:
+            raise ExecutorError(f"--probe-episodes must be >= 1, not {args.probe_episodes} (the training and "
+                                "validation episodes each probe plans)")
         if args.probe_every:
             from executor.probe import make_probe
 
@@ -376,9 +409,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except Exception as e:
-        if not isinstance(e, error_roots()):
+        message = error_message(e, args)
+        if message is None:
             raise
-        print(f"vpc-stack {args.command}: error: {e}", file=sys.stderr)
+        print(f"vpc-stack {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         again = "rerun with --resume to continue" if hasattr(args, "resume") else "nothing half-written is left"

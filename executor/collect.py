@@ -105,14 +105,30 @@ def root_attrs(split: str, seed: int, T: int) -> dict:
 
 
 def check_target(out: Path) -> None:
-    """``out`` must be a file path in an existing, writable directory (checked before any work)."""
+    """``out`` must be a file path in an existing directory in which a file can be created
+    (:func:`vpc.files.probe_writable`), its name and those of ``<out>.parts``/``<out>.lock``
+    within the system's limit (checked before any work)."""
+    from vpc.errors import VPCError
+    from vpc.files import NAME_MAX, check_name, probe_writable
+
+    try:
+        check_name(out, "--out")
+    except VPCError as e:
+        raise CollectError(str(e)) from None
+    n, most = len(out.name.encode()), NAME_MAX - len(parts_dir(out).name) + len(out.name)
+    if n > most:
+        raise CollectError(f"--out {str(out)[:60]}...: its name is {n} bytes long; with the .parts suffix "
+                           f"collect adds it is over the system's limit of {NAME_MAX}; choose a name of "
+                           f"at most {most} bytes")
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give a file path such as {out / 'train.h5'}")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise CollectError(f"cannot write {out}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise CollectError(f"cannot write {out}: directory {parent} is not writable")
+    try:
+        probe_writable(parent, "--out", out)
+    except VPCError as e:
+        raise CollectError(str(e)) from None
 
 
 def check_output(out: Path, resume: bool, overwrite: bool) -> None:
@@ -251,22 +267,44 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
     (released by the kernel when the process dies, so a killed run never leaves a stale lock);
     a second one is refused with :class:`CollectError`.
     """
-    from vpc.files import LockedError, exclusive_lock
+    from vpc.files import LockedError, exclusive_lock, is_disk_full
 
     check_split(split)
     if int(episodes) < 1:
         raise CollectError(f"--episodes must be at least 1, got {episodes}")
     if int(T) < 10:
         raise CollectError(f"T must be at least 10 stored steps, got {T}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise CollectError(f"--seed must be an integer >= 0 (it seeds numpy's generator), not {seed!r}")
     out = Path(out)
     check_output(out, resume, overwrite)
     try:
         with exclusive_lock(Path(str(out) + ".lock"),
                             f"{out} is being written by another collect; wait for it or choose another --out"):
-            return _collect_locked(split, int(episodes), int(seed), out, int(T), workers, resume,
-                                   overwrite, progress)
+            try:
+                return _collect_locked(split, int(episodes), int(seed), out, int(T), workers, resume,
+                                       overwrite, progress)
+            except Exception as e:
+                if not is_disk_full(e):
+                    raise
+                raise CollectError(_disk_full_note(out)) from e
     except LockedError as e:
         raise CollectError(str(e)) from None
+
+
+def _disk_full_note(out: Path) -> str:
+    """What a collect that ran out of disk space (or hit the file-size limit) kept: its finished
+    episodes as parts for ``--resume`` (a parts directory without any is removed)."""
+    parts = parts_dir(out)
+    kept = len(_part_indices(parts))
+    if not kept:
+        shutil.rmtree(parts, ignore_errors=True)
+    what = (f"kept: the {kept} finished episode(s) in {parts}" if kept else "no episode had finished")
+    if out.exists():
+        what += f", and {out} as it was"
+    again = "run it again with --resume to continue" if kept else "run it again"
+    return (f"cannot write {out}: the disk is full or the file-size limit (ulimit -f) was hit; {what}; "
+            f"free some space and {again}")
 
 
 def _collect_locked(split: str, episodes: int, seed: int, out: Path, T: int, workers: int | None,

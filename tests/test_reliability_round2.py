@@ -228,3 +228,61 @@ def test_every_subcommand_that_works_for_a_while_takes_no_progress():
             assert "--no-progress" in s.format_help(), name
     a = p.parse_args(["probe", "--run", "r", "--train", "t.h5", "--no-progress"])
     assert a.no_progress
+
+
+# --------------------------------------------------------------------------- item 3
+
+
+def no_work(monkeypatch):
+    """Make every subcommand's first real work fail the test."""
+    import executor.collect
+    import executor.pipeline
+    import vpc
+    import vpc.model.checkpoint
+    import vpc.training.loop
+
+    def fail(what):
+        return lambda *a, **kw: pytest.fail(f"{what} before checking the output")
+
+    monkeypatch.setattr(executor.collect, "_collect_one", fail("collected"))
+    monkeypatch.setattr(vpc.training.loop, "train", fail("trained"))
+    monkeypatch.setattr(vpc.model.checkpoint, "load", fail("loaded the run"))
+    monkeypatch.setattr(vpc.model.checkpoint, "read_checkpoint", fail("read the run"))
+    monkeypatch.setattr(executor.pipeline, "plan_then_execute", fail("planned"))
+    monkeypatch.setattr(vpc, "load", fail("loaded the run"))
+
+
+def every_output(run, data, where, name=None):
+    """(argv, flag) of every subcommand's outputs, each under ``where`` (named ``name``)."""
+    def at(default):
+        return str(where / (name or default))
+
+    return [
+        (["collect", "--split", "train", "--episodes", 1, "--workers", 1, "--out", at("c.h5")], "--out"),
+        (["train", "--data", data, "--preset", "tiny", "--epochs", 1, "--out", at("run")], "--out"),
+        (["plan", "--run", run, "--data", data, "--episode", 0, "--out", at("p.npz")], "--out"),
+        (["plan", "--run", run, "--data", data, "--episode", 0, "--out", where.parent / "ok.npz",
+          "--figures", at("figs")], "--figures"),
+        (["eval", "--run", run, "--data", data, "--json", at("e.json")], "--json"),
+        (["run", "--goal", "GBR", "--out", at("out")], "--out"),
+        (["demo", "--out", at("out")], "--out"),
+        (["probe", "--run", run, "--train", data, "--json", at("p.json")], "--json"),
+    ]
+
+
+OUTPUTS = ["collect", "train", "plan", "plan --figures", "eval", "run", "demo", "probe"]
+
+
+@pytest.mark.parametrize("case", range(len(OUTPUTS)), ids=OUTPUTS)
+def test_every_output_is_tried_before_any_work(trained, monkeypatch, capsys, tmp_path, case):
+    """Item 3: as root, os.access says /proc is writable; the check creates and removes a file
+    there instead (as a user, a chmod 500 parent fails the same way)."""
+    run, data = trained
+    no_work(monkeypatch)
+    argv, flag = every_output(run, data, Path("/proc"))[case]
+    argv = [str(tmp_path / "ok.npz") if str(x).endswith("ok.npz") else str(x) for x in argv]
+    assert main(argv + ["--no-progress"]) == 2, argv
+    line = error_line(capsys)
+    assert line.startswith(f"vpc-stack {argv[0]}: error:") and f"{flag} /proc/" in line, line
+    assert "not writable" in line and "choose another" in line, line
+    assert list(tmp_path.iterdir()) == []

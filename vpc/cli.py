@@ -209,8 +209,10 @@ def run_train(args: argparse.Namespace) -> int:
     the total: --epochs 4 --resume continues a 2-epoch run for 2 more epochs.
     """
     from .data import dataset_split
+    from .files import check_writable
     from .training.loop import run_config, train  # deferred: keeps `vpc-stack --help` fast
 
+    check_writable(args.out, "--out", "dir")  # before the minutes of the layout warm start
     # --resume continues under the run's own config, --branch-from starts from the source's; the
     # flags given go on top (a resume then checks they change nothing)
     source = args.out if args.resume else args.branch_from

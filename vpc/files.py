@@ -302,16 +302,46 @@ def exclusive_lock(lock_path: str | Path, busy: str) -> Iterator[Path]:
         os.close(fd)
 
 
+def check_name(path: str | Path, flag: str) -> Path:
+    """Refuse a path one of whose names is longer than :data:`NAME_MAX` bytes (the system
+    would raise ``[Errno 36] File name too long`` at the first use)."""
+    path = Path(path)
+    for part in path.parts:
+        n = len(part.encode())
+        if n > NAME_MAX:
+            raise VPCError(f"{flag} {str(path)[:60]}...: the name {part[:24]}... is {n} bytes long, over the "
+                           f"system's limit of {NAME_MAX}; choose a shorter name")
+    return path
+
+
+def probe_writable(directory: Path, flag: str, path: Path) -> None:
+    """Create and remove a file in ``directory``: the one sure test that ``path`` can be
+    written there (``os.access`` says yes to root on a read-only mount, under ``/proc``, in a
+    directory of mode 500...)."""
+    probe = directory / f".write-probe.{os.getpid()}.tmp"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return
+    except OSError as e:
+        raise VPCError(f"cannot write {flag} {path}: {directory} is not writable ({e.strerror}); "
+                       f"choose another {flag}") from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(probe)
+
+
 def check_writable(path: str | Path, flag: str, kind: str = "file") -> bool:
     """Check, before any work, that ``path`` can be written as a ``kind`` ('file' or 'dir').
 
     Returns whether it exists already (so that the caller can say it will be replaced).
 
     Raises:
-        VPCError: a file where a directory is wanted or the reverse, a parent that is a file,
-            or a directory that is not writable; one line that names ``flag`` and the fix.
+        VPCError: a name over :data:`NAME_MAX` bytes, a file where a directory is wanted or the
+            reverse, a parent that is a file, or a directory in which no file can be created
+            (:func:`probe_writable`); one line that names ``flag`` and the fix.
     """
-    path = Path(path)
+    path = check_name(path, flag)
     if kind == "file" and path.is_dir():
         raise VPCError(f"{flag} {path} is a directory; give a file path")
     if kind == "dir" and path.exists() and not path.is_dir():
@@ -322,6 +352,5 @@ def check_writable(path: str | Path, flag: str, kind: str = "file") -> bool:
     if not parent.is_dir():
         raise VPCError(f"cannot write {flag} {path}: {parent} is not a directory")
     where = path if kind == "dir" and path.exists() else parent
-    if not os.access(where, os.W_OK):
-        raise VPCError(f"cannot write {flag} {path}: {where} is not writable")
+    probe_writable(where, flag, path)
     return path.exists()
