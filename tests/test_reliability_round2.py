@@ -255,7 +255,8 @@ def no_work(monkeypatch):
 def every_output(run, data, where, name=None):
     """(argv, flag) of every subcommand's outputs, each under ``where`` (named ``name``)."""
     def at(default):
-        return str(where / (name or default))
+        suffix = Path(default).suffix
+        return str(where / (name[:len(name) - len(suffix)] + suffix if name else default))
 
     return [
         (["collect", "--split", "train", "--episodes", 1, "--workers", 1, "--out", at("c.h5")], "--out"),
@@ -286,3 +287,83 @@ def test_every_output_is_tried_before_any_work(trained, monkeypatch, capsys, tmp
     assert line.startswith(f"vpc-stack {argv[0]}: error:") and f"{flag} /proc/" in line, line
     assert "not writable" in line and "choose another" in line, line
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- item 9
+
+LONG = "n" * 300
+
+
+@pytest.mark.parametrize("case", range(len(OUTPUTS)), ids=OUTPUTS)
+def test_a_name_over_the_limit_is_one_line_before_any_work(trained, monkeypatch, capsys, tmp_path, case):
+    """Item 9: an [Errno 36] traceback before."""
+    run, data = trained
+    no_work(monkeypatch)
+    argv, flag = every_output(run, data, tmp_path, name=LONG)[case]
+    argv = [str(tmp_path / "ok.npz") if str(x).endswith("ok.npz") else str(x) for x in argv]
+    assert main(argv + ["--no-progress"]) == 2, argv
+    line = error_line(capsys)
+    assert line.startswith(f"vpc-stack {argv[0]}: error: {flag} ") and "300 bytes" in line, line
+    assert "shorter name" in line and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv", [
+    ["view", str(Path("/tmp") / LONG)],
+    ["plan", "--run", str(Path("/tmp") / LONG), "--data", "d.h5", "--episode", "0", "--out", "p.npz"],
+    ["eval", "--run", "RUN", "--data", str(Path("/tmp") / LONG), "--json", "e.json"],
+], ids=["view", "plan --run", "eval --data"])
+def test_an_input_name_over_the_limit_is_one_line(trained, argv, capsys, tmp_path, monkeypatch):
+    """Item 9 (inputs): the OS's [Errno 36] becomes one line naming the limit."""
+    monkeypatch.chdir(tmp_path)
+    assert main([str(trained[0]) if x == "RUN" else x for x in argv]) == 2
+    line = error_line(capsys)
+    assert "too long" in line and "shorter name" in line, line
+
+
+def test_a_name_near_the_limit_gets_temporary_names_that_fit(trained, monkeypatch, tmp_path, capsys):
+    """Item 9: a valid 254-byte --out passed the check and then failed at the end, because
+    <name>.<pid>.tmp is over 255 bytes."""
+    from vpc.files import atomic_write_text
+
+    run, data = trained
+    name = "p" * 250 + ".npz"
+    assert main(["plan", "--run", str(run), "--data", str(data), "--episode", "0",
+                 "--out", str(tmp_path / name)] + QUICK) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+    out = tmp_path / ("o" * 254)
+    assert fake_run(monkeypatch, out, FakeResult("new")) == 0 and tags(out) == {"new"}
+    assert atomic_write_text(tmp_path / ("j" * 255), "{}").read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, out.name, "j" * 255])
+
+
+def test_collect_refuses_a_name_whose_parts_directory_would_be_over_the_limit(tmp_path, monkeypatch):
+    """Item 9 (collect): OUT.parts must fit too."""
+    import executor.collect as C
+    from executor.collect import CollectError, collect
+
+    monkeypatch.setattr(C, "_collect_one", lambda job: pytest.fail("collected before checking --out"))
+    with pytest.raises(CollectError, match="at most 249 bytes"):
+        collect("train", 1, 0, tmp_path / ("c" * 252), T=20, workers=1, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- item 10
+
+
+def test_a_negative_seed_is_refused_before_any_work_and_leaves_nothing(tmp_path, monkeypatch, capsys):
+    """Item 10: collect raised numpy's ValueError and left OUT.parts/manifest.json, which
+    refused the next plain collect; run raised it too."""
+    import executor.collect as C
+
+    no_work(monkeypatch)
+    out = tmp_path / "c.h5"
+    assert main(["collect", "--split", "train", "--episodes", "1", "--seed", "-1", "--out", str(out),
+                 "--workers", "1", "--no-progress"]) == 2
+    line = error_line(capsys)
+    assert "--seed must be an integer >= 0" in line and "-1" in line, line
+    assert list(tmp_path.iterdir()) == []
+    assert main(["run", "--goal", "GBR", "--seed", "-1", "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "--seed must be an integer >= 0" in error_line(capsys)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(C.CollectError, match="--seed"):
+        C.collect("train", 1, 1.5, out, T=20, workers=1, progress=False)
