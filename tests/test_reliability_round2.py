@@ -367,3 +367,70 @@ def test_a_negative_seed_is_refused_before_any_work_and_leaves_nothing(tmp_path,
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(C.CollectError, match="--seed"):
         C.collect("train", 1, 1.5, out, T=20, workers=1, progress=False)
+
+
+# --------------------------------------------------------------------------- item 8
+
+
+def with_file_size_limit(limit, *argv):
+    """``vpc-stack ARGV`` under ``ulimit -f`` (bytes): writes past it fail with EFBIG (Python
+    ignores SIGXFSZ), as on a full disk."""
+    import resource
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return subprocess.run([sys.executable, "-m", "executor.cli", *map(str, argv), "--no-progress"], cwd=ROOT,
+                          env=dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1"), preexec_fn=limited,
+                          capture_output=True, text=True, timeout=300)
+
+
+def one_line(stderr):
+    lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", ["plan", "train", "collect"])
+def test_a_full_disk_is_one_line_saying_what_was_kept(trained, tmp_path, command):
+    """Item 8: torch's `enforce fail at inline_container.cc`, [Errno 27] tracebacks before, and
+    collect left OUT.parts behind."""
+    run, data = trained
+    argv, limit, out = {
+        "plan": (["plan", "--run", run, "--data", data, "--episode", 0, "--out", tmp_path / "p.npz", *QUICK[:-1]],
+                 50_000, tmp_path / "p.npz"),
+        "train": (["train", "--data", data, "--preset", "tiny", "--epochs", 1, "--batch-size", 2,
+                   "--threads", 1, "--out", tmp_path / "run"], 1_000_000, tmp_path / "run" / "checkpoint.pt"),
+        "collect": (["collect", "--split", "train", "--episodes", 1, "--T", 20, "--workers", 1,
+                     "--out", tmp_path / "c.h5"], 100_000, tmp_path / "c.h5"),
+    }[command]
+    r = with_file_size_limit(limit, *argv)
+    assert r.returncode == 2, r.stderr
+    line = one_line(r.stderr)
+    assert line.startswith(f"vpc-stack {command}: error: cannot write {out}: the disk is full"), line
+    assert ("no episode had finished" if command == "collect" else "nothing was half-written") in line, line
+    assert not out.exists() and not list(tmp_path.rglob("*.tmp")) and not list(tmp_path.glob("*.parts"))
+
+
+def test_a_collect_out_of_space_keeps_its_finished_episodes_for_resume(tmp_path, monkeypatch):
+    """Item 8 (collect): the space runs out while the file is assembled; the episode already
+    collected is kept in OUT.parts and --resume finishes the file without collecting it again."""
+    import errno
+
+    import executor.collect as C
+    from vpc.data import read_dataset
+
+    out = tmp_path / "c.h5"
+    real = C._assemble
+
+    def full(*a, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(C, "_assemble", full)
+    with pytest.raises(C.CollectError, match=r"kept: the 1 finished episode\(s\) in .*c.h5.parts.*--resume"):
+        C.collect("train", 1, 0, out, T=20, workers=1, progress=False)
+    monkeypatch.setattr(C, "_assemble", real)
+    monkeypatch.setattr(C, "_collect_one", lambda job: pytest.fail("collected the kept episode again"))
+    stats = C.collect("train", 1, 0, out, T=20, workers=1, progress=False, resume=True)
+    assert stats["collected_now"] == 0 and len(read_dataset(out, images=False)) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]

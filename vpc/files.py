@@ -120,7 +120,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
             write(tmp)
             _fsync_path(tmp)
         except Exception as e:
-            if is_disk_full(e):
+            if is_disk_full(e, tmp):
                 raise DiskFullError(disk_full_message(path)) from e
             raise
         os.replace(tmp, path)
@@ -136,11 +136,34 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 
 
-def is_disk_full(e: BaseException) -> bool:
+def _no_room(written: Path) -> bool:
+    """Whether the write of ``written`` that just failed ran out of room: its file system has
+    (almost) no space left, or the file reached the process's file-size limit (``ulimit -f``;
+    a write that would cross it fails whole, so the file may stop short of it)."""
+    import resource
+
+    with contextlib.suppress(OSError):
+        st = os.statvfs(written.parent)
+        if st.f_bavail * st.f_frsize < 2**20:
+            return True
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft == resource.RLIM_INFINITY:
+        return False
+    try:
+        size = written.stat().st_size
+    except OSError:
+        return False
+    return size >= soft - min(soft // 2, 64 * 2**20)
+
+
+def is_disk_full(e: BaseException, written: Path | None = None) -> bool:
     """Whether ``e`` (or an error it was raised from) says the disk is full or a file-size
     limit was hit: an ``OSError`` with one of :data:`DISK_FULL_ERRNOS`, or a library's error
-    that only quotes it (torch's ``PytorchStreamWriter failed writing file``, HDF5's ``file
-    write failed ... errno = 27``)."""
+    that only quotes it (HDF5's ``file write failed ... errno = 27``), or, given the file
+    whose write failed, one that does not (torch's ``enforce fail at inline_container.cc``)
+    while there is no room for it (:func:`_no_room`)."""
+    if written is not None and _no_room(written):
+        return True
     seen = set()
     while e is not None and id(e) not in seen:
         seen.add(id(e))
@@ -150,8 +173,7 @@ def is_disk_full(e: BaseException) -> bool:
             return True
         text = str(e)
         if any(f"errno = {n}," in text or f"[Errno {n}]" in text for n in DISK_FULL_ERRNOS) or any(
-                s in text for s in ("No space left on device", "File too large", "Disk quota exceeded",
-                                    "PytorchStreamWriter failed writing file")):
+                s in text for s in ("No space left on device", "File too large", "Disk quota exceeded")):
             return True
         e = e.__cause__ or e.__context__
     return False
