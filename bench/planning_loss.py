@@ -10,8 +10,8 @@ pick-and-place order). The intentions of one episode:
 - ``encoder``: the amortised encoder's mean (for a free model, the prior's mean);
 - ``near``: samples mu + eps sigma of the encoder's own sigma;
 - ``wide``: samples mu + eps d, d a quarter of the encoder means' spread over the episodes;
-- ``path``: the points of an error regression from the encoder's mean (Adam on s0, today's L_p,
-  no sampling, the protocol's lr);
+- ``path``: the points of an error regression from the encoder's mean (Adam on s0, the paper's
+  unweighted L_p, no sampling, the protocol's lr);
 - ``other``: the encoder's means of other episodes (other layouts, other goals).
 
 Candidate terms beside L_p's: ``goal_vacated`` (the goal error on the pixels where a block
@@ -136,7 +136,7 @@ def measure(model, ps, a) -> list[dict]:
     cfg = model.config
     Tg, T = cfg.prefix_len, ps.images.shape[1]
     K = len(ps.index)
-    proto = vpc.Protocol(epochs=1)
+    proto = vpc.Protocol(epochs=1, colour_weight=0.0)  # the path descends the paper's L_p
     pb, p = prepare(model, list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]), proto)
     gen = torch.Generator().manual_seed(a.seed)
     with torch.no_grad():

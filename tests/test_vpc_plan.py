@@ -95,7 +95,7 @@ def test_plan_fields_and_npz_roundtrip(trained, tmp_path):
     assert p.joints.shape == (T, 8)
     mu, sigma = p.intention
     assert mu.shape == sigma.shape == p.s0.shape == (model.config.s0_dim,) and (sigma > 0).all()
-    assert set(p.loss_terms) == {"prefix_vision", "prefix_motor", "goal_vision", "kl"}
+    assert set(p.loss_terms) == {"prefix_vision", "prefix_colour", "prefix_motor", "goal_vision", "goal_colour", "kl"}
     # the plan's own loss is the loss of its s0, recomputed from scratch
     again = vpc.simulate(model, p.s0, ds.images[0], ds.joints[0], ds.images[0, -1], mu=mu, sigma=sigma)
     assert again.loss == pytest.approx(p.loss, rel=1e-4)
