@@ -74,6 +74,41 @@ def grid_centers(n: int) -> np.ndarray:
     return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
 
 
+def check_cells(cells) -> np.ndarray:
+    """``cells`` as the (3, 2) int array of grid cells (row, column) of R, G, B.
+
+    Raises:
+        SceneError: not three pairs, or not whole numbers (a float such as 7.99 is refused,
+            not truncated to 7).
+    """
+    example = "e.g. [[0, 0], [4, 5], [9, 9]]"
+    try:
+        a = np.asarray(cells)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != (3, 2) or a.dtype.kind not in "iuf":
+        what = "ragged" if a is None else f"shape {a.shape}, dtype {a.dtype}"
+        raise SceneError(f"cells must be 3 (row, column) pairs of whole numbers, one per block R, G, B "
+                         f"({example}); got {cells!r} ({what})")
+    if a.dtype.kind == "f" and not (np.isfinite(a).all() and np.array_equal(a, np.round(a))):
+        raise SceneError(f"cells must be whole numbers (grid indices), got {a.tolist()}; round them "
+                         "yourself if that is what you mean")
+    return a.astype(int)
+
+
+def check_apart(xy: np.ndarray, cells: np.ndarray) -> None:
+    """Refuse block centres ``xy`` (3, 2) of which two cubes would overlap (both their x and y
+    offsets under :data:`BLOCK_SIZE`): the simulator would push them apart, off ``Scene.blocks``."""
+    for i in range(3):
+        for j in range(i + 1, 3):
+            d = np.abs(xy[i] - xy[j])
+            if (d < BLOCK_SIZE - 1e-9).all():
+                raise SceneError(
+                    f"cells {cells[i].tolist()} and {cells[j].tolist()} put blocks {BLOCK_NAMES[i]} and "
+                    f"{BLOCK_NAMES[j]} {100 * float(np.hypot(*d)):.1f} cm apart, so the "
+                    f"{100 * BLOCK_SIZE:.0f} cm cubes would overlap; choose cells further apart")
+
+
 @dataclass(frozen=True, eq=False)
 class Scene:
     """Where the three blocks start.
@@ -92,13 +127,14 @@ class Scene:
 
     def __post_init__(self):
         check_split(self.split)
-        cells = np.asarray(self.cells, dtype=int).reshape(3, 2)
+        cells = check_cells(self.cells)
         n = GRID_N[self.split]
         if cells.min() < 0 or cells.max() >= n:
             raise SceneError(f"cells {cells.tolist()} outside the {n}x{n} grid of split {self.split!r}")
         if len({tuple(c) for c in cells}) != 3:
             raise SceneError(f"cells {cells.tolist()} are not distinct")
         xy = grid_centers(n)[cells[:, 0], cells[:, 1]]
+        check_apart(xy, cells)
         z = np.full((3, 1), self.table_top + BLOCK_SIZE / 2)
         blocks = np.concatenate([xy, z], axis=1)
         cells.setflags(write=False)
@@ -126,6 +162,9 @@ class Scene:
                min_distance: float = MIN_BLOCK_DISTANCE) -> "Scene":
         """Draw three distinct cells of the split's grid, at least ``min_distance`` apart (seeded)."""
         check_split(split)
+        if not isinstance(seed, np.random.Generator) and (
+                isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise SceneError(f"seed must be an integer >= 0 or a numpy Generator, not {seed!r}")
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         n = GRID_N[split]
         centers = grid_centers(n).reshape(-1, 2)

@@ -434,3 +434,31 @@ def test_a_collect_out_of_space_keeps_its_finished_episodes_for_resume(tmp_path,
     stats = C.collect("train", 1, 0, out, T=20, workers=1, progress=False, resume=True)
     assert stats["collected_now"] == 0 and len(read_dataset(out, images=False)) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]
+
+
+# --------------------------------------------------------------------------- item 17
+
+
+def test_scene_refuses_overlapping_cubes_float_cells_and_malformed_cells():
+    """Item 17: overlapping cubes were accepted (MuJoCo then pushes them apart, off
+    Scene.blocks), 7.99 became 7, and malformed cells gave numpy's errors."""
+    import numpy as np
+
+    from robots.errors import SceneError
+    from robots.scene import BLOCK_SIZE, Scene
+
+    for cells, split in [([[3, 3], [3, 4], [6, 0]], "test"), ([[0, 0], [1, 1], [9, 9]], "train"),
+                         ([[5, 5], [4, 6], [0, 0]], "test")]:
+        with pytest.raises(SceneError, match=r"cm apart, so the 5 cm cubes would overlap; choose cells"):
+            Scene(cells=cells, split=split)
+    s = Scene(cells=[[0, 0], [2, 0], [9, 9]], split="train")  # 6.7 cm apart: room enough
+    assert np.abs(s.blocks[0] - s.blocks[1]).max() >= BLOCK_SIZE
+    with pytest.raises(SceneError, match="whole numbers.*7.99"):
+        Scene(cells=[[7.99, 0], [0, 5], [4, 7]], split="test")
+    assert Scene(cells=np.array([[7.0, 0], [0, 5], [4, 7]]), split="test").cells.dtype.kind == "i"
+    for bad in ([[0, 0], [4, 5]], [[0, 0], [4, 5], [9]], "abc", [[0, 0], [4, 5], [9, "x"]], None,
+                [[0, 0, 0], [4, 5, 0]], [[True, False], [False, True], [True, True]]):
+        with pytest.raises(SceneError, match=r"cells must be 3 \(row, column\) pairs"):
+            Scene(cells=bad, split="train")
+    with pytest.raises(SceneError, match="seed must be an integer >= 0"):
+        Scene.sample("test", seed=-1)
