@@ -1,5 +1,6 @@
 """The command line: outputs checked before any work, held-out warnings, one set of flag names
-(issue 13, items 8 and 11, and the flag/help consistency)."""
+(issue 13, items 8 and 11, and the flag/help consistency); bad flag values (issue 28, items 6, 7 and
+19)."""
 
 import argparse
 import re
@@ -119,3 +120,46 @@ def test_old_flag_spellings_still_parse():
     assert a.no_progress
     a = p.parse_args(["run", "--goal", "GBR", "--out", "o", "--quiet", "--plan-epochs", "4"])
     assert a.no_progress and a.plan_epochs == 4
+
+
+# ------------------------------------------------------------------ issue 28: bad flag values
+
+def test_threads_below_one_are_refused_and_beyond_the_cores_capped_with_a_warning(trained, tmp_path, capsys,
+                                                                                  monkeypatch):
+    """Issue 28, item 6: --threads 1000 made a plan hundreds of times slower without a word."""
+    import torch
+
+    import vpc.hardware
+
+    run, data = trained
+    monkeypatch.setattr(vpc.hardware, "usable_cores", lambda: 2, raising=False)
+    used = []
+    monkeypatch.setattr(torch, "set_num_threads", used.append)
+    i = QUICK.index("--threads")
+    quick = QUICK[:i] + QUICK[i + 2:]
+    plan = ["plan", "--run", str(run), "--data", str(data), "--episode", "0", "--out", str(tmp_path / "p.npz")]
+    assert main(plan + quick + ["--threads", "1000"]) == 0
+    err = capsys.readouterr().err
+    assert "vpc-stack plan: warning: --threads 1000 is more than the 2 CPU core(s)" in err and "using 2" in err
+    assert used == [2]
+    for n in ("0", "-3"):
+        assert main(plan + quick + ["--threads", n]) == 2
+        assert error_line(capsys) == f"vpc-stack plan: error: --threads must be an integer >= 1, not {n}"
+    assert main(["train", "--data", str(data), "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "run"),
+                 "--set", "batch_size=2", "--no-progress", "--threads", "1000"]) == 0
+    assert "vpc-stack train: warning: --threads 1000 is more than the 2 CPU core(s)" in capsys.readouterr().err
+    assert used[-1] == 2
+
+
+@pytest.mark.parametrize("item", ["visual_channels=abc", "view_size=0", "n_refs=0", "visual_channels=[0,0,0]",
+                                  "visual_channels=5"])
+def test_bad_set_values_are_one_error_line_and_write_nothing(trained, tmp_path, capsys, item):
+    """Item 7: they crashed with a ValueError, ZeroDivisionError, IndexError or RuntimeError (the
+    last after writing config.json)."""
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(trained[1]), "--preset", "tiny", "--epochs", "1", "--out", str(out),
+                 "--threads", "1", "--no-progress", "--set", item]) == 2
+    line = error_line(capsys)
+    assert line.startswith(f"vpc-stack train: error: --set {item}: ") and item.split("=")[0] in line, line
+    assert not out.exists()
+

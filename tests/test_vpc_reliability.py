@@ -1,11 +1,17 @@
-"""train, datasets and checkpoints under faults and bad input (issue 13, items 3, 7, 9-13)."""
+"""train, datasets and checkpoints under faults and bad input (issue 13, items 3, 7, 9-13; issue 28,
+items 4, 5, 12, 13 and 16)."""
 
 import argparse
+import dataclasses
 import json
+import math
 import os
 import pickle
+import re
+import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import h5py
@@ -227,3 +233,44 @@ def test_resume_onto_recollected_joints_of_an_older_checkpoint(dataset, tmp_path
     with pytest.raises(RunDirError, match="other data.*joints_moments"):
         cli("--data", moved, "--preset", "tiny", "--epochs", 4, "--out", run, "--batch-size", 2, "--resume",
             "--allow-joint-drift")
+
+
+# ------------------------------------------------------------------ issue 28: bad config values and data
+
+def test_a_negative_kl_weight_is_refused_when_training(dataset, tmp_path):
+    """Issue 28, item 4: --beta -1 trained a run that every later plan refused."""
+    with pytest.raises(ConfigError, match=r"--beta must be a number >= 0, not -1.0 \(the KL weight"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run", "--beta", -1)
+    with pytest.raises(ConfigError, match=r"need beta >= 0, not -1e-05 \(the KL weight"):
+        vpc.VPCConfig.from_preset("tiny", beta=-1e-5)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("item", ["lr=-1", "weight_decay=-1", "grad_clip=-1", "lr=NaN", "batch_size=2.5"])
+def test_bad_recipe_values_are_refused_when_the_config_is_built(dataset, tmp_path, item):
+    """Item 5: they trained silently (exit 0)."""
+    with pytest.raises(ConfigError, match=rf"--set {re.escape(item)}: .*{item.split('=')[0]}"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run", "--set", item)
+    assert not (tmp_path / "run").exists()
+
+
+def test_every_numeric_config_field_has_a_range_checked_when_built():
+    """Item 5: each numeric field of VPCConfig has a RANGES entry; a value below it, above it
+    or NaN (in one entry of a tuple field) is a ConfigError naming the field."""
+    from vpc.config import RANGES
+
+    numeric = [f.name for f in dataclasses.fields(vpc.VPCConfig) if f.type not in ("str", "bool")]
+    assert sorted(numeric) == sorted(RANGES)
+    base = vpc.VPCConfig.from_preset("tiny").with_data(4, 10, [[0.0, 1.0]] * 8, [0.01] * 8).to_dict()
+    for name in numeric:
+        rng = RANGES[name]
+        bad = [math.nan] + ([rng.lo if rng.open_lo else rng.lo - 1] if rng.lo > -math.inf else [])
+        bad += [rng.hi + 1] if rng.hi < math.inf else []
+        for x in bad:
+            value = x
+            if isinstance(base[name], list):  # one bad entry
+                value = [[x, 1.0] if name == "motor_range" else x, *base[name][1:]]
+            with pytest.raises(ConfigError, match=name):
+                vpc.VPCConfig.from_dict({**base, name: value})
+    vpc.VPCConfig.from_dict(base)  # the base itself is valid
+

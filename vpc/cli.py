@@ -31,14 +31,16 @@ is the paper's protocol for any model. The outputs record the protocol used.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import inspect
 import sys
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from .config import DEFAULT_PRESET, PRESETS, VPCConfig, parse_overrides
-from .errors import VPCError
+from .config import DEFAULT_PRESET, PRESETS, RANGES, VPCConfig, parse_overrides, range_problem
+from .errors import ConfigError, VPCError
 from .planning.protocol import PAPER_EPOCHS, PRECISIONS, Protocol
 
 
@@ -177,6 +179,10 @@ def config_from_args(args: argparse.Namespace, base: VPCConfig | None = None) ->
         "beta": args.beta,
         "batch_size": args.batch_size,
     }
+    for name, value in flags.items():  # refused under the flag's own name, before any work
+        problem = value is not None and name in RANGES and range_problem(name, value, "--" + name.replace("_", "-"))
+        if problem:
+            raise ConfigError(problem)
     overrides.update({k: v for k, v in flags.items() if v is not None})
     if base is None:
         return VPCConfig.from_preset(args.preset or DEFAULT_PRESET, **overrides)
@@ -188,6 +194,19 @@ def config_from_args(args: argparse.Namespace, base: VPCConfig | None = None) ->
 def warn(command: str, message: str) -> None:
     """One ``vpc-stack <command>: warning: ...`` line on stderr."""
     print(f"vpc-stack {command}: warning: {message}", file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def warnings_as_lines(command: str) -> Iterator[None]:
+    """Inside: every library warning (``warnings.warn``: a thread count capped at the cores, a
+    dataset's unsuccessful episodes, emulated bfloat16, ...) is one :func:`warn` line, not
+    Python's file:line report."""
+    shown = warnings.showwarning
+    warnings.showwarning = lambda message, *_, **__: warn(command, str(message))
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
 
 
 def check_out(command: str, path: str | Path, flag: str, kind: str = "file") -> Path:
@@ -220,22 +239,23 @@ def run_train(args: argparse.Namespace) -> int:
     if dataset_split(args.data) == "test":
         warn("train", f"--data {args.data} is a test split; train on the train split and keep the test "
                       "split for eval")
-    result = train(
-        args.data,
-        args.out,
-        config,
-        args.epochs,
-        resume=args.resume,
-        device=args.device,
-        seed=args.seed,
-        progress=not args.no_progress,
-        checkpoint_every=args.checkpoint_every,
-        threads=args.threads,
-        probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
-        probe_every=getattr(args, "probe_every", 0) or 0,
-        allow_joint_drift=args.allow_joint_drift,
-        branch_from=args.branch_from,
-    )
+    with warnings_as_lines("train"):
+        result = train(
+            args.data,
+            args.out,
+            config,
+            args.epochs,
+            resume=args.resume,
+            device=args.device,
+            seed=args.seed,
+            progress=not args.no_progress,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
+            probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
+            probe_every=getattr(args, "probe_every", 0) or 0,
+            allow_joint_drift=args.allow_joint_drift,
+            branch_from=args.branch_from,
+        )
     if result.start_epoch >= result.epochs:
         print(f"nothing to train: {result.run_dir} already has {result.start_epoch} epochs (--epochs is the "
               "total; pass a larger --epochs to train more)", file=sys.stderr)
@@ -261,13 +281,16 @@ def _add_protocol_args(p: argparse.ArgumentParser) -> None:
 
 
 def setup_torch(args: argparse.Namespace) -> None:
-    """Apply ``--threads`` and check ``--device`` (where the subcommand has it) before any work."""
+    """Apply ``--threads`` (refused below 1, capped at the cores with a warning:
+    :func:`vpc.hardware.thread_count`) and check ``--device`` (where the subcommand has it)
+    before any work."""
     import torch
 
+    from .hardware import thread_count
+
     if args.threads is not None:
-        if args.threads < 1:
-            raise VPCError(f"--threads must be >= 1, not {args.threads}")
-        torch.set_num_threads(args.threads)
+        command = getattr(args, "command", None) or "vpc"
+        torch.set_num_threads(thread_count(args.threads, warn=lambda message: warn(command, message)))
     if getattr(args, "device", "cpu") == "cuda" and not torch.cuda.is_available():
         raise VPCError("--device cuda was asked for but no CUDA device is available; use --device cpu")
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,6 +69,80 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: The preset of ``VPCConfig()`` and ``vpc-stack train``; its row gives the size defaults.
 DEFAULT_PRESET = "cpu"
 _SIZES = PRESETS[DEFAULT_PRESET]
+
+
+@dataclass(frozen=True)
+class Range:
+    """The valid values of a numeric config field (of each entry of a tuple field): finite,
+    ``lo <= x`` (``lo < x`` where ``open_lo``) and ``x <= hi``; ``hint`` says what the field
+    does where its name does not."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    open_lo: bool = False
+    hint: str = ""
+
+    def holds(self, x: float) -> bool:
+        return math.isfinite(x) and (x > self.lo if self.open_lo else x >= self.lo) and x <= self.hi
+
+    def __str__(self) -> str:
+        if self.hi < math.inf:
+            return f"in {'(' if self.open_lo else '['}{self.lo:g}, {self.hi:g}]"
+        return f"{'>' if self.open_lo else '>='} {self.lo:g}"
+
+
+_POSITIVE, _COUNT, _NON_NEGATIVE, _FRACTION = Range(0, open_lo=True), Range(1), Range(0), Range(0, 1)
+
+#: The valid range of every numeric field of :class:`VPCConfig`, checked whenever a config is
+#: built (a config that trains must also load and plan: a negative KL weight, for one, trains
+#: and then fails every plan). A bad value is refused before any work, with the field named.
+RANGES: dict[str, Range] = {
+    **dict.fromkeys(("visual_channels", "recurrent_kernel", "motor_units", "integration_units", "head_hidden",
+                     "encoder_channels", "encoder_hidden", "batch_size", "n_joints", "s0_dim", "prefix_len",
+                     "seq_len"), _COUNT),
+    "lr_encoder": Range(0, hint="0: the network's lr"),
+    "image_size": Range(8),
+    "view_size": Range(8),
+    "n_refs": Range(2, hint="reference points per joint: the sparse motor encoding needs two at least"),
+    "min_zoom": Range(0, 1, open_lo=True, hint="the smallest attention window, a fraction of the image"),
+    "sigma_floor": _NON_NEGATIVE,
+    "posterior_sigma_init": _POSITIVE,
+    "beta": Range(0, hint="the KL weight; the paper's is 1e-5"),
+    "teacher_weight": _FRACTION,
+    "lr": _POSITIVE,
+    "lr_posterior": _POSITIVE,
+    "weight_decay": _NON_NEGATIVE,
+    "grad_clip": Range(0, open_lo=True, hint="the gradient-norm clip; 0 would stop every update"),
+    "motor_weight": _POSITIVE,
+    "vision_colour_weight": Range(0, hint="0: the paper's unweighted vision loss"),
+    "layout_weight": Range(0, hint="0: no layout read-out"),
+    "layout_pretrain_steps": _NON_NEGATIVE,
+    "layout_pretrain_lr": _POSITIVE,
+    "warmup_updates": _NON_NEGATIVE,
+    "teacher_weight_start": _FRACTION,
+    "teacher_anneal_epochs": _NON_NEGATIVE,
+    "n_sequences": _NON_NEGATIVE,
+    "motor_range": Range(),
+    "motor_margin": _NON_NEGATIVE,
+    "motor_sigma": _POSITIVE,
+}
+
+def range_problem(name: str, value: Any, flag: str | None = None) -> str | None:
+    """Why ``value`` is no valid value of the numeric field ``name`` (None where it is one):
+    ``"need <name> <range>, not <value>"``, or with the command line's ``flag`` for it,
+    ``"<flag> must be <a number|an integer> <range>, not <value>"``."""
+    rng = RANGES[name]
+    entries = value if isinstance(value, (tuple, list)) else (value,)
+    flat = [x for e in entries for x in (e if isinstance(e, (tuple, list)) else (e,))]
+    if all(isinstance(x, (int, float)) and not isinstance(x, bool) and rng.holds(x) for x in flat):
+        return None
+    what = str(rng) if rng.lo > -math.inf else "finite"
+    hint = f" ({rng.hint})" if rng.hint else ""
+    if flag:
+        kind = "an integer" if name in INT_FIELDS else "a number"
+        return f"{flag} must be {kind} {what}, not {_short(value)}{hint}"
+    every = "every entry of " if isinstance(value, (tuple, list)) else ""
+    return f"need {every}{name} {what}, not {_short(value)}{hint}"
 
 
 @dataclass(frozen=True)
@@ -233,25 +308,25 @@ class VPCConfig:
 
     # ------------------------------------------------------------------ construction
     def __post_init__(self) -> None:
-        problems = []
+        """Check every field: each numeric one against its :data:`RANGES` entry, then the
+        choices, the layer counts and the relations between fields (a relation is checked only
+        when its fields are in range, so that e.g. ``view_size=0`` is one clear problem)."""
+        checked = {name: range_problem(name, getattr(self, name)) for name in RANGES}
+        problems = [p for p in checked.values() if p]
+        bad = {name for name, p in checked.items() if p}
         if self.intention not in ("free", "amortised"):
             problems.append(f"intention must be 'free' or 'amortised', not {self.intention!r}")
-        if len(self.visual_channels) != 3 or len(self.motor_units) != 3:
-            problems.append("visual_channels and motor_units need 3 layers each")
-        if self.view_size % 8 != 0 or self.image_size % self.view_size != 0:
+        for name, n in (("visual_channels", 3), ("motor_units", 3), ("encoder_channels", 2)):
+            if len(getattr(self, name)) != n:
+                problems.append(f"{name} needs {n} layers, not {len(getattr(self, name))}")
+        if not {"view_size", "image_size"} & bad and (self.view_size % 8 != 0 or self.image_size % self.view_size != 0):
             problems.append("view_size must be a multiple of 8 that divides image_size")
-        if self.s0_dim < 1:
-            problems.append("s0_dim must be >= 1")
-        if not 0.0 <= self.sigma_floor < self.posterior_sigma_init:
-            problems.append("need 0 <= sigma_floor < posterior_sigma_init")
-        if not 0.0 < self.min_zoom <= 1.0:
-            problems.append("min_zoom must be in (0, 1]")
-        if not 0.0 <= self.teacher_weight <= 1.0:
-            problems.append("teacher_weight must be in [0, 1]")
-        if self.prefix_len < 1:
-            problems.append("prefix_len must be >= 1")
+        if not {"sigma_floor", "posterior_sigma_init"} & bad and not self.sigma_floor < self.posterior_sigma_init:
+            problems.append("need sigma_floor < posterior_sigma_init")
         if self.motor_range and len(self.motor_range) != self.n_joints:
             problems.append(f"motor_range needs {self.n_joints} [lo, hi] pairs")
+        if "motor_range" not in bad and any(not lo < hi for lo, hi in self.motor_range):
+            problems.append("motor_range needs lo < hi for every joint")
         if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
             problems.append(f"motor_sigma needs {self.n_joints} values")
         if self.encoder not in ("conv", "keypoints", "roles"):
@@ -260,19 +335,9 @@ class VPCConfig:
             problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
         if self.role_cues not in ("goal", "still"):
             problems.append(f"role_cues must be 'goal' or 'still', not {self.role_cues!r}")
-        if self.lr_encoder < 0:
-            problems.append("lr_encoder must be >= 0 (0: the network's lr)")
         if self.optimizer not in ("adam", "adamw"):
             problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
-        if self.motor_weight <= 0 or self.layout_weight < 0:
-            problems.append("need motor_weight > 0 and layout_weight >= 0")
-        if self.vision_colour_weight < 0:
-            problems.append("need vision_colour_weight >= 0 (0: the paper's unweighted vision loss)")
-        if not 0.0 <= self.teacher_weight_start <= 1.0:
-            problems.append("teacher_weight_start must be in [0, 1]")
-        if self.warmup_updates < 0 or self.teacher_anneal_epochs < 0 or self.layout_pretrain_steps < 0:
-            problems.append("warmup_updates and teacher_anneal_epochs must be >= 0")
-        if self.recurrent_kernel < 1 or self.recurrent_kernel % 2 == 0:
+        if "recurrent_kernel" not in bad and self.recurrent_kernel % 2 == 0:
             problems.append("recurrent_kernel must be odd")
         if problems:
             raise ConfigError("invalid config: " + "; ".join(problems))
@@ -344,6 +409,10 @@ class VPCConfig:
         return bool(self.motor_range) and bool(self.motor_sigma) and self.n_sequences > 0
 
 
+#: The integer fields (their own and their entries' values): a fraction is refused, not truncated.
+INT_FIELDS = frozenset(f.name for f in dataclasses.fields(VPCConfig) if f.type in ("int", "tuple[int, ...]"))
+
+
 def _short(v: Any) -> str:
     s = json.dumps(v)
     return s if len(s) <= 60 else s[:57] + "..."
@@ -353,13 +422,23 @@ _TUPLE_FIELDS = {"visual_channels", "motor_units", "encoder_channels", "motor_si
 
 
 def _coerce(name: str, value: Any) -> Any:
+    """``value`` as field ``name``'s type (a list or a ``"4,8,16"`` string for a tuple field, a
+    ``"true"`` for a bool, ...); a value of another type, or a fraction for an integer field, is
+    a :class:`ConfigError` naming the field."""
     if name == "motor_range":
-        return tuple(tuple(float(x) for x in pair) for pair in value)
+        try:
+            return tuple(tuple(float(x) for x in pair) for pair in value)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"config field motor_range needs [lo, hi] pairs of numbers, not {_short(value)}") from e
     if name in _TUPLE_FIELDS:
+        given = value
         if isinstance(value, str):
             value = [x for x in value.replace("(", "").replace(")", "").split(",") if x.strip()]
-        cast = float if name == "motor_sigma" else int
-        return tuple(cast(x) for x in value)
+        kind = "numbers" if name == "motor_sigma" else "integers"
+        try:
+            return tuple(_number(name, x) for x in value)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"config field {name} needs a list of {kind} (e.g. [4, 8, 16]), not {_short(given)}") from e
     default = {f.name: f.default for f in dataclasses.fields(VPCConfig)}[name]
     if isinstance(default, bool):
         if isinstance(value, str):
@@ -369,12 +448,28 @@ def _coerce(name: str, value: Any) -> Any:
                 return False
             raise ConfigError(f"config field {name} needs true/false, not {value!r}")
         return bool(value)
-    if isinstance(default, (int, float, str)):
+    if isinstance(default, (int, float)):
         try:
-            return type(default)(value)
+            return _number(name, value)
         except (TypeError, ValueError) as e:
-            raise ConfigError(f"config field {name} needs a {type(default).__name__}, not {value!r}") from e
+            kind = "an integer" if name in INT_FIELDS else "a number"
+            raise ConfigError(f"config field {name} needs {kind}, not {_short(value)}") from e
+    if isinstance(default, str):
+        return str(value)
     return value
+
+
+def _number(name: str, value: Any) -> int | float:
+    """``value`` as a number of field ``name`` (an int for :data:`INT_FIELDS`, where a fraction
+    raises ValueError instead of being truncated)."""
+    if isinstance(value, (list, tuple, dict)) or value is None:
+        raise TypeError(f"not a number: {value!r}")
+    x = float(value)
+    if name not in INT_FIELDS:
+        return x
+    if not x.is_integer():
+        raise ValueError(f"not an integer: {value!r}")
+    return int(x)
 
 
 #: The paper's (and this code's earlier) setting of every training lever of issue 10; a saved
@@ -406,7 +501,9 @@ PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_i
 def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     """Parse ``KEY=VALUE`` strings (the CLI's ``--set``) into config overrides.
 
-    VALUE is read as JSON when it parses (``0.1``, ``true``, ``[8, 16, 16]``), else as a string.
+    VALUE is read as JSON when it parses (``0.1``, ``true``, ``[8, 16, 16]``), else as a string,
+    then as the field's type and against its :data:`RANGES` entry: a bad value is a
+    :class:`ConfigError` that quotes the ``--set`` item, before any work.
     """
     out: dict[str, Any] = {}
     names = {f.name for f in dataclasses.fields(VPCConfig)}
@@ -420,7 +517,14 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
         if key in DATA_FIELDS or key == "preset":
             raise ConfigError(f"{key} is set from the data or --preset, not with --set")
         try:
-            out[key] = json.loads(raw)
+            value = json.loads(raw)
         except json.JSONDecodeError:
-            out[key] = raw
+            value = raw
+        try:
+            out[key] = _coerce(key, value)
+        except ConfigError as e:
+            raise ConfigError(f"--set {item}: {e}") from None
+        problem = range_problem(key, out[key]) if key in RANGES else None
+        if problem:
+            raise ConfigError(f"--set {item}: {problem}")
     return out

@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 from ..config import VPCConfig
 from ..data import EpisodeSet, Fingerprint, frames_to_tensor, read_dataset
 from ..errors import ConfigError, NonFiniteLossError, RunDirError
-from ..hardware import cpu_has_native_bf16
+from ..hardware import cpu_has_native_bf16, thread_count
 from ..files import atomic_write_json, atomic_write_text, remove_stale_tmp
 from ..model.checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
 from ..model.layout import role_targets
@@ -340,7 +340,8 @@ def train(
         seed: seeds the initial weights, the shuffling and the noise.
         progress: show a tqdm progress bar (rank 0).
         checkpoint_every: write the checkpoint every k epochs (and always after the last).
-        threads: ``torch.set_num_threads`` (default: leave torch's choice; 1 per process under DDP on CPU).
+        threads: ``torch.set_num_threads`` (default: leave torch's choice; 1 per process under DDP on CPU);
+            more than the cores (per process) is capped there, with a warning (:func:`vpc.hardware.thread_count`).
         probe: ``probe(model, epoch) -> row`` (e.g. :func:`executor.probe.make_probe`: planning
             quality), called on rank 0 every ``probe_every`` epochs and after the last one, with
             the model in eval mode; its rows (plus ``epoch`` and ``probe_seconds``) go to
@@ -366,7 +367,7 @@ def train(
                       "training runs several times slower than float32 (4.3x measured on an AVX2 CPU); "
                       "set autocast_bf16=false here", RuntimeWarning, stacklevel=2)
     if threads is not None:
-        torch.set_num_threads(threads)
+        torch.set_num_threads(thread_count(threads, processes=d.world if dev.type == "cpu" else 1))
     elif d.world > 1 and dev.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // d.world))
     ds = data if isinstance(data, EpisodeSet) else read_dataset(data, expect_image_size=config.image_size)
