@@ -270,6 +270,34 @@ class Result:
 # --------------------------------------------------------------------------- pipeline
 
 
+def _short(x: Any) -> str:
+    text = repr(x)
+    return f"{type(x).__name__} {text[:40]}{'...' if len(text) > 40 else ''}"
+
+
+def check_arguments(scene: Any, model: Any, plan: Any, protocol: Any) -> None:
+    """Refuse arguments of :func:`plan_then_execute` of the wrong kind with one
+    :class:`PipelineError` naming the argument and what it takes (instead of a TypeError or
+    an AttributeError deep inside)."""
+    import torch
+    import vpc
+
+    if not isinstance(scene, Scene):
+        raise PipelineError(f"scene must be a robots.scene.Scene, e.g. Scene.sample('test', seed=3), not "
+                            f"{_short(scene)} (the goal order is goal=...)")
+    pair = isinstance(model, (tuple, list)) and len(model) == 2 and isinstance(model[0], torch.nn.Module) \
+        and hasattr(model[1], "seq_len")
+    if not (model is None or isinstance(model, (str, os.PathLike, vpc.LoadedRun)) or pair):
+        raise PipelineError(f"model must be None (the shipped checkpoint), a run directory, vpc.load(RUN) or "
+                            f"a (network, config) pair, not {_short(model)}")
+    if plan is not None and not isinstance(plan, vpc.Plan):
+        raise PipelineError(f"the given plan must be a vpc.Plan made by this model (e.g. an earlier result.plan) or "
+                            f"None, not {_short(plan)}")
+    if protocol is not None and not isinstance(protocol, vpc.Protocol):
+        raise PipelineError(f"protocol must be a vpc.Protocol, e.g. vpc.Protocol(epochs=10), or None, not "
+                            f"{_short(protocol)}")
+
+
 def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndarray | None = None,
                       model: Any = None, *, refine: bool = True, smooth: bool = True,
                       ground: bool = True, seed: int = 0, execute_infeasible: bool = False,
@@ -299,6 +327,7 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
     import torch
     import vpc
 
+    check_arguments(scene, model, plan, protocol)
     if goal is None and goal_image is None:
         raise PipelineError("give a goal order (e.g. goal='GBR') or a goal_image")
     goal = check_combo(goal) if goal is not None else None
@@ -317,6 +346,8 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
         net, cfg = load_model(model)
     else:
         net, cfg = model
+    if protocol is not None:
+        protocol.resolved(net)  # a bad field fails now, not after the observation
     lap("load")
     T, Tg = int(cfg.seq_len), int(cfg.prefix_len)
     if plan is not None and np.shape(plan.joints) != (T, cfg.n_joints):

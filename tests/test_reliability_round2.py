@@ -462,3 +462,36 @@ def test_scene_refuses_overlapping_cubes_float_cells_and_malformed_cells():
             Scene(cells=bad, split="train")
     with pytest.raises(SceneError, match="seed must be an integer >= 0"):
         Scene.sample("test", seed=-1)
+
+
+# --------------------------------------------------------------------------- item 18
+
+
+def test_api_misuse_is_one_clear_error(trained, monkeypatch):
+    """Item 18: model=123 was a TypeError, scene="GBR", plan={} and protocol={} AttributeErrors,
+    and Protocol(epochs=2.5) planned 2 epochs."""
+    import numpy as np
+
+    import executor.pipeline as P
+    import vpc
+    from executor.errors import PipelineError
+    from robots.scene import Scene
+    from vpc.errors import PlanningError
+
+    monkeypatch.setattr(P, "Env", lambda *a, **kw: pytest.fail("started the simulator"))
+    run, _ = trained
+    scene = Scene.sample("test", seed=3)
+    for kw, says in [({"scene": "GBR"}, "scene must be a robots.scene.Scene"),
+                     ({"model": 123}, "model must be None"),
+                     ({"model": (1, 2)}, "model must be None"),
+                     ({"plan": {}}, "plan must be a vpc.Plan"),
+                     ({"protocol": {}}, "protocol must be a vpc.Protocol"),
+                     ({"protocol": {"epochs": 1}}, "protocol must be a vpc.Protocol")]:
+        args = {"scene": scene, "goal": "GBR", "model": run, **kw}
+        with pytest.raises(PipelineError, match=says):
+            P.plan_then_execute(args.pop("scene"), **args)
+    for field, bad in [("epochs", 2.5), ("samples", 1.5), ("restarts", "2"), ("patience", 0.5), ("epochs", True)]:
+        with pytest.raises(PlanningError, match=f"{field} must be a whole number"):
+            P.plan_then_execute(scene, goal="GBR", model=run, protocol=vpc.Protocol(**{field: bad}))
+    loaded = vpc.load(run)
+    assert vpc.Protocol(epochs=np.int64(2), samples=3.0).resolved(loaded.model).epochs == 2

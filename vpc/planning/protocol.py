@@ -114,7 +114,20 @@ class Protocol:
         return replace(self, **changes)
 
     def resolved(self, model: VPCNetwork) -> Protocol:
-        """Every None filled from ``model`` (and ``samples`` 1 for a deterministic model)."""
+        """Every None filled from ``model`` (and ``samples`` 1 for a deterministic model).
+
+        Raises:
+            PlanningError: a count (epochs, samples, restarts, patience, prefix_len, steps) that
+                is no whole number (``epochs=2.5`` is refused, not truncated to 2).
+        """
+        import numbers
+
+        for name in ("epochs", "samples", "restarts", "patience", "prefix_len", "steps"):
+            v = getattr(self, name)
+            if v is None or (isinstance(v, numbers.Integral) and not isinstance(v, bool)):
+                continue
+            if not (isinstance(v, numbers.Real) and not isinstance(v, bool) and float(v).is_integer()):
+                raise PlanningError(f"{name} must be a whole number, not {v!r}")
         cfg = model.config
         epochs = self.epochs if self.epochs is not None else default_epochs(model)
         return Protocol(
