@@ -1,6 +1,6 @@
 """The command line: outputs checked before any work, held-out warnings, one set of flag names
-(issue 13, items 8 and 11, and the flag/help consistency); bad flag values (issue 28, items 6, 7 and
-19)."""
+(issue 13, items 8 and 11, and the flag/help consistency); bad flag values and data (issue 28, items 6, 7,
+12, 16 and 19)."""
 
 import argparse
 import re
@@ -163,3 +163,38 @@ def test_bad_set_values_are_one_error_line_and_write_nothing(trained, tmp_path, 
     assert line.startswith(f"vpc-stack train: error: --set {item}: ") and item.split("=")[0] in line, line
     assert not out.exists()
 
+
+def test_train_names_the_probe_episodes_flag_and_a_directory_given_as_data(trained, tmp_path, capsys):
+    """Item 19 (train): --probe-episodes 0 was reported as '--episodes must be >= 1', and
+    --data DIR as a directory that 'does not exist'."""
+    data = str(trained[1])
+    train = ["train", "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "run"), "--no-progress"]
+    assert main(train + ["--data", data, "--probe-every", "1", "--probe-data", data, "--probe-episodes", "0"]) == 2
+    assert error_line(capsys) == "vpc-stack train: error: --probe-episodes must be >= 1, not 0 (the training " \
+                                 "and validation episodes each probe plans)"
+    assert main(train + ["--data", str(tmp_path)]) == 2
+    line = error_line(capsys)
+    assert f"dataset {tmp_path} is a directory; a dataset is one .h5 file" in line and "does not exist" not in line
+    assert not (tmp_path / "run").exists()
+
+
+def test_plan_refuses_another_layout_version_and_joints_outside_the_ranges(trained, tmp_path, capsys):
+    """Items 12 and 16 (plan): such files were planned from silently (DTW 7070 for 1000 rad)."""
+    import shutil
+
+    import h5py
+
+    run, data = trained
+    for name, edit, msg in [
+        ("v99.h5", lambda f: f.attrs.__setitem__("version", 99), "has layout version 99"),
+        ("far.h5", lambda f: f["episodes/0/joints"].__setitem__((2, 0), 1000.0), "outside the file's joint_ranges"),
+    ]:
+        bad = tmp_path / name
+        shutil.copy(data, bad)
+        with h5py.File(bad, "r+") as f:
+            edit(f)
+        assert main(["plan", "--run", str(run), "--data", str(bad), "--episode", "0",
+                     "--out", str(tmp_path / "p.npz")] + QUICK) == 2
+        line = error_line(capsys)
+        assert line.startswith(f"vpc-stack plan: error: dataset {bad}") and msg in line, line
+    assert not (tmp_path / "p.npz").exists()

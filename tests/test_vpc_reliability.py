@@ -274,3 +274,72 @@ def test_every_numeric_config_field_has_a_range_checked_when_built():
                 vpc.VPCConfig.from_dict({**base, name: value})
     vpc.VPCConfig.from_dict(base)  # the base itself is valid
 
+
+def _edited(src: Path, dst: Path, edit) -> Path:
+    """A copy of ``src`` with ``edit(h5py.File)`` applied."""
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        edit(f)
+    return dst
+
+
+def _set_value(f, episode: str, key: str, index: tuple, value: float) -> None:
+    v = f["episodes"][episode][key][()]
+    v[index] = value
+    f["episodes"][episode][key][...] = v
+
+
+def test_a_dataset_of_another_layout_version_is_refused(dataset, tmp_path):
+    """Item 12: a file with version=99 was trained on and planned from silently."""
+    v99 = _edited(dataset, tmp_path / "v99.h5", lambda f: f.attrs.__setitem__("version", 99))
+    for images in (True, False):  # training and the fingerprint check of plan/eval
+        with pytest.raises(DatasetError, match=rf"{v99} has layout version 99, but this code reads version 1; re-collect"):
+            read_dataset(v99, images=images)
+    with pytest.raises(DatasetError, match="layout version 99"):
+        cli("--data", v99, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+    none = _edited(dataset, tmp_path / "none.h5", lambda f: f.attrs.__delitem__("version"))
+    with pytest.raises(DatasetError, match="lacks root attribute.*version"):
+        read_dataset(none)
+    from executor.collect import DATASET_VERSION
+
+    assert DATASET_VERSION in vpc.data.DATASET_VERSIONS  # what the collector writes is read
+
+
+def test_non_finite_block_poses_are_refused_when_read(dataset, tmp_path):
+    """Item 13: training ended in 'non-finite loss ... lower the learning rate' and left config.json."""
+    nan = _edited(dataset, tmp_path / "nan.h5", lambda f: _set_value(f, "2", "blocks", (4, 1, 0), math.nan))
+    with pytest.raises(DatasetError, match=r"non-finite 'blocks' values \(block poses\) in episode\(s\) 2; re-collect"):
+        read_dataset(nan, images=False)
+    with pytest.raises(DatasetError, match="'blocks'.*episode"):
+        cli("--data", nan, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_joints_outside_the_file_s_ranges_are_refused_when_read(dataset, tmp_path):
+    """Item 16: joints of 1000 rad (outside the file's joint_ranges) trained and planned silently."""
+    far = _edited(dataset, tmp_path / "far.h5", lambda f: _set_value(f, "1", "joints", (3, 0), 1000.0))
+    with pytest.raises(DatasetError, match=r"'joints' outside the file's joint_ranges in episode\(s\) 1 "
+                                           r"\(episode 1, step 3: panda_joint1 = 1000"):
+        read_dataset(far, images=False)
+    with h5py.File(dataset) as f:
+        lo, hi = f.attrs["joint_ranges"][7]
+    near = vpc.data.JOINT_RANGE_SLACK * (hi - lo) / 2  # a simulated gripper's overshoot is data
+    read_dataset(_edited(dataset, tmp_path / "near.h5", lambda f: _set_value(f, "1", "joints", (3, 7), hi + near)))
+    with pytest.raises(DatasetError, match="joint_ranges in episode"):
+        cli("--data", far, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_training_on_episodes_marked_unsuccessful_warns(dataset, tmp_path, capsys):
+    """Item 16: episodes marked success=False were trained on without a word."""
+    failed = _edited(dataset, tmp_path / "failed.h5",
+                     lambda f: f["episodes"]["3"].attrs.__setitem__("success", False))
+    with pytest.warns(RuntimeWarning, match=r"1 of 4 episode\(s\) are marked unsuccessful \(success=False: episode\(s\) 3\)"):
+        vpc.train(failed, tmp_path / "run", tiny(), epochs=1, progress=False)
+    assert cli("--data", failed, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "run2", "--batch-size", 2) == 0
+    err = capsys.readouterr().err
+    assert "vpc-stack train: warning: dataset" in err and "marked unsuccessful" in err, err
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # successful episodes: no warning
+        vpc.train(dataset, tmp_path / "run3", tiny(), epochs=1, progress=False)

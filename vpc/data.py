@@ -46,9 +46,18 @@ from torch import Tensor
 
 from .errors import DatasetError, first_line
 
-REQUIRED_ROOT_ATTRS = ("T", "image_size", "joint_names", "joint_ranges")
+REQUIRED_ROOT_ATTRS = ("version", "T", "image_size", "joint_names", "joint_ranges")
 FORMAT_FIELDS = ("T", "image_size", "joint_names", "joint_ranges")
 JOINTS_ATOL = 1e-6  # rad (m for the gripper): float noise between two collections, not a change
+#: The layout versions (root attribute ``version``) this reader knows: the collector's
+#: ``executor.collect.DATASET_VERSION``. A file of another version may store other fields under
+#: the same names, so it is refused rather than read as this layout.
+DATASET_VERSIONS = (1,)
+#: How far (a fraction of each joint's range width) a stored joint value may lie outside the
+#: file's own ``joint_ranges``: the simulated gripper overshoots its 0.08 m limit by a few
+#: hundredths of a millimetre, while a value far outside is a corrupt or foreign file whose
+#: motor encoding (fitted to the data's range) would be meaningless.
+JOINT_RANGE_SLACK = 0.01
 
 
 @dataclass(frozen=True)
@@ -187,10 +196,17 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
     all zeros): enough for the fingerprint, at a fraction of the time.
 
     Raises:
-        DatasetError: the file is missing or unreadable, a required attribute or dataset is
-            missing, shapes disagree with the root attributes, or values are not finite.
+        DatasetError: the file is missing, a directory or unreadable, its layout ``version`` is
+            not one of :data:`DATASET_VERSIONS`, a required attribute or dataset is missing,
+            shapes disagree with the root attributes, joints or block poses are not finite, or
+            joints lie outside the file's ``joint_ranges`` (:data:`JOINT_RANGE_SLACK`); each
+            names the file, and the episodes where it is theirs.
     """
     path = Path(path)
+    if path.is_dir():
+        inside = ", ".join(p.name for p in sorted(path.glob("*.h5"))[:3])
+        raise DatasetError(f"dataset {path} is a directory; a dataset is one .h5 file written by vpc-stack collect"
+                           + (f" (this directory holds {inside})" if inside else ""))
     if not path.is_file():
         raise DatasetError(f"dataset {path} does not exist; collect it first (vpc-stack collect)")
     try:
@@ -202,6 +218,11 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
         missing = [k for k in REQUIRED_ROOT_ATTRS if k not in attrs]
         if missing:
             raise DatasetError(f"dataset {path} lacks root attribute(s) {', '.join(missing)}; re-collect it")
+        if attrs["version"] not in DATASET_VERSIONS:
+            raise DatasetError(
+                f"dataset {path} has layout version {_short(attrs['version'])}, but this code reads version "
+                f"{', '.join(map(str, DATASET_VERSIONS))}; re-collect it with this code (vpc-stack collect)"
+            )
         T, S = int(attrs["T"]), int(attrs["image_size"])
         names_j = [str(x) for x in attrs["joint_names"]]
         ranges = np.asarray(attrs["joint_ranges"], dtype=np.float64)
@@ -231,6 +252,7 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
             with _readable(path, f"episode {name}"):
                 has_blocks = has_blocks and "blocks" in group[name]
         blocks0 = np.zeros((N if has_blocks else 0, 3, 3), np.float32)
+        finite_blocks = np.ones(N, bool)
         for i, name in enumerate(names):
             with _readable(path, f"episode {name}"):
                 ep = group[name]
@@ -255,12 +277,12 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
                         raise DatasetError(
                             f"dataset {path}: episode {name} blocks have shape {b.shape}, expected (T, 3, 7)"
                         )
-                    blocks0[i] = b[0, :, :3]
+                    poses = b[()]
+                    finite_blocks[i] = np.isfinite(poses).all()
+                    blocks0[i] = poses[0, :, :3]
                 goals.append(str(_plain(ep.attrs.get("goal", ""))))
                 success[i] = bool(ep.attrs.get("success", True))
-    if not np.isfinite(joints).all():
-        bad = sorted({names[i] for i in np.nonzero(~np.isfinite(joints).all((1, 2)))[0]})
-        raise DatasetError(f"dataset {path}: non-finite joint values in episode(s) {', '.join(bad[:5])}")
+    _check_values(path, names, joints, ranges, names_j, finite_blocks)
     fp = Fingerprint(
         {
             "T": T,
@@ -275,6 +297,32 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
         }
     )
     return EpisodeSet(frames, joints, goals, names, attrs, fp, path, success, blocks0)
+
+
+def _check_values(path: Path, names: list[str], joints: np.ndarray, ranges: np.ndarray, joint_names: list[str],
+                  finite_blocks: np.ndarray) -> None:
+    """Refuse non-finite joints or block poses, and joints outside the file's own
+    ``joint_ranges`` (by more than :data:`JOINT_RANGE_SLACK`), naming the episodes and the field."""
+    def episodes(bad: np.ndarray) -> str:
+        idx = np.nonzero(bad)[0]
+        return ", ".join(names[i] for i in idx[:5]) + (f" (and {len(idx) - 5} more)" if len(idx) > 5 else "")
+
+    finite = np.isfinite(joints).all((1, 2))
+    if not finite.all():
+        raise DatasetError(f"dataset {path}: non-finite 'joints' values in episode(s) {episodes(~finite)}; "
+                           "re-collect it")
+    if not finite_blocks.all():
+        raise DatasetError(f"dataset {path}: non-finite 'blocks' values (block poses) in episode(s) "
+                           f"{episodes(~finite_blocks)}; re-collect it")
+    slack = JOINT_RANGE_SLACK * (ranges[:, 1] - ranges[:, 0])
+    outside = (joints < ranges[:, 0] - slack) | (joints > ranges[:, 1] + slack)  # (N, T, J)
+    if outside.any():
+        i, t, j = (int(x[0]) for x in np.nonzero(outside))
+        raise DatasetError(
+            f"dataset {path}: 'joints' outside the file's joint_ranges in episode(s) {episodes(outside.any((1, 2)))} "
+            f"(episode {names[i]}, step {t}: {joint_names[j]} = {joints[i, t, j]:.4g}, range "
+            f"[{ranges[j, 0]:.4g}, {ranges[j, 1]:.4g}]); re-collect it"
+        )
 
 
 def joints_moments(joints: np.ndarray) -> list[float]:

@@ -356,6 +356,8 @@ def train(
             fine-tune whose history stays one line of epochs. ``RUN_DIR/branch.json`` names the
             source, its epoch and the config changes. Not with ``resume``.
 
+    Warns (RuntimeWarning): the dataset has episodes marked unsuccessful (they are trained on).
+
     Raises:
         DatasetError, ConfigError, RunDirError: bad input; nothing is written.
         NonFiniteLossError: a NaN/inf loss or gradient; the last good checkpoint is kept.
@@ -373,6 +375,12 @@ def train(
     ds = data if isinstance(data, EpisodeSet) else read_dataset(data, expect_image_size=config.image_size)
     if ds.image_size != config.image_size:
         raise ConfigError(f"dataset frames are {ds.image_size}x{ds.image_size}; the model needs {config.image_size}")
+    failed = [name for name, ok in zip(ds.names, ds.success) if not ok]
+    if failed and d.main:
+        warnings.warn(f"dataset {ds.path}: {len(failed)} of {len(ds)} episode(s) are marked unsuccessful "
+                      f"(success=False: episode(s) {', '.join(failed[:5])}{', ...' if len(failed) > 5 else ''}); "
+                      "training imitates them like the successful demonstrations; re-collect the data "
+                      "(vpc-stack collect keeps successful episodes only)", RuntimeWarning, stacklevel=2)
     cfg = config_for_data(config, ds)
     out = Path(out)
     source = None if branch_from is None else Path(branch_from)
