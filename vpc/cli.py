@@ -101,8 +101,9 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="override any config field, e.g. --set lr_posterior=0.03 (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="write the checkpoint every K epochs")
     p.add_argument("--threads", type=int, default=None,
-                   help="torch threads (default: torch's choice); on a machine whose cores other jobs share, "
-                   "--threads 1 (or torchrun with 1 thread per process) avoids OpenMP stalls")
+                   help="torch threads (default: torch's choice; more than the CPU cores is capped there, with "
+                   "a warning); on a machine whose cores other jobs share, --threads 1 (or torchrun with 1 "
+                   "thread per process) avoids OpenMP stalls")
     add_progress_flag(p)
     return p
 
@@ -147,7 +148,7 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
                                      "(default: the model's training vision_colour_weight; paper: 0)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; 1 when other "
-                        "jobs share the cores)")
+                        "jobs share the cores; more than the cores is capped there, with a warning)")
 
 
 def protocol_from_args(args: argparse.Namespace) -> Protocol:
