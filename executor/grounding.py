@@ -46,6 +46,32 @@ def localise_blocks(image: np.ndarray, camera: Camera | None = None,
     return out
 
 
+def read_tower(image: np.ndarray, camera: Camera | None = None, table_top: float = TABLE_TOP,
+               min_pixels: int = 3, max_offset_m: float = 0.03) -> str | None:
+    """The order, base first (e.g. "GBR"), of the tower of three cubes that ``image`` shows,
+    or None when it shows none.
+
+    A tower: each of R, G, B found by :func:`colour_masks` (at least ``min_pixels``); ordered
+    from the lowest in the image (the base) up, the bottom edge of each one's pixels, cast onto
+    the plane of its level's bottom (table + level cubes), lies within ``max_offset_m`` of the
+    base's. (On the rendered goal towers of both grids the three are at most 1.4 cm apart so;
+    cubes standing apart on the table come out 6.7 cm apart or more.)
+    """
+    img = np.asarray(image)
+    camera = camera or Camera.scene(img.shape[0])
+    blobs = []
+    for m in colour_masks(img):
+        vs, us = np.nonzero(m)
+        if len(us) < min_pixels:
+            return None
+        blobs.append((float(vs.mean()), np.array([us.mean() + 0.5, vs.max() + 1.0])))
+    order = sorted(range(3), key=lambda i: -blobs[i][0])
+    xy = [camera.backproject_to_plane(blobs[i][1], table_top + level * BLOCK_SIZE)[:2]
+          for level, i in enumerate(order)]
+    if max(float(np.linalg.norm(p - xy[0])) for p in xy[1:]) > max_offset_m:
+        return None
+    return "".join(BLOCK_NAMES[i] for i in order)
+
 
 class HypothesisRenderer:
     """Analysis by synthesis: the scene *model* rendered with the robot at its measured joints

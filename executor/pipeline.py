@@ -45,7 +45,7 @@ from executor.errors import PipelineError
 from executor.evaluate import goal_identification
 from executor.expert import stored_ticks, stored_trajectory
 from executor.goal import render_goal_image
-from executor.grounding import localise_blocks
+from executor.grounding import localise_blocks, read_tower
 from executor.track import Rollout, track
 from executor.verify import Outcome, verify
 from kinematics import JointTrajectory, Report, check, make_feasible
@@ -85,6 +85,35 @@ def check_goal_image(img: Any) -> np.ndarray:
                             f"array, got {a.shape} {a.dtype}; render one with "
                             "executor.goal.render_goal_image(scene, 'GBR')")
     return a
+
+
+class GoalImageWarning(UserWarning):
+    """A goal image in which no tower of the three blocks is seen (:func:`check_goal_tower`)."""
+
+
+def check_goal_tower(goal_image: np.ndarray, goal: str | None) -> str | None:
+    """The tower ``goal_image`` shows (:func:`executor.grounding.read_tower`), checked
+    against ``goal``.
+
+    Warns (:class:`GoalImageWarning`) when the image shows no tower: the plan then follows an
+    image of no goal (an all-black image, a scene before stacking...).
+
+    Raises:
+        PipelineError: ``goal`` names another tower than the image shows (the plan would follow
+            the image, the verification the string).
+    """
+    import warnings
+
+    shown = read_tower(goal_image)
+    if shown is None:
+        warnings.warn("the goal image shows no tower (the three blocks, found by colour, stacked); the plan "
+                      "follows it all the same: pass goal='GBR' alone, or an image such as "
+                      "executor.goal.render_goal_image(scene, 'GBR')", GoalImageWarning, stacklevel=3)
+    elif goal is not None and shown != goal:
+        raise PipelineError(f"goal={goal!r} contradicts the goal image, which shows the tower {shown} (base "
+                            "first): the plan would follow the image and the check the string; pass one of "
+                            "them, or both for the same tower")
+    return shown
 
 
 # --------------------------------------------------------------------------- stages
@@ -333,6 +362,7 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
     goal = check_combo(goal) if goal is not None else None
     if goal_image is not None:
         goal_image = check_goal_image(goal_image)
+        check_goal_tower(goal_image, goal)
     timings: dict[str, float] = {}
     tick = time.perf_counter()
 

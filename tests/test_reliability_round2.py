@@ -495,3 +495,50 @@ def test_api_misuse_is_one_clear_error(trained, monkeypatch):
             P.plan_then_execute(scene, goal="GBR", model=run, protocol=vpc.Protocol(**{field: bad}))
     loaded = vpc.load(run)
     assert vpc.Protocol(epochs=np.int64(2), samples=3.0).resolved(loaded.model).epochs == 2
+
+
+# --------------------------------------------------------------------------- item 14
+
+
+class Stop(Exception):
+    """Raised where the pipeline would start the simulator: the checks before it passed."""
+
+
+def test_goal_images_are_checked_against_the_tower_they_show(trained, monkeypatch):
+    """Item 14: an all-black goal image was planned and executed without a word, and a goal
+    string naming another tower than the image was verified against the string."""
+    import warnings
+
+    import numpy as np
+
+    import executor.pipeline as P
+    from executor.env import Env
+    from executor.errors import PipelineError
+    from executor.goal import render_goal_image
+    from robots.scene import ALL_COMBOS, Scene
+
+    run, _ = trained
+    scene = Scene.sample("test", seed=3)
+    env = Env()
+    towers = {g: render_goal_image(scene, g, env) for g in ALL_COMBOS}
+    env.reset(scene)
+    before = env.render()  # the blocks on the table
+
+    def stop(*a, **kw):
+        raise Stop
+
+    monkeypatch.setattr(P, "Env", stop)
+    with pytest.raises(PipelineError, match="goal='GBR' contradicts the goal image, which shows the tower RGB"):
+        P.plan_then_execute(scene, goal="GBR", goal_image=towers["RGB"], model=run)
+    for img in (np.zeros((64, 64, 3), np.uint8), before):
+        with pytest.warns(P.GoalImageWarning, match="the goal image shows no tower"), pytest.raises(Stop):
+            P.plan_then_execute(scene, goal_image=img, model=run)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # agreeing string and image: no warning
+        for kw in ({"goal": "GBR"}, {}):
+            with pytest.raises(Stop):
+                P.plan_then_execute(scene, goal_image=towers["GBR"], model=run, **kw)
+    from executor.grounding import read_tower
+
+    assert {g: read_tower(img) for g, img in towers.items()} == {g: g for g in ALL_COMBOS}
+    assert read_tower(before) is None and read_tower(np.zeros((64, 64, 3), np.uint8)) is None
