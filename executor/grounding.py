@@ -54,8 +54,9 @@ def read_tower(image: np.ndarray, camera: Camera | None = None, table_top: float
     A tower: each of R, G, B found by :func:`colour_masks` (at least ``min_pixels``); ordered
     from the lowest in the image (the base) up, the bottom edge of each one's pixels, cast onto
     the plane of its level's bottom (table + level cubes), lies within ``max_offset_m`` of the
-    base's. (On the rendered goal towers of both grids the three are at most 1.4 cm apart so;
-    cubes standing apart on the table come out 6.7 cm apart or more.)
+    base's. (A cube stacked on another casts its bottom edge onto the other's top; cubes
+    standing apart on the table, at the grids' minimum distance, come out several times
+    ``max_offset_m`` apart.)
     """
     img = np.asarray(image)
     camera = camera or Camera.scene(img.shape[0])
