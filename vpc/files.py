@@ -97,11 +97,6 @@ def remove_stale_siblings(path: str | Path) -> list[Path]:
     return removed
 
 
-def glob_escape(text: str) -> str:
-    """``text`` with the glob metacharacters ``*?[`` quoted (``glob.escape`` for pathlib)."""
-    return re.sub(r"([*?[])", r"[\1]", text)
-
-
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Call ``write(tmp_path)`` and move the result onto ``path`` in one ``os.replace``.
 
