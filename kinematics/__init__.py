@@ -8,6 +8,11 @@ Typical use::
     traj, report = make_feasible(plan, scene)   # 50 Hz, refined + smoothed, re-checked
     if not report.ok: ...                       # never execute an infeasible plan silently
 
+``scene`` is a scene model (:class:`robots.scene.SceneModel`: the blocks' centres and the table
+height): what the caller knows of the world, nothing more is read. The executor passes the
+blocks perceived in the first camera image (:class:`robots.scene.PerceivedScene`), never the
+simulator's state.
+
 As in mink, the functions ``check``, ``refine`` and ``smooth`` shadow their modules of the
 same name on the package; import other names from the modules
 (``from kinematics.check import POSE_KINDS``).

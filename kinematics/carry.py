@@ -1,6 +1,6 @@
 r"""Where the blocks are along a trajectory: which one is carried, where the others sit.
 
-The blocks start at the scene's positions (upright, axis-aligned). At a grasp keyframe
+The blocks start at the scene model's positions (upright, axis-aligned). At a grasp keyframe
 :math:`k` the block whose centre is nearest to the TCP at waypoint :math:`k-1` or :math:`k`,
 if closer than ``grasp_radius``, becomes *carried*: its pose relative to the TCP (at that
 waypoint) is frozen, :math:`{}^{tcp}T_b = ({}^0T_{tcp})^{-1}\,{}^0T_b`, and it moves rigidly

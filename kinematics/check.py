@@ -33,7 +33,7 @@ from kinematics.collision_model import OBSTACLES, SELF, CollisionWorld, build_co
 from kinematics.errors import OptionError, SceneMismatchError, TrajectoryTypeError
 from kinematics.trajectory import JointTrajectory, Keyframe
 from robots import panda
-from robots.scene import Scene
+from robots.scene import SceneModel
 
 Kind = Literal["joint_limit", "velocity", "acceleration", "self_collision", "collision"]
 KINDS: tuple[str, ...] = ("joint_limit", "velocity", "acceleration", "self_collision", "collision")
@@ -203,12 +203,13 @@ def _limit_violations(traj: JointTrajectory) -> list[Violation]:
 # --------------------------------------------------------------------------- collisions
 
 
-def _scene_blocks(scene: Scene) -> np.ndarray:
+def _scene_blocks(scene: SceneModel) -> np.ndarray:
     b = np.asarray(getattr(scene, "blocks", None), dtype=float)
     if b.shape != (3, 3) or not np.all(np.isfinite(b)):
         raise SceneMismatchError(
             f"scene.blocks must be a finite (3, 3) array of R, G, B centres in metres, got "
-            f"shape {b.shape}; build the scene with robots.scene.Scene"
+            f"shape {b.shape}; pass a scene model: robots.scene.PerceivedScene (the blocks localised "
+            f"in a camera image) or robots.scene.Scene (a known layout)"
         )
     return b
 
@@ -265,14 +266,17 @@ def _collision_pass(traj: JointTrajectory, world: CollisionWorld, track: BlockTr
     return out, dist[0], dist[1], closest[0], closest[1]
 
 
-def check(traj: JointTrajectory, scene: Scene, *, min_distance: float = 0.0,
+def check(traj: JointTrajectory, scene: SceneModel, *, min_distance: float = 0.0,
           world: CollisionWorld | None = None, exact_below: float = EXACT_BELOW) -> Report:
     """Check every waypoint of ``traj`` in ``scene``.
 
     Args:
         traj: the trajectory (its own waypoints are checked; resample it first to check the
             motion at the control rate).
-        scene: block positions and table height.
+        scene: a scene model (:class:`robots.scene.SceneModel`): the block positions and
+            the table height the check assumes, i.e. what the caller knows of the scene (the
+            executor passes the blocks perceived in the camera image; the check reads nothing
+            else of the world).
         min_distance: clearance (m) below which a pair counts as colliding (0: touching is ok).
         world: a collision world to reuse (else a new one is built).
         exact_below: per-waypoint distances below this (m) are exact; above it a waypoint may

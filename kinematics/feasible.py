@@ -26,7 +26,7 @@ from kinematics.refine import MIN_DISTANCE, clearance_exact_below, refine
 from kinematics.smooth import LinearCut, SmoothInfo, smooth
 from kinematics.trajectory import JointTrajectory
 from robots import panda
-from robots.scene import CONTROL_DT, Scene
+from robots.scene import CONTROL_DT, SceneModel
 
 
 class KeyframeShift(NamedTuple):
@@ -114,7 +114,7 @@ def _world():
     return _WORLDS.world
 
 
-def _track(traj: JointTrajectory, scene: Scene) -> BlockTrack:
+def _track(traj: JointTrajectory, scene: SceneModel) -> BlockTrack:
     return track_blocks(traj, np.asarray(scene.blocks, float),
                         panda.pinocchio_panda().tcp_poses(traj.q))
 
@@ -152,7 +152,7 @@ def _collision_cuts(traj: JointTrajectory, report: Report, world, track: BlockTr
     return cuts
 
 
-def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *,
+def make_feasible(traj: JointTrajectory, scene: SceneModel, dt: float = CONTROL_DT, *,
                   max_rounds: int = 4, repair_margin: float = 0.003,
                   cut_margin: float = 0.006, cut_neighbours: int = 2,
                   refine_kw: dict | None = None, smooth_kw: dict | None = None,
@@ -171,7 +171,10 @@ def make_feasible(traj: JointTrajectory, scene: Scene, dt: float = CONTROL_DT, *
 
     Args:
         traj: the plan (any time grid).
-        scene: the blocks' positions.
+        scene: a scene model (:class:`robots.scene.SceneModel`): the block positions and table
+            height that collisions are repaired around and the verdict is checked against,
+            i.e. what the caller knows (the executor passes the blocks perceived in the camera
+            image, never the simulator's state).
         dt: control period (s) of the output.
         repair_margin: between rounds, waypoints closer than this (m) count as colliding
             (the final verdict uses 0).

@@ -48,7 +48,7 @@ from kinematics.ik import CollisionIK
 from kinematics.mujoco_model import ik_world
 from kinematics.trajectory import JointTrajectory
 from robots import panda
-from robots.scene import Scene
+from robots.scene import SceneModel
 
 
 def _runs(indices: list[int]) -> list[tuple[int, int]]:
@@ -91,7 +91,7 @@ def clearance_exact_below(min_distance: float = MIN_DISTANCE) -> float:
     return float(min_distance) + 1e-3
 
 
-def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
+def refine(traj: JointTrajectory, scene: SceneModel, report: Report | None = None, *,
            substeps: int = 4, min_distance: float = MIN_DISTANCE, detection_distance: float = 0.03,
            grow: float = 0.1, catchup: float = 2.0, rejoin_tol: float = 0.01,
            posture_cost: float = 1e-2, orientation_cost: float = 0.5, gain: float = 0.85,
@@ -101,7 +101,8 @@ def refine(traj: JointTrajectory, scene: Scene, report: Report | None = None, *,
     Args:
         traj: the trajectory (any time grid; at the control rate the velocity limit is
             meaningful per step).
-        scene: block positions.
+        scene: a scene model (:class:`robots.scene.SceneModel`): the block positions and table
+            height the repair avoids, as the caller knows them (the executor: perceived).
         report: ``check(traj, scene)`` if already computed.
         substeps: QP steps per waypoint.
         min_distance: clearance (m) the collision limit keeps between geom pairs. A run of

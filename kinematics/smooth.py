@@ -58,7 +58,7 @@ from kinematics.spline import LinearCut, SplineProblem
 from kinematics.symbolic_fk import SymbolicFK
 from kinematics.trajectory import GRASP_HYSTERESIS, GRASP_THRESHOLD, JointTrajectory
 from robots import panda
-from robots.scene import CONTROL_DT, TABLE_TOP, Scene
+from robots.scene import CONTROL_DT, TABLE_TOP, SceneModel
 
 _PRINT_LEVEL = 0  # IPOPT verbosity (5 to debug)
 _EXPAND = False  # expanding the MX graph to SX costs more in construction than it saves
@@ -211,7 +211,7 @@ def _solve_nlp(P: SplineProblem, fk_samples: np.ndarray, z_lb: np.ndarray, c_ini
     return Cv, opti.stats()
 
 
-def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = CONTROL_DT, *,
+def smooth(traj: JointTrajectory, scene: SceneModel | None = None, dt: float = CONTROL_DT, *,
            knot_dt: float = 0.1, cutoff_hz: float = 1.0, minimize: str = "acceleration",
            start_velocity: np.ndarray | None = None, pin_keyframes: bool = True,
            keyframe_window: float = 0.2, keyframe_weight: float = 10.0,
@@ -233,7 +233,8 @@ def smooth(traj: JointTrajectory, scene: Scene | None = None, dt: float = CONTRO
 
     Args:
         traj: (refined) trajectory; resampled to ``dt`` first when it is not on that grid.
-        scene: gives the table height (default ``robots.scene.TABLE_TOP``).
+        scene: a scene model (:class:`robots.scene.SceneModel`); only its table height is read
+            (default ``robots.scene.TABLE_TOP``).
         dt: output sample period (s), the control rate.
         knot_dt: spline knot spacing (s); shorter follows the input more closely but costs
             more solver time.

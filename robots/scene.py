@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -111,7 +111,11 @@ def check_apart(xy: np.ndarray, cells: np.ndarray) -> None:
 
 @dataclass(frozen=True, eq=False)
 class Scene:
-    """Where the three blocks start.
+    """Where the three blocks start: the simulator's truth.
+
+    The executor uses it to set up the simulation (``Env.reset``) and to verify outcomes; the
+    robot's own stages (planning, grounding, kinematics) see a :class:`PerceivedScene` made
+    from the camera instead. Both are :class:`SceneModel` s.
 
     Attributes:
         cells: (3, 2) int grid cells of R, G, B.
@@ -178,6 +182,62 @@ class Scene:
 
     def to_dict(self) -> dict:
         return {"split": self.split, "cells": self.cells.tolist(), "blocks": self.blocks.tolist()}
+
+
+# --------------------------------------------------------------------------- scene models
+
+
+@runtime_checkable
+class SceneModel(Protocol):
+    """What a planner or the kinematics stage may know of a scene: where the three blocks
+    stand and the table's height. Anything with these two attributes is a scene model.
+
+    On the robot's side of the pipeline this is :class:`PerceivedScene`, the blocks localised
+    in the first camera image (:func:`executor.grounding.perceive_scene`); a :class:`Scene`
+    (the simulator's truth) also fits, for tests and tools that know the layout exactly, but
+    the executor passes it only to the simulation and the verification.
+
+    Attributes:
+        blocks: (3, 3) R, G, B centre positions in metres, world frame.
+        table_top: z of the table surface (m).
+    """
+
+    blocks: np.ndarray
+    table_top: float
+
+
+@dataclass(frozen=True, eq=False)
+class PerceivedScene:
+    """The scene as the robot knows it before it moves: the R, G, B centres its perception
+    estimated (``source`` says from what, e.g. "localise_blocks(first camera frame)") and the
+    workcell's known geometry (the table height, as the camera's calibration is known). Never
+    the simulator's state. A :class:`SceneModel`.
+
+    Attributes:
+        blocks: (3, 3) R, G, B centre estimates in metres, world frame (read-only).
+        table_top: z of the table surface (m).
+        source: what the estimate was made from.
+
+    Raises:
+        SceneError: ``blocks`` is not a finite (3, 3) array.
+    """
+
+    blocks: np.ndarray
+    table_top: float = TABLE_TOP
+    source: str = ""
+
+    def __post_init__(self):
+        b = np.array(self.blocks, dtype=float)
+        if b.shape != (3, 3) or not np.isfinite(b).all():
+            raise SceneError(f"a perceived scene needs (3, 3) finite R, G, B centres in metres, got shape "
+                             f"{b.shape}; pass executor.grounding.localise_blocks(image)")
+        b.setflags(write=False)
+        object.__setattr__(self, "blocks", b)
+        object.__setattr__(self, "table_top", float(self.table_top))
+
+    def to_dict(self) -> dict:
+        return {"blocks": self.blocks.round(4).tolist(), "table_top": self.table_top,
+                "source": self.source}
 
 
 # --------------------------------------------------------------------------- MuJoCo model
