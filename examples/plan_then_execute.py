@@ -4,7 +4,9 @@
 
 Grounding is on by default: the plan's grasps and releases get contact poses from the blocks
 seen in the camera image, and the motion is corrected in closed loop; --no-ground executes the
-raw plan (made feasible), which measures the plan itself.
+raw plan (made feasible), which measures the plan itself. Either way the robot knows only its
+camera images and joint readings: grounding and the kinematics work in the scene perceived in
+the first frame; the sampled scene sets up the simulation and verifies the outcome.
 """
 
 import argparse
@@ -21,13 +23,14 @@ ap.add_argument("--out", default="out/example")
 ap.add_argument("--no-ground", action="store_true", help="execute the raw plan (no grounding)")
 args = ap.parse_args()
 
-scene = Scene.sample(split="test", seed=args.seed)  # blocks on the 8x8 test grid
+scene = Scene.sample(split="test", seed=args.seed)  # blocks on the 8x8 test grid (the truth)
 result = plan_then_execute(scene, goal=args.goal, model=args.run, ground=not args.no_ground,
                            protocol=vpc.Protocol(epochs=2, samples=2, restarts=1) if args.fast else None,
                            execute_infeasible=args.fast)
 print("success:", result.outcome.success, "-", result.outcome.reason)
 print(result.report.summary(max_items=1))          # the kinematics verdict
 print("plan picks", result.goal_identification)     # which blocks the plan grasps / places on
+print("perceived blocks", result.localised_blocks.round(3).tolist())  # what the robot knew
 if result.grounding is not None:
     print(result.grounding.summary())               # contact poses, or: a wrong plan, left alone
 result.save_figures(f"{args.out}/figures")          # mental simulation strip, attention, motor

@@ -1,8 +1,10 @@
 """Executed evaluation: plan_then_execute on every selected test episode's scene.
 
 For each run and episode: the scene (cells, split) and goal come from the dataset; the goal
-image is rendered from the goal order (:mod:`executor.goal`); the plan is made feasible,
-executed and verified. Rows hold executed success, the reason, goal identification (which
+image is rendered from the goal order (:mod:`executor.goal`); the plan is grounded and made
+feasible in the scene perceived in the first camera frame (as a real robot would: the
+dataset's cells only set up the simulation and the verification,
+:func:`executor.pipeline.plan_then_execute`), executed and verified. Rows hold executed success, the reason, goal identification (which
 blocks the decoded plan grasps and where it places them, :func:`goal_identification`) and
 the attention-vs-TCP distances; aggregates are split by seen (training) and unseen goal combos.
 """
@@ -29,7 +31,8 @@ SEEN = set(COMBOS["train"])
 
 def goal_identification(traj: JointTrajectory, blocks: np.ndarray, goal: str) -> dict:
     """Which blocks the plan grasps (first, second) and places them on, from its TCP at the
-    gripper keyframes against the initial block positions (3, 3).
+    gripper keyframes against the initial block positions (3, 3) (the pipeline passes the
+    blocks perceived in the first camera frame; offline evaluations may pass a dataset's).
 
     A grasp takes the block nearest to the TCP in xy; the release after it places that block
     on the nearest other one, which from then on carries it one cube higher (so a second place
@@ -71,7 +74,12 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
     grounding setting in ``grounds`` (default both: the raw plan and the grounded one). Each
     episode is planned once and that plan is executed under every setting, so the grounding
     ablation is paired. The kinematics stage runs all its smoothing rounds (no wall-time
-    budget): a verdict must not depend on how loaded the machine was."""
+    budget): a verdict must not depend on how loaded the machine was.
+
+    Every stage before execution (planning, grounding, kinematics and its verdict) sees only
+    the camera, the joints and the blocks perceived in the first frame; the dataset's cells
+    set up the simulation and the verification. ``localisation_error_cm`` (the largest
+    distance between a perceived and a true block centre) is computed afterwards, to verify."""
     import h5py
 
     from executor.pipeline import load_model, plan_then_execute  # the pipeline imports this module
@@ -100,6 +108,8 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
                             "order_right": bool(gi.get("order_right")),
                             "attention_mean_px": res.attention["mean_px"],
                             "centre_baseline_mean_px": res.attention["centre_baseline_mean_px"],
+                            "localisation_error_cm": round(100 * float(np.linalg.norm(
+                                res.localised_blocks - res.scene.blocks, axis=1).max()), 2),
                             "grounding": None if res.grounding is None else res.grounding.summary(),
                             "wrong_plan": bool(res.grounding is not None and res.grounding.wrong_plan),
                             "plan_seconds": res.timings.get("plan", 0.0),

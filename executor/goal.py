@@ -5,6 +5,11 @@ other two are stacked on it in order, aligned, at rest — with the robot at its
 (home, as every demonstration ends). Running the expert offline would give the same picture up
 to the few millimetres by which the expert's tower is off its cell, at many times the cost;
 the test ``test_goal_image_matches_demonstration`` checks the two agree.
+
+The goal image is the task's specification, what a user shows the robot: it is made from the
+goal order and the base block's start cell (the tower stands where the base block starts, as
+in the demonstrations), so rendering it reads the scene's true poses. That is the one use of
+the truth before execution that is not the robot's: the robot sees only the image.
 """
 
 from __future__ import annotations
@@ -27,7 +32,9 @@ def goal_poses(scene: Scene, goal: str) -> np.ndarray:
 
 
 def render_goal_image(scene: Scene, goal: str, env: Env | None = None) -> np.ndarray:
-    """(64, 64, 3) uint8 image of the goal tower with the robot at home."""
+    """(64, 64, 3) uint8 image of the goal tower with the robot at home: the task's
+    specification, rendered from ``goal`` on ``scene``'s true base cell (module docstring);
+    the robot's stages see only the image."""
     env = env or Env()
     env.reset(scene, settle=0.0)
     env.set_blocks(goal_poses(scene, goal))

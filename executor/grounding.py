@@ -3,6 +3,9 @@
 Colour segmentation (a channel dominating the other two) gives each cube's pixel centroid;
 its camera ray meets the horizontal plane through the cube centres (table top + half a cube)
 at the cube's position. At 64x64 a pixel spans ~1 cm on the table, so expect ~0.5-1 cm error.
+
+:func:`perceive_scene` wraps that estimate as the scene model (:class:`robots.scene.PerceivedScene`)
+that every stage before execution works with: grounding, goal identification and kinematics.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import numpy as np
 
 from executor.errors import LocalisationError
 from robots.camera import Camera
-from robots.scene import BLOCK_NAMES, BLOCK_SIZE, TABLE_TOP
+from robots.scene import BLOCK_NAMES, BLOCK_SIZE, TABLE_TOP, PerceivedScene
 
 
 def colour_masks(image: np.ndarray, dominance: float = 1.5, min_value: int = 70) -> np.ndarray:
@@ -44,6 +47,21 @@ def localise_blocks(image: np.ndarray, camera: Camera | None = None,
         uv = np.array([us.mean() + 0.5, vs.mean() + 0.5])
         out[i] = camera.backproject_to_plane(uv, table_top + BLOCK_SIZE / 2)
     return out
+
+
+def perceive_scene(image: np.ndarray, camera: Camera | None = None,
+                   table_top: float = TABLE_TOP) -> PerceivedScene:
+    """The scene model the robot plans and checks its motion in: the blocks localised in
+    ``image`` (:func:`localise_blocks`, the first camera frame before the robot moves) and the
+    known table height. What the robot may know: this image, its joint readings and the
+    workcell's fixed geometry; never the simulator's block poses.
+
+    Raises:
+        LocalisationError: a block is not seen in the image (the robot does not know where
+            it is, so there is nothing to plan the motion around).
+    """
+    return PerceivedScene(localise_blocks(image, camera, table_top), table_top,
+                          source="localise_blocks(first camera frame)")
 
 
 def read_tower(image: np.ndarray, camera: Camera | None = None, table_top: float = TABLE_TOP,

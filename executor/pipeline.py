@@ -4,27 +4,38 @@
     result = plan_then_execute(Scene.sample(split="test", seed=3), goal="BGR")
     result.outcome.success, result.plan, result.trajectory, result.report
 
+What the robot may know: before execution, every stage sees only the camera images, the
+joint readings, the workcell's fixed geometry (table, camera) and what perception estimated
+from them: the scene model :class:`robots.scene.PerceivedScene`, the blocks localised in the
+first camera frame (:func:`executor.grounding.perceive_scene`, one estimate for every stage).
+The simulator's truth, the :class:`robots.scene.Scene` given to :func:`plan_then_execute`, is
+used only to simulate (``Env.reset``, stepping MuJoCo) and to verify the outcome; the goal
+image rendered from a goal order is the task's specification (:func:`executor.goal.render_goal_image`).
+
 Stages (each timed in ``Result.timings``):
 
 1. **observe**: the robot holds its start posture (home) while the first Tg frames and joint
-   readings are taken at the demonstrations' stored time steps.
+   readings are taken at the demonstrations' stored time steps; the blocks are localised in
+   the first frame (the perceived scene).
 2. **goal**: a goal order is rendered into a goal image (:mod:`executor.goal`), or the given
    ``goal_image`` is used.
 3. **plan**: error regression of the VPC intention (:func:`vpc.plan`); its decoded joints are
    the plan, on the stored time grid with the observed prefix as the first Tg waypoints (the
    robot is really there: :func:`executor.expert.stored_trajectory`). Which blocks it picks
-   and places (:func:`executor.evaluate.goal_identification`) and how well its attention
-   follows its TCP (:mod:`executor.attention`) are recorded.
+   and places (:func:`executor.evaluate.goal_identification`, against the perceived blocks)
+   and how well its attention follows its TCP (:mod:`executor.attention`) are recorded.
 4. **ground** (default on): the plan's grasp and release keyframes get contact poses from the
-   blocks localised in the first camera image (:mod:`executor.grounding`, never simulator
-   state), and the motion around them is re-synthesised
-   (:func:`executor.contact.ground_contacts`); the plan's picks, places and timing stand. A plan whose keyframe is > 5 cm from every block is wrong,
-   not imprecise: it is left as it is and ``Result.grounding`` says so.
+   perceived scene (:mod:`executor.grounding`, never simulator state), and the motion around
+   them is re-synthesised (:func:`executor.contact.ground_contacts`); the plan's picks, places
+   and timing stand. A plan whose keyframe is > 5 cm from every block is wrong, not
+   imprecise: it is left as it is and ``Result.grounding`` says so.
 5. **feasible**: :func:`kinematics.make_feasible` (refine + smooth + check) or, with
-   ``refine=smooth=False``, only upsampling and :func:`kinematics.check`.
-6. **execute**: closed-loop tracking in MuJoCo (:func:`executor.track.track`) — refused for an
-   infeasible plan unless ``execute_infeasible=True``, and the result says so.
-7. **verify**: :func:`executor.verify.verify` on the final block poses.
+   ``refine=smooth=False``, only upsampling and :func:`kinematics.check`, in the perceived
+   scene (collision repair and the verdict that gates execution), grounded or not.
+6. **execute**: closed-loop tracking in MuJoCo (:func:`executor.track.track`), the simulation
+   reset to the true scene — refused for an infeasible plan unless ``execute_infeasible=True``,
+   and the result says so.
+7. **verify**: :func:`executor.verify.verify` on the final (simulated, true) block poses.
 """
 
 from __future__ import annotations
@@ -45,12 +56,12 @@ from executor.errors import PipelineError
 from executor.evaluate import goal_identification
 from executor.expert import stored_ticks, stored_trajectory
 from executor.goal import render_goal_image
-from executor.grounding import localise_blocks, read_tower
+from executor.grounding import perceive_scene, read_tower
 from executor.track import Rollout, track
 from executor.verify import Outcome, verify
 from kinematics import JointTrajectory, Report, check, make_feasible
 from robots import panda
-from robots.scene import CONTROL_DT, IMAGE_SIZE, Scene, check_combo
+from robots.scene import CONTROL_DT, IMAGE_SIZE, PerceivedScene, Scene, SceneModel, check_combo
 
 if TYPE_CHECKING:
     from vpc import Plan, Protocol
@@ -120,8 +131,9 @@ def check_goal_tower(goal_image: np.ndarray, goal: str | None) -> str | None:
 
 
 def observe(env: Env, scene: Scene, T: int, Tg: int) -> tuple[np.ndarray, np.ndarray]:
-    """Reset the scene, hold home, and record (Tg, 64, 64, 3) frames and (Tg, 8) joints at
-    the demonstrations' stored ticks."""
+    """Reset the simulation to ``scene`` (the truth, to simulate), hold home, and record what
+    the robot senses: (Tg, 64, 64, 3) frames and (Tg, 8) joints at the demonstrations' stored
+    ticks."""
     env.reset(scene)
     ticks = stored_ticks(T)[:Tg]
     frames, joints, tick = [], [], 0
@@ -137,7 +149,7 @@ class Execution(NamedTuple):
     """The back half of the pipeline: a decoded plan grounded, made feasible, executed."""
 
     planned: JointTrajectory  # after grounding (if on)
-    localised: np.ndarray | None
+    localised: np.ndarray  # the perceived scene's blocks: what every stage before execution saw
     grounding: Grounding | None
     trajectory: JointTrajectory
     report: Report
@@ -148,24 +160,40 @@ class Execution(NamedTuple):
 
 
 def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, env: Env,
-                    first_frame: np.ndarray, *, ground: bool = True, refine: bool = True,
+                    first_frame: np.ndarray, *, perceived: PerceivedScene | None = None,
+                    ground: bool = True, refine: bool = True,
                     smooth: bool = True, execute_infeasible: bool = False, render_every: int = 0,
                     prefix: int = 5, closed_loop: bool = True, kinematics_budget: float = 1.0,
                     lap: Callable[[str], None] | None = None) -> Execution:
-    """Ground ``planned`` on the blocks localised in ``first_frame`` (when ``ground``), make it
-    feasible, execute it in ``env`` (reset to ``scene``) and verify against ``goal``.
+    """Ground ``planned`` on the perceived scene (when ``ground``), make it feasible in the
+    perceived scene, execute it in ``env`` (reset to ``scene``) and verify against ``goal``.
+
+    What the robot may know: ``perceived``, the blocks localised in ``first_frame``
+    (default :func:`executor.grounding.perceive_scene` of it; pass the estimate already made so
+    that every stage uses one), is the only scene model grounding and kinematics see, with or
+    without grounding. ``scene``, the simulator's truth, only resets the simulation for the
+    execution; the outcome is verified on the simulated block poses.
+
     ``closed_loop`` (with grounding): re-localise before each descent and check each partial
     stack (:mod:`executor.closed_loop`). ``kinematics_budget``: wall time (s) of
     :func:`kinematics.make_feasible`'s smoothing rounds (``math.inf``: all its rounds, so the
-    verdict does not depend on the machine's load)."""
+    verdict does not depend on the machine's load).
+
+    Raises:
+        PipelineError: ``perceived`` is the simulator's :class:`Scene` (the true poses).
+        LocalisationError: a block is not seen in ``first_frame``.
+    """
     lap = lap or (lambda name: None)
-    localised = grounding = None
+    if isinstance(perceived, Scene):
+        raise PipelineError("perceived must be the robot's estimate of the scene, not the simulator's Scene "
+                            "(its true poses): pass executor.grounding.perceive_scene(first_frame) or None")
+    perceived = perceived if perceived is not None else perceive_scene(first_frame)
+    grounding = None
     if ground:
-        localised = localise_blocks(first_frame)
-        planned, grounding = ground_contacts(planned, localised, prefix=prefix)
+        planned, grounding = ground_contacts(planned, perceived.blocks, prefix=prefix)
     lap("ground")
     applied = grounding is not None and grounding.applied
-    traj, report = make_trajectory(planned, scene, refine=refine, smooth=smooth, grounded=applied,
+    traj, report = make_trajectory(planned, perceived, refine=refine, smooth=smooth, grounded=applied,
                                    grounding=grounding if applied else None, time_budget=kinematics_budget)
     lap("feasible")
     rollout, executed, log = None, False, None
@@ -197,17 +225,20 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
                                  "execute_infeasible=True to run it anyway")
     if grounding is not None and grounding.wrong_plan:
         outcome = Outcome(outcome.success, f"{outcome.reason} ({grounding.summary()})")
-    return Execution(planned=planned, localised=localised, grounding=grounding, trajectory=traj,
+    return Execution(planned=planned, localised=perceived.blocks, grounding=grounding, trajectory=traj,
                      report=report, rollout=rollout, executed=executed, outcome=outcome,
                      closed_loop=log)
 
 
-def make_trajectory(planned: JointTrajectory, scene: Scene, refine: bool = True,
+def make_trajectory(planned: JointTrajectory, scene: SceneModel, refine: bool = True,
                     smooth: bool = True, grounded: bool = False,
                     grounding: Grounding | None = None,
                     time_budget: float = 1.0) -> tuple[JointTrajectory, Report]:
     """The kinematics stage with its two switches: both on = :func:`kinematics.make_feasible`;
     otherwise upsample to the control rate, apply the enabled stage, and check.
+
+    ``scene``: the scene model the motion is repaired and checked in (:class:`SceneModel`);
+    the pipeline passes the perceived one (:class:`PerceivedScene`), never the simulator's.
 
     ``grounded``: the plan's grasps are at localised block centres, so its closing fingers pass
     within millimetres of the block they take; such near misses are the grasp itself, not
@@ -250,7 +281,7 @@ class Result:
     planned: JointTrajectory  # the decoded plan at the stored steps (after grounding if on)
     goal_identification: dict | None = None
     attention: dict | None = None
-    localised_blocks: np.ndarray | None = None
+    localised_blocks: np.ndarray | None = None  # the perceived scene (first frame), grounded or not
     grounding: Grounding | None = None
     timings: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
@@ -336,7 +367,10 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
     """Plan a stack with VPC and execute it in MuJoCo. See the module docstring.
 
     Args:
-        scene: where the blocks start.
+        scene: where the blocks start: the simulator's truth, used only to simulate (observe,
+            execute) and to verify; the robot's stages see the blocks localised in the first
+            camera frame instead (``Result.localised_blocks``). A goal order is rendered into
+            the goal image on it (the task's specification).
         goal: a goal order ("GBR": base G, then B, then R) — rendered into a goal image —
             or ``goal_image``: a (64, 64, 3) uint8 image of the goal tower.
         model: ``(model, config)`` / a :class:`vpc.LoadedRun` / a run directory; ``None``
@@ -385,6 +419,7 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
                             f"model plans ({T}, {cfg.n_joints}); pass a plan made by the same model")
     env = env or Env()
     frames, joints = observe(env, scene, T, Tg)
+    perceived = perceive_scene(frames[0])  # the one estimate every stage before execution uses
     lap("observe")
     if goal_image is None:
         goal_image = render_goal_image(scene, goal, env)
@@ -396,11 +431,11 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
         p = plan
     lap("plan")
     planned = stored_trajectory(p.joints, observed=joints)
-    ident = goal_identification(planned, scene.blocks, goal) if goal else None
+    ident = goal_identification(planned, perceived.blocks, goal) if goal else None
     # Plan.attention_px counts from the top-left pixel's centre, the camera from its corner
     attention = attention_vs_tcp(np.asarray(p.attention_px) + 0.5, planned.q)
-    ex = execute_planned(planned, scene, goal, env, frames[0], ground=ground, refine=refine,
-                         smooth=smooth, execute_infeasible=execute_infeasible,
+    ex = execute_planned(planned, scene, goal, env, frames[0], perceived=perceived, ground=ground,
+                         refine=refine, smooth=smooth, execute_infeasible=execute_infeasible,
                          render_every=render_every, prefix=Tg, kinematics_budget=kinematics_budget, lap=lap)
     lap("verify")
     settings = {"refine": refine, "smooth": smooth, "ground": ground, "seed": seed,

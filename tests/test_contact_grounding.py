@@ -10,7 +10,7 @@ from executor.contact import WRONG_PLAN_DISTANCE, find_contacts, ground_contacts
 from executor.env import Env
 from executor.evaluate import goal_identification
 from executor.expert import Expert, stored_ticks, stored_trajectory
-from executor.grounding import localise_blocks
+from executor.grounding import localise_blocks, perceive_scene
 from executor.closed_loop import LoopLog, correction_events
 from executor.pipeline import execute_planned, make_trajectory, observe, plan_then_execute
 from executor.track import track
@@ -101,8 +101,9 @@ def test_closed_loop_follows_a_nudged_block_and_checks_each_step(setup):
     b = np.array(scene.blocks)
     b[2, :2] += [0.015, -0.015]  # B (picked first) nudged after the first frame was taken
     object.__setattr__(nudged, "blocks", b)
-    grounded, g = ground_contacts(plan, localise_blocks(frames[0]))
-    traj, report = make_trajectory(grounded, scene, grounded=True)  # planned before the nudge
+    perceived = perceive_scene(frames[0])  # what the robot saw before the nudge
+    grounded, g = ground_contacts(plan, perceived.blocks)
+    traj, report = make_trajectory(grounded, perceived, grounded=True)
     assert report.ok, report.summary()
     env.reset(nudged, q=traj.q[0])
     track(env, traj)  # open loop: the grasp misses the nudged block
