@@ -4,9 +4,10 @@ For each run and episode: the scene (cells, split) and goal come from the datase
 image is rendered from the goal order (:mod:`executor.goal`); the plan is grounded and made
 feasible in the scene perceived in the first camera frame (as a real robot would: the
 dataset's cells only set up the simulation and the verification,
-:func:`executor.pipeline.plan_then_execute`), executed and verified. Rows hold executed success, the reason, goal identification (which
-blocks the decoded plan grasps and where it places them, :func:`goal_identification`) and
-the attention-vs-TCP distances; aggregates are split by seen (training) and unseen goal combos.
+:func:`executor.pipeline.plan_then_execute`), executed and verified. Rows hold executed
+success, the reason, goal identification (which blocks the decoded plan grasps and where it
+places them, :func:`goal_identification`) and the attention-vs-TCP distances; aggregates
+are split by seen (training) and unseen goal combos.
 """
 
 from __future__ import annotations

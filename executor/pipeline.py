@@ -10,7 +10,8 @@ from them: the scene model :class:`robots.scene.PerceivedScene`, the blocks loca
 first camera frame (:func:`executor.grounding.perceive_scene`, one estimate for every stage).
 The simulator's truth, the :class:`robots.scene.Scene` given to :func:`plan_then_execute`, is
 used only to simulate (``Env.reset``, stepping MuJoCo) and to verify the outcome; the goal
-image rendered from a goal order is the task's specification (:func:`executor.goal.render_goal_image`).
+image rendered from a goal order is the task's specification
+(:func:`executor.goal.render_goal_image`).
 
 Stages (each timed in ``Result.timings``):
 
