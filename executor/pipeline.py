@@ -346,12 +346,13 @@ def check_arguments(scene: Any, model: Any, plan: Any, protocol: Any) -> None:
     if not isinstance(scene, Scene):
         raise PipelineError(f"scene must be a robots.scene.Scene, e.g. Scene.sample('test', seed=3), not "
                             f"{_short(scene)} (the goal order is goal=...)")
-    pair = isinstance(model, (tuple, list)) and len(model) == 2 and isinstance(model[0], torch.nn.Module) \
-        and hasattr(model[1], "seq_len")
+    # a (network, config) pair; with a given plan the network may be None (no planning)
+    pair = isinstance(model, (tuple, list)) and len(model) == 2 and hasattr(model[1], "seq_len") \
+        and (isinstance(model[0], torch.nn.Module) or (model[0] is None and plan is not None))
     if not (model is None or isinstance(model, (str, os.PathLike, vpc.LoadedRun)) or pair):
         raise PipelineError(f"model must be None (the shipped checkpoint), a run directory, vpc.load(RUN) or "
                             f"a (network, config) pair, not {_short(model)}")
-    if plan is not None and not isinstance(plan, vpc.Plan):
+    if plan is not None and not (isinstance(plan, vpc.Plan) or hasattr(plan, "joints")):
         raise PipelineError(f"the given plan must be a vpc.Plan made by this model (e.g. an earlier result.plan) or "
                             f"None, not {_short(plan)}")
     if protocol is not None and not isinstance(protocol, vpc.Protocol):

@@ -208,7 +208,14 @@ def test_collect_cli_bad_input(tmp_path, small_split):
 
 
 def test_collect_unwritable_directory(tmp_path, monkeypatch):
-    monkeypatch.setattr(os, "access", lambda p, mode: False)
+    real_open = os.open
+
+    def no_write(path, *a, **k):  # a directory in which no file can be created (root passes os.access)
+        if "write-probe" in str(path):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(os, "open", no_write)
     with pytest.raises(CollectError, match="not writable"):
         collect("test", 1, 0, tmp_path / "x.h5", progress=False)
     assert list(tmp_path.iterdir()) == []
