@@ -24,7 +24,7 @@ from executor.collect import episode_seed_scene  # noqa: E402
 from executor.contact import ground_contacts  # noqa: E402
 from executor.env import Env  # noqa: E402
 from executor.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
-from executor.grounding import localise_blocks  # noqa: E402
+from executor.grounding import perceive_scene  # noqa: E402
 from executor.pipeline import make_trajectory, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
@@ -46,13 +46,13 @@ def main() -> int:
         plan = stored_trajectory(demo.joints[stored_ticks(50)], observed=joints)
         plan, _ = perturb_plan(plan, np.random.default_rng([0, i, 4]), xy=0.04, z=0.02, steps=2,
                                noise=0.01)
-        blocks = localise_blocks(frames[0])
+        perceived = perceive_scene(frames[0])  # what the robot knows, as in the pipeline
         for _ in range(a.repeats):
             t0 = time.perf_counter()
-            g, info = ground_contacts(plan, blocks)
+            g, info = ground_contacts(plan, perceived.blocks)
             t1 = time.perf_counter()
             # as executor.pipeline.execute_planned calls it: the grasps' finger contacts exempt
-            make_trajectory(g, scene, grounded=info.applied,
+            make_trajectory(g, perceived, grounded=info.applied,
                             grounding=info if info.applied else None)
             t2 = time.perf_counter()
             if first is None:
