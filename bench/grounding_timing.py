@@ -25,7 +25,7 @@ from executor.contact import ground_contacts  # noqa: E402
 from executor.env import Env  # noqa: E402
 from executor.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
 from executor.grounding import perceive_scene  # noqa: E402
-from executor.pipeline import make_trajectory, observe  # noqa: E402
+from executor.pipeline import grasp_windows, make_trajectory, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
 
@@ -52,8 +52,7 @@ def main() -> int:
             g, info = ground_contacts(plan, perceived.blocks)
             t1 = time.perf_counter()
             # as executor.pipeline.execute_planned calls it: the grasps' finger contacts exempt
-            make_trajectory(g, perceived, grounded=info.applied,
-                            grounding=info if info.applied else None)
+            make_trajectory(g, perceived, grasp_windows=grasp_windows(g, perceived, info))
             t2 = time.perf_counter()
             if first is None:
                 first = t2 - t0

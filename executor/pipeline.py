@@ -51,7 +51,7 @@ import numpy as np
 
 from executor.attention import attention_vs_tcp
 from executor.closed_loop import LoopLog, correction_events
-from executor.contact import Grounding, ground_contacts
+from executor.contact import Grounding, find_contacts, ground_contacts
 from executor.env import Env
 from executor.errors import PipelineError
 from executor.evaluate import goal_identification
@@ -194,8 +194,9 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
         planned, grounding = ground_contacts(planned, perceived.blocks, prefix=prefix)
     lap("ground")
     applied = grounding is not None and grounding.applied
-    traj, report = make_trajectory(planned, perceived, refine=refine, smooth=smooth, grounded=applied,
-                                   grounding=grounding if applied else None, time_budget=kinematics_budget)
+    traj, report = make_trajectory(planned, perceived, refine=refine, smooth=smooth,
+                                   grasp_windows=grasp_windows(planned, perceived, grounding),
+                                   time_budget=kinematics_budget)
     lap("feasible")
     rollout, executed, log = None, False, None
     if report.ok or execute_infeasible:
@@ -231,9 +232,20 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
                      closed_loop=log)
 
 
+def grasp_windows(planned: JointTrajectory, perceived: SceneModel,
+                  grounding: Grounding | None) -> list[tuple[str, float, float]]:
+    """The plan's grasps in progress, ``(obstacle, t0, t1)`` each, for :func:`make_trajectory`:
+    those of the grounding where it was applied, else those of the plan's own grasp keyframes
+    against the perceived blocks (:func:`executor.contact.find_contacts`; the plan is not
+    changed). So a raw plan is made feasible under the same rules as a grounded one, and the
+    raw ablation differs from the grounded path by the grounding alone."""
+    if grounding is not None and grounding.applied:
+        return grounding.grasp_windows()
+    return Grounding(contacts=find_contacts(planned, perceived.blocks)).grasp_windows()
+
+
 def make_trajectory(planned: JointTrajectory, scene: SceneModel, refine: bool = True,
-                    smooth: bool = True, grounded: bool = False,
-                    grounding: Grounding | None = None,
+                    smooth: bool = True, grasp_windows: list[tuple[str, float, float]] | None = None,
                     time_budget: float = 1.0) -> tuple[JointTrajectory, Report]:
     """The kinematics stage with its two switches: both on = :func:`kinematics.make_feasible`;
     otherwise upsample to the control rate, apply the enabled stage, and check.
@@ -241,17 +253,17 @@ def make_trajectory(planned: JointTrajectory, scene: SceneModel, refine: bool = 
     ``scene``: the scene model the motion is repaired and checked in (:class:`SceneModel`);
     the pipeline passes the perceived one (:class:`PerceivedScene`), never the simulator's.
 
-    ``grounded``: the plan's grasps are at localised block centres, so its closing fingers pass
-    within millimetres of the block they take; such near misses are the grasp itself, not
-    something to smooth around (``repair_margin=0``: only real contacts are repaired), and
-    with ``grounding`` the finger contacts of its grasps in progress are exempt."""
+    ``grasp_windows`` (the pipeline's :func:`grasp_windows`, grounded or raw): the plan's grasps
+    in progress. A grasp's closing fingers pass within millimetres of the block they take; such
+    near misses are the grasp itself, not something to smooth around (``repair_margin=0``: only
+    real contacts are repaired), and the fingers' contacts with that block in its window are
+    exempt. None: :func:`kinematics.make_feasible`'s defaults (a plan without grasps)."""
     import kinematics
 
     if refine and smooth:
-        if grounded:
-            windows = None if grounding is None else grounding.grasp_windows()
+        if grasp_windows is not None:
             return make_feasible(planned, scene, dt=CONTROL_DT, repair_margin=0.0,
-                                 grasp_windows=windows, time_budget=time_budget)
+                                 grasp_windows=grasp_windows, time_budget=time_budget)
         return make_feasible(planned, scene, dt=CONTROL_DT, time_budget=time_budget)
     traj = planned.resample(CONTROL_DT)
     if refine:

@@ -56,6 +56,25 @@ def test_perturbed_plan_is_grounded_and_stacks(setup):
     assert not raw.outcome.success, raw.outcome.reason
 
 
+def test_a_raw_plan_is_made_feasible_under_the_grounded_plans_rules(setup):
+    """The fair raw ablation: a raw plan gets the same kinematics rules as a grounded one, the
+    finger contacts of its own grasps in progress with the block they take exempt and only real
+    contacts repaired (grasp_windows from its own keyframes against the perceived blocks). The
+    expert's own plan, executed raw, was refused for finger-block contact under the default
+    rules; now it is executed and stacks."""
+    from executor.pipeline import grasp_windows
+
+    scene, env, frames, plan = setup
+    perceived = perceive_scene(frames[0])
+    windows = grasp_windows(plan, perceived, None)
+    assert [w[0] for w in windows] == ["block_B", "block_R"]  # GBR: B picked first, then R
+    assert windows == ground_contacts(plan, perceived.blocks)[1].grasp_windows()  # the grounded rule's
+    assert not make_trajectory(plan, perceived)[1].ok  # the default rules refuse the expert's grasp
+    raw = execute_planned(plan, scene, GOAL, env, frames[0], ground=False)
+    assert raw.report.ok and raw.executed, raw.report.summary()
+    assert raw.outcome.success, raw.outcome.reason
+
+
 def test_a_wrong_plan_is_reported_and_not_fixed(setup):
     scene, env, frames, plan = setup
     far = shift_contacts(plan, np.tile([0.09, 0.0, 0.0], (4, 1)))  # every contact 9 cm off
@@ -103,7 +122,7 @@ def test_closed_loop_follows_a_nudged_block_and_checks_each_step(setup):
     object.__setattr__(nudged, "blocks", b)
     perceived = perceive_scene(frames[0])  # what the robot saw before the nudge
     grounded, g = ground_contacts(plan, perceived.blocks)
-    traj, report = make_trajectory(grounded, perceived, grounded=True)
+    traj, report = make_trajectory(grounded, perceived, grasp_windows=[])
     assert report.ok, report.summary()
     env.reset(nudged, q=traj.q[0])
     track(env, traj)  # open loop: the grasp misses the nudged block
