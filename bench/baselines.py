@@ -1,0 +1,120 @@
+"""What the learned model contributes: baselines through the same grounding and execution
+(issue 26, step 3).
+
+Each test episode is executed from a plan that needs no VPC network, through exactly the
+pipeline of the shipped model's plans (``plan_then_execute`` with ``plan=``: observation, the
+perceived scene, grounding, kinematics, closed-loop execution, verification):
+
+- ``mean``: the mean demonstration trajectory of the training split (time-indexed mean of the
+  joints, gripper included);
+- ``nearest``: the joints of the training episode whose last frame is nearest to the test
+  episode's goal image in pixels (sum of squared differences).
+
+Both read only the training demonstrations and the goal image; the robot's own stages read the
+camera and the joints, as for the model. The model's executed success on the same episodes is
+in ``vpc-stack eval --execute`` (``--ground both``).
+
+    MUJOCO_GL=egl python bench/baselines.py --train data/train.h5 --data data/test.h5 \\
+        [--episodes 45] [--json runs/baselines_test.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from types import SimpleNamespace
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+BASELINES = ("mean", "nearest")
+
+
+def baseline_joints(name: str, train, goal_image):
+    """The (T, 8) joint plan of baseline ``name`` for one goal image ``(H, W, 3)`` uint8."""
+    import numpy as np
+
+    if name == "mean":
+        return train.joints.mean(0)
+    if name == "nearest":
+        last = train.images[:, -1].astype(np.float32)
+        d = ((last - goal_image.astype(np.float32)[None]) ** 2).sum((1, 2, 3))
+        return train.joints[int(np.argmin(d))]
+    raise ValueError(f"unknown baseline {name!r}; one of {', '.join(BASELINES)}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--train", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--episodes", type=int, default=45)
+    ap.add_argument("--baselines", nargs="+", default=list(BASELINES), choices=BASELINES)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    import vpc
+    from executor.env import Env
+    from executor.pipeline import plan_then_execute
+    from robots.scene import Scene
+    from vpc.evaluation.evaluate import UNSEEN_COMBOS, select_episodes
+
+    train = vpc.read_dataset(a.train)
+    test = vpc.read_dataset(a.data)
+    split = str(test.attrs["split"])
+    idx = select_episodes(test.goals, min(a.episodes, len(test)))
+    T = train.joints.shape[1]
+    cfg = SimpleNamespace(seq_len=T, prefix_len=5, n_joints=train.joints.shape[2], preset="baseline",
+                          intention="none", observe_prefix=True)
+    env = Env()
+    out: dict = {"train": a.train, "data": a.data, "episodes": idx, "rows": {}, "summary": {}}
+    for name in a.baselines:
+        rows = []
+        for i in tqdm(idx, desc=name, unit="ep"):
+            goal_image = test.images[i, -1]
+            plan = SimpleNamespace(joints=baseline_joints(name, train, goal_image).astype(np.float32),
+                                   attention_px=np.full((T, 2), 31.5), attention=np.tile([1.0, 0.0, 0.0], (T, 1)),
+                                   loss_history=[0.0])
+            scene = Scene(cells=_cells(a.data, i), split=split)
+            t0 = time.perf_counter()
+            res = plan_then_execute(scene, goal=test.goals[i], model=(None, cfg), plan=plan, ground=True,
+                                    env=env, kinematics_budget=math.inf)
+            gi = res.goal_identification or {}
+            rows.append({"episode": int(i), "goal": test.goals[i], "seen": test.goals[i] not in UNSEEN_COMBOS,
+                         "success": bool(res.outcome.success), "reason": res.outcome.reason,
+                         "executed": bool(res.executed), "order_right": bool(gi.get("order_right")),
+                         "grounding": None if res.grounding is None else res.grounding.summary(),
+                         "seconds": time.perf_counter() - t0})
+        succ = [r["success"] for r in rows]
+        out["rows"][name] = rows
+        out["summary"][name] = {
+            "success": float(np.mean(succ)),
+            "success_seen": float(np.mean([r["success"] for r in rows if r["seen"]])),
+            "success_unseen": float(np.mean([r["success"] for r in rows if not r["seen"]])),
+            "order_right": float(np.mean([r["order_right"] for r in rows])),
+            "executed": float(np.mean([r["executed"] for r in rows])), "n": len(rows)}
+        s = out["summary"][name]
+        print(f"{name:8s} grounded success {sum(succ)}/{len(succ)} = {100 * s['success']:.0f} % (seen "
+              f"{100 * s['success_seen']:.0f} %, unseen {100 * s['success_unseen']:.0f} %), order right "
+              f"{100 * s['order_right']:.0f} %, executed {100 * s['executed']:.0f} %", flush=True)
+    if a.json:
+        from vpc.files import atomic_write_json
+
+        atomic_write_json(a.json, out)
+    return 0
+
+
+def _cells(path: str, i: int):
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return f["episodes"][str(i)].attrs["cells"][()]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
