@@ -2,8 +2,8 @@
 
 meshcat's own launcher (``meshcat.Visualizer()`` -> ``meshcat.servers.zmqserver``) starts its
 tornado file server with ``Application.listen(port)``, which binds every interface
-(``0.0.0.0`` and ``::``), and in a new session, so that the server outlives a parent killed by
-SIGKILL or SIGTERM. This module runs meshcat's own bridge (``ZMQWebSocketBridge``) instead with
+(``0.0.0.0`` and ``::``), detached from its parent's process group, so that it outlives a
+parent killed by SIGKILL or SIGTERM. This module runs meshcat's own bridge (``ZMQWebSocketBridge``) instead with
 
 - the web server bound to ``--host`` only (default ``127.0.0.1``), or, with ``--no-web``, no web
   server: exporting a standalone page needs only the scene tree, which travels over the

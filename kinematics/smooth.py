@@ -70,7 +70,7 @@ _TCP_LIN_MARGIN = 5e-4
 # factorisation made once, an IPOPT iteration a new factorisation
 _QP_ITERATIONS = 20
 # PROXQP's (the rounds with collision cuts): its iterations cost ~0.1 s each with 500-900 cut
-# rows. Measured on 9 test episodes' raw and grounded plans (2026-12-18): every cut QP it solved
+# rows. Measured on 9 test episodes' raw and grounded plans (docs/kinematics_speed.md): every cut QP it solved
 # took <= 0.07 s; those it did not ran to the limit, 2,000 iterations (20 x 100) taking up to
 # 245 s, before IPOPT decided anyway (docs/kinematics_speed.md). 2 x 100 bounds such a round at
 # ~25 s, deterministically, whatever the machine's load.

@@ -193,7 +193,7 @@ class VPCConfig:
             2-pixel blocks does not keep; or ``"grey"`` (0 in [-1, 1], the paper's, what
             ``--paper-training`` and configs saved before this field use). Measured as a
             30-epoch branch of a grey-memory run: colours kept 0.00 -> 0.21, vision loss -8 %,
-            plans as good (2026-12-17, docs/training.md).
+            plans as good (docs/training.md).
         observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
             input (blending starts at t = prefix_len); False = paper-exact (prefix only in the loss).
         prefix_len: Tg, the number of observed steps (5).
@@ -202,7 +202,7 @@ class VPCConfig:
     Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
     (network weights only), grad_clip (global gradient-norm clip).
 
-    Training levers (issue 10; each field's paper / pre-existing behaviour is in
+    Training levers (docs/training.md; each field's paper / pre-existing behaviour is in
     :data:`PAPER_TRAINING`, which is also what a config saved before the field existed reads as).
     The defaults are the recipe that learnt in the comparison of docs/training.md (motor weight
     100, layout read-out 1000, AdamW, lr 2e-3 with a 40-update warm-up, posterior sigma 0.1);
@@ -287,7 +287,7 @@ class VPCConfig:
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
     grad_clip: float = 0.2
-    # training levers (issue 10; see PAPER_TRAINING)
+    # training levers (docs/training.md; see PAPER_TRAINING)
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
     layout_weight: float = 1000.0
@@ -472,7 +472,7 @@ def _number(name: str, value: Any) -> int | float:
     return int(x)
 
 
-#: The paper's (and this code's earlier) setting of every training lever of issue 10; a saved
+#: The paper's (and this code's earlier) setting of every training lever (docs/training.md); a saved
 #: config that predates a field reads it from here, and ``vpc-stack train --paper-training``
 #: trains with all of them (plus the paper's lr 5e-4 and posterior sigma 1).
 PAPER_TRAINING: dict[str, Any] = dict(

@@ -15,8 +15,8 @@ def cpu_has_native_bf16(cpuinfo: str | Path = "/proc/cpuinfo") -> bool | None:
     """Whether this CPU computes bfloat16 natively (AMX-BF16 or AVX512-BF16 in its flags);
     None where that cannot be read (not Linux). Without it, oneDNN falls back to emulation and
     slow reference kernels: on the AVX2-only 2-core development machine (AMD Zen 3) a cpu-preset
-    training step ran 4.3x *slower* under bfloat16 autocast than in float32 (2026-12-17,
-    ``bench/train_throughput.py --presets cpu --ddp 0 --bf16``: 18.8 vs 4.4 s per batch)."""
+    training step ran 4.3x *slower* under bfloat16 autocast than in float32
+    (``bench/train_throughput.py --presets cpu --ddp 0 --bf16``: 18.8 vs 4.4 s per batch)."""
     try:
         text = Path(cpuinfo).read_text()
     except OSError:

@@ -1,7 +1,7 @@
 r"""Per-pixel weights of the vision loss that make the blocks' colours count.
 
 The vision term sums squared errors over every pixel, and the three blocks cover ~1.4 % of a
-64 x 64 frame (measured on the first 5 training episodes, 2026-12-17). A predicted video that
+64 x 64 frame (measured on the first 5 training episodes, docs/training.md). A predicted video that
 draws each block as the *mean* of the three colours (a dark blob at the right place) therefore
 costs almost nothing more than one that keeps the colours, which is what the grey-memory runs
 learnt (docs/training.md, "colours kept"). Weighting the target's saturated pixels

@@ -71,7 +71,7 @@ stacks onto the block it leaves in place), and with them the supervised read-out
 the validation split after 2,000 steps, the middle 13.9 cm), because the middle took a second
 detector of a colour already taken. The goal cues' exclusion by place reads 0.96 cm there
 (1.83 cm with the batches of seed 1), and the same places whichever layout the goal image was
-taken over (2026-12-17, docs/training.md, finding 8).
+taken over (docs/training.md, finding 8).
 
 Warm start of the goal cues: :func:`vpc.training.loop.pretrain_layout` spends its first half
 with ``base_cue = "still"`` (on a goal image of the observed scene both cues name the same

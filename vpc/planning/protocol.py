@@ -68,8 +68,8 @@ class Protocol:
         samples: s0 samples per restart and epoch; the lowest-loss one drives the update (1 for a
             deterministic model, which does not sample).
         restarts: independent restarts; the best plan over all wins.
-        lr: Adam learning rate of (mu, raw sigma) (not in the paper; 0.1 as in the lab's GLean
-            planner, ``notes/LAB_CODE.md``).
+        lr: Adam learning rate of (mu, raw sigma) (not in the paper; 0.1 as in the authors' lab's
+            GLean planner).
         beta: KL weight (None: the model's ``config.beta``, paper 1e-5).
         prefix_len: Tg, the observed steps (None: the model's ``config.prefix_len``, 5).
         steps: T, the length of the planned sequence (None: the model's ``config.seq_len``; Te = T - 1).
