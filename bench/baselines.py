@@ -8,14 +8,20 @@ perceived scene, grounding, kinematics, closed-loop execution, verification):
 - ``mean``: the mean demonstration trajectory of the training split (time-indexed mean of the
   joints, gripper included);
 - ``nearest``: the joints of the training episode whose last frame is nearest to the test
-  episode's goal image in pixels (sum of squared differences).
+  episode's goal image in pixels (sum of squared differences);
+- ``scripted``: the reference that knows the task's rules: the blocks localised in the first
+  camera frame (:func:`executor.grounding.perceive_scene`) and the goal order read off the goal
+  image (:func:`executor.grounding.read_tower`), both by the project's colour perception, then
+  the scripted expert run in a simulation of that belief (not of the true scene); its joints at
+  the stored steps are the plan.
 
-Both read only the training demonstrations and the goal image; the robot's own stages read the
-camera and the joints, as for the model. The model's executed success on the same episodes is
+``mean`` and ``nearest`` read only the training demonstrations and the goal image, ``scripted``
+the first camera frame and the goal image; the robot's own stages read the camera and the
+joints, as for the model. The model's executed success on the same episodes is
 in ``vpc-stack eval --execute`` (``--ground both``).
 
     MUJOCO_GL=egl python bench/baselines.py --train data/train.h5 --data data/test.h5 \\
-        [--episodes 45] [--json runs/baselines_test.json]
+        [--episodes 45] [--baselines mean nearest scripted] [--json runs/baselines_test.json]
 """
 
 from __future__ import annotations
@@ -30,13 +36,23 @@ from types import SimpleNamespace
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-BASELINES = ("mean", "nearest")
+BASELINES = ("mean", "nearest", "scripted")
 
 
-def baseline_joints(name: str, train, goal_image):
-    """The (T, 8) joint plan of baseline ``name`` for one goal image ``(H, W, 3)`` uint8."""
+def baseline_joints(name: str, train, goal_image, first_frame, belief_env=None):
+    """The (T, 8) joint plan of baseline ``name`` for one goal image and first camera frame
+    ``(H, W, 3)`` uint8 each (None: ``scripted`` sees no tower in the goal image)."""
     import numpy as np
 
+    if name == "scripted":
+        from executor.expert import Expert, stored_ticks
+        from executor.grounding import perceive_scene, read_tower
+
+        goal = read_tower(goal_image)
+        if goal is None:
+            return None
+        demo = Expert(belief_env).run(perceive_scene(first_frame), goal, render=False)
+        return demo.joints[stored_ticks(train.joints.shape[1])]
     if name == "mean":
         return train.joints.mean(0)
     if name == "nearest":
@@ -60,7 +76,7 @@ def main() -> int:
 
     import vpc
     from executor.env import Env
-    from executor.pipeline import plan_then_execute
+    from executor.pipeline import observe, plan_then_execute
     from robots.scene import Scene
     from vpc.evaluation.evaluate import UNSEEN_COMBOS, select_episodes
 
@@ -71,17 +87,24 @@ def main() -> int:
     T = train.joints.shape[1]
     cfg = SimpleNamespace(seq_len=T, prefix_len=5, n_joints=train.joints.shape[2], preset="baseline",
                           intention="none", observe_prefix=True)
-    env = Env()
+    env, belief_env = Env(), Env()
     out: dict = {"train": a.train, "data": a.data, "episodes": idx, "rows": {}, "summary": {}}
     for name in a.baselines:
         rows = []
         for i in tqdm(idx, desc=name, unit="ep"):
             goal_image = test.images[i, -1]
-            plan = SimpleNamespace(joints=baseline_joints(name, train, goal_image).astype(np.float32),
-                                   attention_px=np.full((T, 2), 31.5), attention=np.tile([1.0, 0.0, 0.0], (T, 1)),
-                                   loss_history=[0.0])
             scene = Scene(cells=_cells(a.data, i), split=split)
             t0 = time.perf_counter()
+            first_frame = observe(env, scene, T, 5)[0][0]  # the robot's first camera frame
+            joints = baseline_joints(name, train, goal_image, first_frame, belief_env)
+            if joints is None:
+                rows.append({"episode": int(i), "goal": test.goals[i], "seen": test.goals[i] not in UNSEEN_COMBOS,
+                             "success": False, "reason": "no plan: the goal image shows no tower",
+                             "executed": False, "order_right": False, "grounding": None,
+                             "seconds": time.perf_counter() - t0})
+                continue
+            plan = SimpleNamespace(joints=np.asarray(joints, np.float32), attention_px=np.full((T, 2), 31.5),
+                                   attention=np.tile([1.0, 0.0, 0.0], (T, 1)), loss_history=[0.0])
             res = plan_then_execute(scene, goal=test.goals[i], model=(None, cfg), plan=plan, ground=True,
                                     env=env, kinematics_budget=math.inf)
             gi = res.goal_identification or {}
