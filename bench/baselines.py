@@ -87,13 +87,14 @@ def main() -> int:
     T = train.joints.shape[1]
     cfg = SimpleNamespace(seq_len=T, prefix_len=5, n_joints=train.joints.shape[2], preset="baseline",
                           intention="none", observe_prefix=True)
+    cells = _cells(a.data, idx)
     env, belief_env = Env(), Env()
     out: dict = {"train": a.train, "data": a.data, "episodes": idx, "rows": {}, "summary": {}}
     for name in a.baselines:
         rows = []
         for i in tqdm(idx, desc=name, unit="ep"):
             goal_image = test.images[i, -1]
-            scene = Scene(cells=_cells(a.data, i), split=split)
+            scene = Scene(cells=cells[i], split=split)
             t0 = time.perf_counter()
             first_frame = observe(env, scene, T, 5)[0][0]  # the robot's first camera frame
             joints = baseline_joints(name, train, goal_image, first_frame, belief_env)
@@ -132,11 +133,12 @@ def main() -> int:
     return 0
 
 
-def _cells(path: str, i: int):
+def _cells(path: str, episodes: list[int]) -> dict:
+    """The start cells of ``episodes`` (the scenes to simulate), read once."""
     import h5py
 
     with h5py.File(path, "r") as f:
-        return f["episodes"][str(i)].attrs["cells"][()]
+        return {i: f["episodes"][str(i)].attrs["cells"][()] for i in episodes}
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ and one episode alone).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -23,30 +22,24 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import _episodes  # noqa: E402  (bench/_episodes.py, beside this script)
+
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run")
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--episodes", type=int, default=45)
+    ap = _episodes.parser(__doc__, episodes=45)
     ap.add_argument("--protocol", default="1x8x10", help="RESTARTSxSAMPLESxEPOCHS of the error regression")
     ap.add_argument("--colour-weights", type=float, nargs="+", default=[0.0, 20.0])
     ap.add_argument("--lr", type=float, default=None, help="Adam lr of the search (default: the protocol's)")
-    ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None)
     a = ap.parse_args()
 
     import numpy as np
-    import torch
 
     import vpc
-    from executor.probe import ProbeSet, plan_metrics, summarise
+    from executor.probe import plan_metrics, summarise
     from vpc.evaluation.evaluate import UNSEEN_COMBOS
 
-    torch.set_num_threads(a.threads)
-    model = vpc.load(a.run).model.eval()
-    ps = ProbeSet.from_dataset(vpc.read_dataset(a.data), a.episodes)
+    model, ps = _episodes.model_and_episodes(a)
     seen = [g not in UNSEEN_COMBOS for g in ps.goals]
     Tg = model.config.prefix_len
     args = (list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]))
@@ -81,8 +74,9 @@ def main() -> int:
             "seconds_per_episode_in_batch": wall / len(plans), "seconds_one_episode_alone": alone,
             "protocol": plans[0].protocol,
         }
-        print(f"{name:26s} order {100 * r['order']:5.1f} % (seen {100 * r['order_seen']:.0f}, unseen "
-              f"{100 * r['order_unseen']:.0f})  grasp xy {r['grasp_xy_cm']:.2f} cm  release xy "
+        pct = lambda x: "n/a" if x is None else f"{100 * x:.0f}"  # noqa: E731  (no episode of that kind)
+        print(f"{name:26s} order {100 * r['order']:5.1f} % (seen {pct(r['order_seen'])}, unseen "
+              f"{pct(r['order_unseen'])})  grasp xy {r['grasp_xy_cm']:.2f} cm  release xy "
               f"{r['release_xy_cm']:.2f} cm  L_p {r['lp_start_mean']:.1f} -> {r['lp_plan_mean']:.1f}  "
               f"L_p(plan) <= L_p(start) {100 * r['lp_not_above_start']:.0f} %  best sample worse "
               f"{100 * r['best_sample_worse_than_start']:.0f} %  kept start {100 * r['kept_start']:.0f} %  "

@@ -12,7 +12,6 @@ AVX2-only CPU it is emulated, so the times there say nothing about the lever, th
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -22,26 +21,19 @@ import warnings
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import _episodes  # noqa: E402  (bench/_episodes.py, beside this script)
+
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run")
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--episodes", type=int, default=45)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args()
+    a = _episodes.parser(__doc__, episodes=45).parse_args()
 
     import numpy as np
-    import torch
 
     import vpc
-    from executor.probe import PROBE_PROTOCOL, ProbeSet, plan_metrics, summarise
+    from executor.probe import PROBE_PROTOCOL, plan_metrics, summarise
     from vpc.hardware import cpu_has_native_bf16
 
-    torch.set_num_threads(a.threads)
-    model = vpc.load(a.run).model.eval()
-    ps = ProbeSet.from_dataset(vpc.read_dataset(a.data), a.episodes)
+    model, ps = _episodes.model_and_episodes(a)
     Tg = model.config.prefix_len
     args = (list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]))
     protocols = {"default": vpc.Protocol(), "probe ER 1x8x10": PROBE_PROTOCOL}

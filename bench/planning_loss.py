@@ -45,14 +45,14 @@ sees). A vision loss can steer the motion only where the two agree.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+import _episodes  # noqa: E402  (bench/_episodes.py, beside this script)
 
 #: Candidate planning losses: weights of the recorded terms (``beta`` multiplies ``kl``).
 #: ``today`` is L_p as the paper (and this project until now) defines it.
@@ -84,30 +84,19 @@ KINDS = ("encoder", "near", "wide", "path", "other")
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run")
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--episodes", type=int, default=20)
+    ap = _episodes.parser(__doc__, episodes=20)
     ap.add_argument("--near", type=int, default=8)
     ap.add_argument("--wide", type=int, default=8)
     ap.add_argument("--path", type=int, default=10, help="error-regression steps recorded")
     ap.add_argument("--other", type=int, default=8)
-    ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None)
     a = ap.parse_args()
 
     import numpy as np
-    import torch
 
-    import vpc
-    from executor.probe import ProbeSet
-
-    torch.set_num_threads(a.threads)
-    model = vpc.load(a.run).model.eval()
+    model, ps = _episodes.model_and_episodes(a)
     for q in model.parameters():
         q.requires_grad_(False)
-    ps = ProbeSet.from_dataset(vpc.read_dataset(a.data), a.episodes)
     t0 = time.perf_counter()
     rows = measure(model, ps, a)
     wall = time.perf_counter() - t0
@@ -134,7 +123,7 @@ def measure(model, ps, a) -> list[dict]:
     from vpc.planning.problem import generate, loss_terms, prepare, total
 
     cfg = model.config
-    Tg, T = cfg.prefix_len, ps.images.shape[1]
+    Tg = cfg.prefix_len
     K = len(ps.index)
     proto = vpc.Protocol(epochs=1, colour_weight=0.0)  # the path descends the paper's L_p
     pb, p = prepare(model, list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]), proto)
@@ -251,21 +240,14 @@ def closed_prefix_terms(model, s0, pb, ep) -> dict:
     input at t = 0; the background memory starts from it as in planning), then its own
     predictions, scored against the observed steps k..Tg-1 (vision and motor)."""
     from vpc.model.network import VPCNetwork
+    from vpc.planning.problem import prediction_steps
 
     k, Tg = pb.loss_start, pb.prefix_len
     first = max(k, 1)
     ro = model.rollout(s0, Tg, pb.obs_frames[ep, :first], pb.obs_motor[ep, :first],
                        record=("frame", "peripheral", "motor_logp"))
-    v, m = VPCNetwork.step_losses(_steps(ro, k, Tg), pb.obs_frames[ep, k:Tg], pb.obs_motor[ep, k:Tg])
+    v, m = VPCNetwork.step_losses(prediction_steps(ro, k, Tg), pb.obs_frames[ep, k:Tg], pb.obs_motor[ep, k:Tg])
     return {"closed_prefix_vision": v.sum(1), "closed_prefix_motor": m.sum(1)}
-
-
-def _steps(ro, a: int, b: int):
-    from vpc.model.network import Rollout
-
-    return Rollout(frame=ro.frame[:, a:b], peripheral=ro.peripheral[:, a:b], central=None, write_mask=None,
-                   background=None, read_memory=None, foreground=None, attention=None,
-                   motor_logp=ro.motor_logp[:, a:b], inputs=None, input_motor=None)
 
 
 # ----------------------------------------------------------------------------- statistics

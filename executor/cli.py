@@ -7,8 +7,12 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+if TYPE_CHECKING:
+    import numpy as np
 
 from executor.errors import ExecutorError  # noqa: E402
 
@@ -145,7 +149,7 @@ def _cmd_demo(args) -> int:
     return _run_and_save(scene, args, args.out)
 
 
-def result_blocks(path) -> np.ndarray:
+def result_blocks(path: Path) -> np.ndarray:
     """The (3, 3) start positions of the blocks (``scene.blocks``) of a run's result.json.
 
     Raises:
@@ -177,9 +181,7 @@ def _cmd_view(args) -> int:
     Point to the standalone replay page of a run/demo output directory, or with --serve show
     the scene in a live meshcat server.
     """
-    import json
     import time
-    from pathlib import Path
 
     d = Path(args.result_dir)
     page = d / "replay.html"
@@ -378,11 +380,13 @@ def _add_probe_parser(sub) -> None:
 def _add_view_parser(sub) -> None:
     from vpc.cli import add_subcommand
 
+    from executor.meshcat_server import LOCALHOST
+
     v = add_subcommand(sub, "view", _cmd_view)
     v.add_argument("result_dir", help="directory written by vpc-stack run or demo")
     v.add_argument("--serve", action="store_true", help="start a live meshcat server (on --host)")
-    v.add_argument("--host", default="127.0.0.1",
-                   help="interface the live server binds (default 127.0.0.1: this machine only; "
+    v.add_argument("--host", default=LOCALHOST,
+                   help=f"interface the live server binds (default {LOCALHOST}: this machine only; "
                         "0.0.0.0 exposes it to the network)")
 
 

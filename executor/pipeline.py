@@ -193,7 +193,6 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
     if ground:
         planned, grounding = ground_contacts(planned, perceived.blocks, prefix=prefix)
     lap("ground")
-    applied = grounding is not None and grounding.applied
     traj, report = make_trajectory(planned, perceived, refine=refine, smooth=smooth,
                                    grasp_windows=grasp_windows(planned, perceived, grounding),
                                    time_budget=kinematics_budget)

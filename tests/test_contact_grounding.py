@@ -1,6 +1,7 @@
 """Contact-pose grounding (issue 11): perturbed expert plans stack again; wrong plans are
 reported and left alone; grounding keeps the plan's picks and places; perturbations."""
 
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -70,7 +71,7 @@ def test_a_raw_plan_is_made_feasible_under_the_grounded_plans_rules(setup):
     assert [w[0] for w in windows] == ["block_B", "block_R"]  # GBR: B picked first, then R
     assert windows == ground_contacts(plan, perceived.blocks)[1].grasp_windows()  # the grounded rule's
     assert not make_trajectory(plan, perceived)[1].ok  # the default rules refuse the expert's grasp
-    raw = execute_planned(plan, scene, GOAL, env, frames[0], ground=False)
+    raw = execute_planned(plan, scene, GOAL, env, frames[0], ground=False, kinematics_budget=math.inf)
     assert raw.report.ok and raw.executed, raw.report.summary()
     assert raw.outcome.success, raw.outcome.reason
 

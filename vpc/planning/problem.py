@@ -144,6 +144,16 @@ def generate(
     return model.rollout(s0, pb.steps, record=record, keep_steps=keep)
 
 
+def prediction_steps(ro: Rollout, a: int, b: int) -> Rollout:
+    """The predictions L_p reads (frame, peripheral, motor) of the rollout's time steps
+    ``a..b-1``; the other fields None."""
+    return Rollout(
+        frame=ro.frame[:, a:b], peripheral=ro.peripheral[:, a:b], central=None, write_mask=None,
+        background=None, read_memory=None, foreground=None, attention=None,
+        motor_logp=ro.motor_logp[:, a:b], inputs=None, input_motor=None,
+    )
+
+
 def loss_terms(ro: Rollout, pb: Problem, episode: Tensor) -> dict[str, Tensor]:
     """Per-rollout planning-loss terms ``(B,)`` (without the KL), from a whole rollout or one
     that kept only the :func:`loss_steps`: ``prefix_vision``, ``prefix_colour``,
@@ -154,11 +164,7 @@ def loss_terms(ro: Rollout, pb: Problem, episode: Tensor) -> dict[str, Tensor]:
     terms: dict[str, Tensor] = {}
     if Tg > k:
         a, b = pos(k), pos(Tg - 1) + 1
-        sub = Rollout(
-            frame=ro.frame[:, a:b], peripheral=ro.peripheral[:, a:b], central=None, write_mask=None,
-            background=None, read_memory=None, foreground=None, attention=None,
-            motor_logp=ro.motor_logp[:, a:b], inputs=None, input_motor=None,
-        )
+        sub = prediction_steps(ro, a, b)
         err = VPCNetwork.pixel_errors(sub, pb.obs_frames[episode, k:Tg])
         terms["prefix_vision"] = err.sum((1, 2, 3, 4))
         terms["prefix_colour"] = (pb.obs_ramp[episode, k:Tg] * err).sum((1, 2, 3, 4))
