@@ -141,12 +141,18 @@ def test_view_serve_binds_localhost_only_and_its_server_dies_with_the_parent(tmp
     finally:
         cli.kill()
         cli.wait()
-    t0 = time.monotonic()
-    while server.is_running() and server.status() != psutil.STATUS_ZOMBIE and time.monotonic() - t0 < 5:
+    def gone() -> bool:
+        return not server.is_running() or server.status() == psutil.STATUS_ZOMBIE
+
+    def still_listening() -> set:
+        return {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet")
+                if c.status == psutil.CONN_LISTEN} & set(ports)
+
+    t0 = time.monotonic()  # the server exits and its ports close within 5 s of the parent's death
+    while (not gone() or still_listening()) and time.monotonic() - t0 < 5:
         time.sleep(0.1)
-    assert not server.is_running() or server.status() == psutil.STATUS_ZOMBIE, "the server outlived its parent"
-    busy = {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
-    assert not busy & set(ports), busy & set(ports)
+    assert gone(), "the server outlived its parent"
+    assert not still_listening(), still_listening()
 
     v = Viewer(web=False)
     try:
