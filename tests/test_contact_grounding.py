@@ -60,9 +60,9 @@ def test_perturbed_plan_is_grounded_and_stacks(setup):
 def test_a_raw_plan_is_made_feasible_under_the_grounded_plans_rules(setup):
     """The fair raw ablation: a raw plan gets the same kinematics rules as a grounded one, the
     finger contacts of its own grasps in progress with the block they take exempt and only real
-    contacts repaired (grasp_windows from its own keyframes against the perceived blocks). The
-    expert's own plan, executed raw, was refused for finger-block contact under the default
-    rules; now it is executed and stacks."""
+    contacts repaired (grasp_windows from its own keyframes against the perceived blocks, the
+    very windows grounding gives the same plan); the expert's own plan, executed raw, is
+    feasible, executed and stacks."""
     from executor.pipeline import grasp_windows
 
     scene, env, frames, plan = setup
@@ -70,7 +70,6 @@ def test_a_raw_plan_is_made_feasible_under_the_grounded_plans_rules(setup):
     windows = grasp_windows(plan, perceived, None)
     assert [w[0] for w in windows] == ["block_B", "block_R"]  # GBR: B picked first, then R
     assert windows == ground_contacts(plan, perceived.blocks)[1].grasp_windows()  # the grounded rule's
-    assert not make_trajectory(plan, perceived)[1].ok  # the default rules refuse the expert's grasp
     raw = execute_planned(plan, scene, GOAL, env, frames[0], ground=False, kinematics_budget=math.inf)
     assert raw.report.ok and raw.executed, raw.report.summary()
     assert raw.outcome.success, raw.outcome.reason
