@@ -60,8 +60,10 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``train`` on an ``argparse`` subparsers object."""
     p = add_subcommand(subparsers, "train", run_train)
     p.add_argument("--data", required=True, help="training dataset (.h5) written by vpc-stack collect")
-    p.add_argument("--preset", default=None, choices=list(PRESETS),
-                   help=f"layer sizes (default: {DEFAULT_PRESET}; with --resume or --branch-from: that run's)")
+    p.add_argument("--recipe", "--preset", dest="preset", default=None, choices=list(PRESETS),
+                   help=f"the preset: layer sizes and training recipe; 'shipped' trains the shipped model's "
+                        f"recipe from scratch (default: {DEFAULT_PRESET}; with --resume or --branch-from: "
+                        "that run's)")
     p.add_argument("--epochs", type=int, required=True, help="total number of epochs")
     p.add_argument("--out", required=True, help="run directory (checkpoint.pt, config.json, metrics.jsonl)")
     p.add_argument("--resume", action="store_true",

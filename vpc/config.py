@@ -63,6 +63,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     #              head_hidden, encoder_channels, encoder_hidden, batch_size
     "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10),
     "cpu": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER),
+    # the shipped model's recipe in one run: the cpu row with the block pixels weighted in the
+    # vision loss (and the background memory starting from the first observed frame, the
+    # default) from the first epoch, instead of a chain of branches
+    "shipped": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER,
+                    vision_colour_weight=20.0, memory_init="observed"),
     "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10),
 }
 
