@@ -8,7 +8,7 @@ final block poses are verified.
 
     python bench/expert_replay.py [--scenes 20] [--seed 7] [--json runs/expert_replay.json]
 
-The measured figures are in the README's results table and docs/measurements.md.
+The measured figures are in docs/history.md's results table and docs/measurements.md.
 """
 
 from __future__ import annotations
