@@ -1,8 +1,7 @@
 """The results table of the shipped model, generated from the JSON files its evaluations wrote.
 
-Each row reads one file and names the command that wrote it, so the table cannot say more
-than was measured, and a rerun of that command changes the table on the next run of this
-script:
+Each row reads one file and names the command that wrote it, so the table says no more than
+was measured, and a rerun of that command changes the table on the next run of this script:
 
 - ``runs/shipped/test_probe.json``: the planning probe on the test split (``vpc-stack probe``);
 - ``runs/shipped/exec_test_perceived.json``: executed success, grounded and fair-raw, with the
@@ -19,7 +18,8 @@ script:
 
 The README holds the table between ``<!-- results:begin -->`` and ``<!-- results:end -->``;
 ``tests/test_results_table.py`` fails when README or docs/results.md differ from this script's
-output. Standard library only: it runs in well under a second.
+output. If a baseline without the network comes within ``NEAR_POINTS`` of the model's executed
+success, the sentence under the table says so in bold. Standard library only.
 """
 
 from __future__ import annotations
@@ -28,176 +28,197 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 NEAR_POINTS = 20  # a baseline this close to the model (percentage points) is said so in words
 
-# Each file the table reads, with the command that writes it (from docs/ and runs/shipped/TRAINING.md).
+_EVAL = ("vpc-stack eval --run runs/shipped --data data/test.h5 --json {} --execute --ground both "
+         "--batch-episodes 45 --threads 2 --no-progress")
+# Each file the table reads and the command that writes it (docs/, runs/shipped/TRAINING.md).
 COMMANDS = {
-    "runs/shipped/test_probe.json": "vpc-stack probe --run runs/shipped --train data/train.h5 --val data/test.h5 "
-    "--episodes 50 --threads 2 --json runs/shipped/test_probe.json",
-    "runs/shipped/exec_test_perceived.json": "vpc-stack eval --run runs/shipped --data data/test.h5 "
-    "--json runs/shipped/exec_test_perceived.json --execute --ground both --batch-episodes 45 --threads 2 --no-progress",
-    "runs/shipped/exec_test.json": "vpc-stack eval --run runs/shipped --data data/test.h5 "
-    "--json runs/shipped/exec_test.json --execute --ground both --batch-episodes 45 --threads 2 --no-progress",
-    "runs/baselines_test.json": "python bench/baselines.py --train data/train.h5 --data data/test.h5 "
-    "--episodes 45 --json runs/baselines_test.json",
-    "runs/planning_loss/inference_gain_test.json": "python bench/inference_gain.py runs/shipped --data data/test.h5 "
-    "--episodes 45 --protocol 1x8x10 --colour-weights 20 --json runs/planning_loss/inference_gain_test.json",
+    "runs/shipped/test_probe.json":
+        "vpc-stack probe --run runs/shipped --train data/train.h5 --val data/test.h5 "
+        "--episodes 50 --threads 2 --json runs/shipped/test_probe.json",
+    "runs/shipped/exec_test_perceived.json": _EVAL.format("runs/shipped/exec_test_perceived.json"),
+    "runs/shipped/exec_test.json": _EVAL.format("runs/shipped/exec_test.json"),
+    "runs/baselines_test.json":
+        "python bench/baselines.py --train data/train.h5 --data data/test.h5 --episodes 45 "
+        "--json runs/baselines_test.json",
+    "runs/planning_loss/inference_gain_test.json":
+        "python bench/inference_gain.py runs/shipped --data data/test.h5 --episodes 45 "
+        "--protocol 1x8x10 --colour-weights 20 --json runs/planning_loss/inference_gain_test.json",
+}
+# Files of a superseded measurement: the code that wrote them (older than today's).
+OLD = {"runs/shipped/exec_test.json": "with the code before 7575edf"}
+BASELINES = {
+    "mean": "baseline: the mean demonstration trajectory",
+    "nearest": "baseline: the nearest training episode by the goal image",
+    "scripted": "baseline: scripted planner (colour perception + the expert; knows the task's "
+                "rules)",
 }
 
-# Rows of a superseded measurement: the code that wrote the file (older than today's).
-OLD = {"runs/shipped/exec_test.json": "with the code before 7575edf"}
+Row = tuple[str, str, str]  # what, result, command
 
 
 class MissingResult(SystemExit):
     """A file the table needs is absent or lacks a field: the message names it and its command."""
 
 
-def load(root: Path, rel: str) -> dict:
-    path = root / rel
-    if not path.is_file():
-        raise MissingResult(f"bench/results.py: {rel} is missing; it is written by: {COMMANDS[rel]}")
-    with open(path) as f:
-        return json.load(f)
+class Result:
+    """One JSON file the table reads; ``get(*keys)`` raises :class:`MissingResult` naming it."""
 
+    def __init__(self, root: Path, rel: str, data: Any = None, keys: tuple = ()):
+        self.rel, self.keys = rel, keys
+        if data is None:
+            path = root / rel
+            if not path.is_file():
+                raise MissingResult(f"bench/results.py: {rel} is missing; it is written by: "
+                                    f"{COMMANDS[rel]}")
+            data = json.loads(path.read_text())
+        self.data = data
 
-def field(d: dict, rel: str, *keys):
-    """``d[k0][k1]...``, or a MissingResult naming the file and the path of keys."""
-    for k in keys:
-        try:
-            d = d[k]
-        except (KeyError, IndexError, TypeError):
-            raise MissingResult(f"bench/results.py: {rel} has no {'/'.join(map(str, keys))}; "
-                                f"rerun: {COMMANDS[rel]}") from None
-    return d
+    def get(self, *keys: Any) -> Any:
+        d = self.data
+        for k in keys:
+            try:
+                d = d[k]
+            except (KeyError, IndexError, TypeError):
+                where = "/".join(map(str, self.keys + keys))
+                raise MissingResult(f"bench/results.py: {self.rel} has no {where}; rerun: "
+                                    f"{COMMANDS[self.rel]}") from None
+        return d
+
+    def at(self, *keys: Any) -> Result:
+        return Result(Path(), self.rel, self.get(*keys), self.keys + keys)
+
+    def executed(self, ground: bool) -> Result:
+        """The ``executed`` entry of an ``eval --execute`` file with this grounding switch."""
+        for i, e in enumerate(self.get("executed")):
+            if isinstance(e, dict) and e.get("ground") is ground:
+                return self.at("executed", i)
+        raise MissingResult(f"bench/results.py: {self.rel} has no executed entry with "
+                            f"ground={ground}; rerun: {COMMANDS[self.rel]}")
+
+    def command(self) -> str:
+        return f"`{COMMANDS[self.rel]}`" + (f" {OLD[self.rel]}" if self.rel in OLD else "")
 
 
 def count(share: float, n: int) -> str:
     return f"{round(share * n)}/{n}"
 
 
-def executed(d: dict, rel: str, ground: bool) -> dict:
-    for e in field(d, rel, "executed"):
-        if e.get("ground") is ground:
-            return e
-    raise MissingResult(f"bench/results.py: {rel} has no executed row with ground={ground}; rerun: {COMMANDS[rel]}")
+def stacked(e: Result) -> str:
+    """``a/n stacked (seen b/m, unseen c/k)`` of one ``executed`` entry."""
+    a, s, u = (e.at(k) for k in ("all", "seen", "unseen"))
+    return (f"{count(a.get('success'), a.get('n'))} stacked "
+            f"(seen {count(s.get('success'), s.get('n'))}, "
+            f"unseen {count(u.get('success'), u.get('n'))})")
 
 
-def success(e: dict) -> tuple[float, str]:
-    """The executed success share of one ``executed`` row and its text (all, seen, unseen)."""
-    a, s, u = e["all"], e["seen"], e["unseen"]
-    return a["success"], (f"{count(a['success'], a['n'])} stacked (seen {count(s['success'], s['n'])}, "
-                          f"unseen {count(u['success'], u['n'])})")
+def probe_rows(root: Path) -> list[Row]:
+    p = Result(root, "runs/shipped/test_probe.json")
+    n, ns, nu = (p.get(f"val_start_n{k}") for k in ("", "_seen", "_unseen"))
+    return [(f"plans from 5 observed frames + the goal image, {n} test episodes "
+             "(default protocol: the encoder's intention)",
+             f"order right seen {count(p.get('val_start_order_seen'), ns)}, unseen "
+             f"{count(p.get('val_start_order_unseen'), nu)}; grasp "
+             f"{p.get('val_start_grasp_xy_cm'):.2f} cm (xy) / "
+             f"{p.get('val_start_grasp_z_cm'):.2f} cm (z); "
+             f"encoder swap follows the layout {100 * p.get('swap_encoder_follows'):.0f} %; "
+             f"colours kept {p.get('val_start_colour_kept'):.2f}", p.command())]
 
 
-def cmd(rel: str) -> str:
-    return f"`{COMMANDS[rel]}`" + (f" {OLD[rel]}" if rel in OLD else "")
+def executed_rows(root: Path) -> tuple[list[Row], float]:
+    """The executed rows, and the model's grounded success share (for the baselines)."""
+    d = Result(root, "runs/shipped/exec_test_perceived.json")
+    grounded, raw = d.executed(True), d.executed(False).at("all")
+    g = grounded.at("all")
+    n = raw.get("n")
+    out = [("executed, grounded, perception only before execution (45 test episodes)",
+            stacked(grounded), d.command()),
+           ("executed, raw plans under the grounded plans' kinematics rules (fair raw), "
+            "perception only",
+            f"{count(raw.get('success'), n)} stacked; {count(raw.get('executed'), n)} executed, "
+            f"{n - round(raw.get('executed') * n)} refused by the kinematic check", d.command()),
+           (f"attention-window centre to the projected TCP, mean over the {g.get('n')} test plans "
+            "(the paper: it tracks the hand)",
+            f"{g.get('attention_mean_px'):.1f} px; a window fixed at the image centre "
+            f"{g.get('centre_baseline_mean_px'):.1f} px", d.command())]
+    old = Result(root, "runs/shipped/exec_test.json")
+    og, orw = old.executed(True).at("all"), old.executed(False).at("all")
+    out.append(("old: the same, with the true block poses in the kinematics and raw under the "
+                "default rules",
+                f"grounded {count(og.get('success'), og.get('n'))}; raw "
+                f"{count(orw.get('success'), orw.get('n'))} stacked, "
+                f"{count(orw.get('executed'), orw.get('n'))} executed", old.command()))
+    return out, g.get("success")
 
 
-def rows(root: Path) -> tuple[list[tuple[str, str, str]], list[str]]:
-    """The table's rows (what, result, command) and the sentences said under it."""
-    out: list[tuple[str, str, str]] = []
-    notes: list[str] = []
-
-    rel = "runs/shipped/test_probe.json"
-    p = load(root, rel)
-    n, ns, nu = (field(p, rel, k) for k in ("val_start_n", "val_start_n_seen", "val_start_n_unseen"))
-    out.append((
-        f"plans from 5 observed frames + the goal image, {n} test episodes (default protocol: the encoder's intention)",
-        f"order right seen {count(field(p, rel, 'val_start_order_seen'), ns)}, unseen "
-        f"{count(field(p, rel, 'val_start_order_unseen'), nu)}; grasp {field(p, rel, 'val_start_grasp_xy_cm'):.2f} cm "
-        f"(xy) / {field(p, rel, 'val_start_grasp_z_cm'):.2f} cm (z); encoder swap follows the layout "
-        f"{100 * field(p, rel, 'swap_encoder_follows'):.0f} %; colours kept {field(p, rel, 'val_start_colour_kept'):.2f}",
-        cmd(rel)))
-
-    rel = "runs/shipped/exec_test_perceived.json"
-    d = load(root, rel)
-    grounded = executed(d, rel, True)
-    model_success, text = success(grounded)
-    out.append(("executed, grounded, perception only before execution (45 test episodes)", text, cmd(rel)))
-    raw = executed(d, rel, False)
-    a = raw["all"]
-    out.append((
-        "executed, raw plans under the grounded plans' kinematics rules (fair raw), perception only",
-        f"{count(a['success'], a['n'])} stacked; {count(a['executed'], a['n'])} executed, "
-        f"{a['n'] - round(a['executed'] * a['n'])} refused by the kinematic check", cmd(rel)))
-
-    g = grounded["all"]
-    out.append((
-        f"attention-window centre to the projected TCP, mean over the {g['n']} test plans (the paper: it tracks the hand)",
-        f"{g['attention_mean_px']:.1f} px; a window fixed at the image centre {g['centre_baseline_mean_px']:.1f} px",
-        cmd(rel)))
-
-    rel = "runs/shipped/exec_test.json"
-    d = load(root, rel)
-    g, r = executed(d, rel, True)["all"], executed(d, rel, False)["all"]
-    out.append((
-        "old: the same, with the true block poses in the kinematics and raw under the default rules",
-        f"grounded {count(g['success'], g['n'])}; raw {count(r['success'], r['n'])} stacked, "
-        f"{count(r['executed'], r['n'])} executed", cmd(rel)))
-
-    rel = "runs/baselines_test.json"
-    b = load(root, rel)
-    gaps: dict[str, tuple[float, float]] = {}
-    names = {
-        "mean": "baseline: the mean demonstration trajectory",
-        "nearest": "baseline: the nearest training episode by the goal image",
-        "scripted": "baseline: scripted planner (colour perception + the expert; knows the task's rules)",
-    }
-    for key, what in names.items():
-        s = field(b, rel, "summary", key)
-        out.append((what, f"{count(s['success'], s['n'])} stacked; goal order right {100 * s['order_right']:.0f} %",
-                    cmd(rel)))
+def baseline_rows(root: Path, model: float) -> tuple[list[Row], str]:
+    """The baselines' rows and the sentence on how near the network-free ones come to the model."""
+    b = Result(root, "runs/baselines_test.json")
+    out, gaps = [], {}
+    for key, what in BASELINES.items():
+        s = b.at("summary", key)
+        out.append((what, f"{count(s.get('success'), s.get('n'))} stacked; goal order right "
+                          f"{100 * s.get('order_right'):.0f} %", b.command()))
         if key != "scripted":
-            gaps[key] = (100 * s["success"], 100 * (model_success - s["success"]))
-    out.append(("the shipped model, through the same pipeline", text.split(" (")[0],
-                cmd("runs/shipped/exec_test_perceived.json")))
-
+            gaps[key] = (100 * s.get("success"), 100 * (model - s.get("success")))
+    d = Result(root, "runs/shipped/exec_test_perceived.json")
+    out.append(("the shipped model, through the same pipeline",
+                stacked(d.executed(True)).split(" (")[0], d.command()))
     near = [k for k, (_, gap) in gaps.items() if gap <= NEAR_POINTS]
-    said = "; ".join(f"{k} {share:.0f} % ({gap:.0f} points below)" for k, (share, gap) in gaps.items())
+    said = "; ".join(f"{k} {share:.0f} % ({gap:.0f} points below)"
+                     for k, (share, gap) in gaps.items())
     if near:
-        notes.append(f"**The {' and the '.join(near)} baseline{'s are' if len(near) > 1 else ' is'} within "
-                     f"{NEAR_POINTS} points of the model** ({100 * model_success:.0f} % stacked; {said}): a plan "
-                     f"without the network does about as well.")
-    else:
-        notes.append(f"Neither network-free baseline without the task's rules comes within {NEAR_POINTS} points of "
-                     f"the model's {100 * model_success:.0f} %: {said}.")
+        are = "baselines are" if len(near) > 1 else "baseline is"
+        return out, (f"**The {' and the '.join(near)} {are} within {NEAR_POINTS} points of the "
+                     f"model** ({100 * model:.0f} % stacked; {said}): a plan without the network "
+                     "does about as well.")
+    return out, (f"Neither network-free baseline without the task's rules comes within "
+                 f"{NEAR_POINTS} points of the model's {100 * model:.0f} %: {said}.")
 
-    rel = "runs/planning_loss/inference_gain_test.json"
-    d = load(root, rel)
-    m = len(field(d, rel, "episodes"))
-    found = field(d, rel, "rows")
+
+def planning_rows(root: Path) -> list[Row]:
+    d = Result(root, "runs/planning_loss/inference_gain_test.json")
+    m = len(d.get("episodes"))
+    found = d.get("rows")
+    out = []
     for name in sorted(found, key=lambda k: k != "encoder"):
-        r = found[name]
+        r = d.at("rows", name)
         if name == "encoder":
             label, extra = "the encoder's intention, no search (the default protocol)", ""
         else:
-            label = f"error regression from it, {name.removeprefix('ER ')} (restarts x samples x epochs, L_p colour weight)"
-            extra = (f"; L_p {r['lp_start_mean']:.0f} -> {r['lp_plan_mean']:.0f}, "
-                     f"L_p(plan) <= L_p(start) in {count(r['lp_not_above_start'], m)}")
+            label = (f"error regression from it, {name.removeprefix('ER ')} "
+                     "(restarts x samples x epochs, L_p colour weight)")
+            extra = (f"; L_p {r.get('lp_start_mean'):.0f} -> {r.get('lp_plan_mean'):.0f}, "
+                     f"L_p(plan) <= L_p(start) in {count(r.get('lp_not_above_start'), m)}")
         out.append((f"planning, {m} test episodes: {label}",
-                    f"order right {count(r['order'], m)}; grasp {r['grasp_xy_cm']:.2f} cm (xy){extra}", cmd(rel)))
-    return out, notes
+                    f"order right {count(r.get('order'), m)}; grasp {r.get('grasp_xy_cm'):.2f} cm "
+                    f"(xy){extra}", d.command()))
+    return out
 
 
 def table(root: Path = ROOT) -> str:
-    """The markdown table and its notes (what README holds between the markers)."""
-    body, notes = rows(root)
+    """The markdown table and the sentence under it (what README holds between the markers)."""
+    executed, model = executed_rows(root)
+    baselines, said = baseline_rows(root, model)
     lines = ["| what | result | command (writes the file the row reads) |", "|---|---|---|"]
     previous = None
-    for w, r, c in body:
-        lines.append(f"| {w} | {r} | {'same' if c == previous else c} |")
-        previous = c
-    return "\n".join(lines + [""] + notes) + "\n"
+    for what, result, command in probe_rows(root) + executed + baselines + planning_rows(root):
+        lines.append(f"| {what} | {result} | {'same' if command == previous else command} |")
+        previous = command
+    return "\n".join(lines + ["", said]) + "\n"
 
 
 def document(root: Path = ROOT) -> str:
     """docs/results.md."""
     return ("# Results of the shipped model\n\n"
-            "Generated by `python bench/results.py > docs/results.md` from the JSON files named in each row; "
-            "do not edit by hand. Earlier and superseded figures: [history.md](history.md).\n\n" + table(root))
+            "Generated by `python bench/results.py > docs/results.md` from the JSON files named in "
+            "each row; do not edit by hand. Earlier and superseded figures: "
+            "[history.md](history.md).\n\n" + table(root))
 
 
 def readme_block(text: str) -> str:
@@ -214,13 +235,16 @@ def stale(root: Path = ROOT) -> list[str]:
     if not doc.is_file() or doc.read_text() != document(root):
         problems.append("docs/results.md differs from `python bench/results.py`")
     if readme_block((root / "README.md").read_text()) != table(root):
-        problems.append(f"README.md's table between {BEGIN} and {END} differs from bench/results.py's")
+        problems.append(f"README.md's table between {BEGIN} and {END} differs from "
+                        "bench/results.py's")
     return problems
 
 
 def write(root: Path = ROOT) -> None:
+    """Write docs/results.md and README's table in place."""
     (root / "docs" / "results.md").write_text(document(root))
     readme = (root / "README.md").read_text()
+    readme_block(readme)  # the markers are there
     head, rest = readme.split(BEGIN, 1)
     tail = rest.split(END, 1)[1]
     (root / "README.md").write_text(f"{head}{BEGIN}\n{table(root)}{END}{tail}")
@@ -228,9 +252,10 @@ def write(root: Path = ROOT) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--root", default=str(ROOT), help="repository root holding runs/ (default: this one)")
-    ap.add_argument("--write", action="store_true", help="write docs/results.md and README's table in place")
-    ap.add_argument("--check", action="store_true", help="exit 1 if docs/results.md or README's table is stale")
+    ap.add_argument("--root", default=str(ROOT),
+                    help="repository root holding runs/ (default: this one)")
+    ap.add_argument("--write", action="store_true", help="write docs/results.md and README's table")
+    ap.add_argument("--check", action="store_true", help="exit 1 if either of them is stale")
     a = ap.parse_args()
     root = Path(a.root)
     if a.check:

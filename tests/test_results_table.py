@@ -37,7 +37,8 @@ def _edit(root: Path, rel: str, change) -> None:
 
 
 def test_readme_and_docs_hold_the_table_the_script_prints_now():
-    assert results.stale(ROOT) == [], "run `python bench/results.py --write` and commit README.md, docs/results.md"
+    assert results.stale(ROOT) == [], \
+        "run `python bench/results.py --write` and commit README.md and docs/results.md"
     assert (ROOT / "docs" / "results.md").read_text() == results.document(ROOT)
     assert results.readme_block((ROOT / "README.md").read_text()) == results.table(ROOT)
 
@@ -60,7 +61,8 @@ def test_a_changed_result_makes_both_stale(tmp_path):
 def test_a_baseline_near_the_model_is_said_in_words(tmp_path):
     root = _copy(tmp_path)
     assert "baseline is within" not in results.table(root)
-    _edit(root, "runs/baselines_test.json", lambda d: d["summary"]["nearest"].update(success=36 / 45))
+    _edit(root, "runs/baselines_test.json",
+          lambda d: d["summary"]["nearest"].update(success=36 / 45))
     assert "**The nearest baseline is within 20 points of the model**" in results.table(root)
 
 
@@ -73,8 +75,16 @@ def test_a_missing_result_file_names_itself_and_its_command(tmp_path, rel):
     assert rel in str(e.value) and results.COMMANDS[rel] in str(e.value)
 
 
-def test_a_missing_field_names_the_file(tmp_path):
+@pytest.mark.parametrize("rel, drop, says", [
+    ("runs/shipped/test_probe.json", lambda d: d.pop("val_start_order_seen"),
+     "test_probe.json has no val_start_order_seen"),
+    ("runs/baselines_test.json", lambda d: d["summary"]["mean"].pop("success"),
+     "baselines_test.json has no summary/mean/success"),
+    ("runs/shipped/exec_test_perceived.json", lambda d: d["executed"].pop(),
+     "exec_test_perceived.json has no executed entry with ground="),
+])
+def test_a_missing_field_names_the_file(tmp_path, rel, drop, says):
     root = _copy(tmp_path)
-    _edit(root, "runs/shipped/test_probe.json", lambda d: d.pop("val_start_order_seen"))
-    with pytest.raises(results.MissingResult, match="test_probe.json has no val_start_order_seen"):
+    _edit(root, rel, drop)
+    with pytest.raises(results.MissingResult, match=says):
         results.table(root)
