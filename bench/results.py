@@ -10,7 +10,9 @@ was measured, and a rerun of that command changes the table on the next run of t
 - ``runs/baselines_test.json``: plans without a network through the same pipeline
   (``bench/baselines.py``);
 - ``runs/planning_loss/inference_gain_test.json``: the encoder's intention against error
-  regression from it (``bench/inference_gain.py``).
+  regression from it (``bench/inference_gain.py``);
+- ``runs/planning_loss/shipped_val.json``: does the planning loss rank plans by their grasp
+  error near the encoder's intention (``bench/planning_loss.py``, validation split)?
 
     python bench/results.py > docs/results.md     # what docs/results.md holds
     python bench/results.py --write               # writes docs/results.md and README's table
@@ -46,6 +48,9 @@ COMMANDS = {
     "runs/baselines_test.json":
         "python bench/baselines.py --train data/train.h5 --data data/test.h5 --episodes 45 "
         "--json runs/baselines_test.json",
+    "runs/planning_loss/shipped_val.json":
+        "python bench/planning_loss.py runs/shipped --data data/val.h5 --episodes 30 "
+        "--json runs/planning_loss/shipped_val.json",
     "runs/planning_loss/inference_gain_test.json":
         "python bench/inference_gain.py runs/shipped --data data/test.h5 --episodes 45 "
         "--protocol 1x8x10 --colour-weights 20 --json runs/planning_loss/inference_gain_test.json",
@@ -201,13 +206,27 @@ def planning_rows(root: Path) -> list[Row]:
     return out
 
 
+def loss_rows(root: Path) -> list[Row]:
+    d = Result(root, "runs/planning_loss/shipped_val.json")
+    t = d.at("table")
+    paper, colour = (t.at("candidates", k) for k in ("today (paper L_p)", "colour 20"))
+    n, per = len(d.get("episodes")), d.get("intentions_per_episode")
+    return [(f"does the planning loss rank plans? {n} validation episodes x {per} intentions: "
+             "Spearman rho with the grasp error near the encoder (> 0: a lower loss, a better plan)",
+             f"paper's L_p {paper.get('grasp_xy_cm local'):.2f}; colour-weighted L_p (the default) "
+             f"{colour.get('grasp_xy_cm local'):.2f}; the imagined last frame shows the tower the "
+             f"motion builds in {100 * t.get('coupling', 'imagined_equals_motor'):.0f} %",
+             d.command())]
+
+
 def table(root: Path = ROOT) -> str:
     """The markdown table and the sentence under it (what README holds between the markers)."""
     executed, model = executed_rows(root)
     baselines, said = baseline_rows(root, model)
     lines = ["| what | result | command (writes the file the row reads) |", "|---|---|---|"]
     previous = None
-    for what, result, command in probe_rows(root) + executed + baselines + planning_rows(root):
+    every = probe_rows(root) + executed + baselines + planning_rows(root) + loss_rows(root)
+    for what, result, command in every:
         lines.append(f"| {what} | {result} | {'same' if command == previous else command} |")
         previous = command
     return "\n".join(lines + ["", said]) + "\n"
