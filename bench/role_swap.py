@@ -8,9 +8,9 @@ middle, top), how far the swapped reading's place is from j's own reading (px of
 and how often it is more than 3 px off.
 
     python bench/role_swap.py runs/shipped --data data/test.h5
-    python bench/role_swap.py --pretrain goal still --seed 0 --train data/train.h5 --data data/val.h5
+    python bench/role_swap.py --pretrain --seed 0 --train data/train.h5 --data data/val.h5
 
-With ``--pretrain``, a fresh ``cpu``-preset model per ``role_cues`` value gets only the layout warm
+With ``--pretrain``, a fresh ``cpu``-preset model gets only the layout warm
 start (:func:`vpc.training.loop.pretrain_layout`, the preset's 2,000 steps at lr 5e-3) and is
 judged on ``--data``: the layout read-out's RMS error per role (cm) and the swap above.
 Measured numbers: docs/training.md (finding 8).
@@ -70,13 +70,13 @@ def main() -> None:
     ap.add_argument("run", nargs="?", help="a run directory with the role encoder (not with --pretrain)")
     ap.add_argument("--data", default="data/test.h5", help="the episodes to judge on")
     ap.add_argument("--episodes", type=int, default=45)
-    ap.add_argument("--pretrain", nargs="+", choices=("goal", "still"), help="warm-start fresh models with these role_cues")
+    ap.add_argument("--pretrain", action="store_true", help="warm-start a fresh model instead of reading a run")
     ap.add_argument("--train", default="data/train.h5", help="training split for --pretrain")
     ap.add_argument("--seed", type=int, default=0, help="seed of the model and of the warm start's batches")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    if (args.run is None) == (args.pretrain is None):
-        ap.error("give a run directory, or --pretrain CUES (not both)")
+    if (args.run is None) != args.pretrain:
+        ap.error("give a run directory, or --pretrain (not both)")
     torch.set_num_threads(args.threads)
 
     import vpc
@@ -89,21 +89,20 @@ def main() -> None:
         model = vpc.load(args.run).model.eval()
         if model.config.encoder != "roles":
             ap.error(f"{args.run} has encoder={model.config.encoder!r}; this bench needs the role encoder")
-        report(f"{args.run} (role_cues={model.config.role_cues})", swap_errors(model, ps))
+        report(str(args.run), swap_errors(model, ps))
         return
     train = vpc.read_dataset(args.train)
-    for cues in args.pretrain:
-        torch.manual_seed(args.seed)
-        cfg = config_for_data(VPCConfig.from_preset("cpu", role_cues=cues), train)
-        model = vpc.VPCNetwork(cfg)
-        lay = layout_targets(model, train)
-        model.layout.fit(lay)
-        t = time.perf_counter()
-        pretrain_layout(model, train, lay, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, args.seed, progress=False)
-        rms = layout_rms(model, ps)
-        report(f"role_cues={cues}, seed {args.seed}", swap_errors(model, ps),
-               f"{time.perf_counter() - t:.0f} s; layout RMS {np.sqrt((rms ** 2).mean()):.2f} cm "
-               f"(base / middle / top {' / '.join(f'{r:.2f}' for r in rms)}); ")
+    torch.manual_seed(args.seed)
+    cfg = config_for_data(VPCConfig.from_preset("cpu"), train)
+    model = vpc.VPCNetwork(cfg)
+    lay = layout_targets(model, train)
+    model.layout.fit(lay)
+    t = time.perf_counter()
+    pretrain_layout(model, train, lay, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, args.seed, progress=False)
+    rms = layout_rms(model, ps)
+    report(f"warm start, seed {args.seed}", swap_errors(model, ps),
+           f"{time.perf_counter() - t:.0f} s; layout RMS {np.sqrt((rms ** 2).mean()):.2f} cm "
+           f"(base / middle / top {' / '.join(f'{r:.2f}' for r in rms)}); ")
 
 
 if __name__ == "__main__":

@@ -35,11 +35,13 @@ def changes(run: Path, against: str = "paper") -> str:
     """The SHOWN fields where the run differs from the paper's training (``against="paper"``)
     or from today's defaults of its preset (``"defaults"``)."""
     from vpc.config import PAPER_RECIPE, VPCConfig
+    from vpc.model.migrate import V1_BEFORE_FIELD, VERSION_KEY
 
     cfg = json.loads((run / "config.json").read_text())
     base = VPCConfig.from_preset(cfg.get("preset", "cpu"), **(PAPER_RECIPE if against == "paper" else {})).to_dict()
-    cfg = VPCConfig.from_dict(cfg).to_dict()  # fields a config predates read as the paper's
-    diff = [f"{k}={cfg[k]}" for k in SHOWN if k != "n_sequences" and cfg[k] != base.get(k)]
+    if VERSION_KEY not in cfg:  # a version-1 config: the fields it predates as the run trained
+        cfg = {**V1_BEFORE_FIELD, "teacher_weight_start": cfg.get("teacher_weight"), **cfg}
+    diff = [f"{k}={cfg[k]}" for k in SHOWN if k != "n_sequences" and cfg.get(k) != base.get(k)]
     return ", ".join(diff) or ("the paper's" if against == "paper" else "the defaults")
 
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import vpc
-from vpc.config import PAPER_RECIPE, PAPER_TRAINING, VPCConfig
+from vpc.config import PAPER_RECIPE, VPCConfig
 from vpc.errors import ConfigError
 from vpc.model.layout import role_targets
 from vpc.synthetic import write_synthetic_dataset
@@ -40,20 +40,6 @@ def _batch(model, data, n=2):
     frames = vpc.frames_to_tensor(data.images[:n])
     motor = model.encode_joints(torch.from_numpy(data.joints[:n]))
     return frames, motor, torch.arange(n)
-
-
-def test_saved_config_without_the_new_fields_reads_as_the_paper(data):
-    model = _model(data)
-    d = model.config.to_dict()
-    for k in PAPER_TRAINING:
-        d.pop(k)
-    d["teacher_weight"] = 0.2
-    old = VPCConfig.from_dict(d)
-    for k, v in PAPER_TRAINING.items():
-        if k != "teacher_weight_start":
-            assert getattr(old, k) == v, k
-    assert old.teacher_weight_start == 0.2  # a fixed blend: start = end
-    assert old.teacher_weight_at(0) == old.teacher_weight_at(50) == 0.2
 
 
 def test_bad_lever_values_are_one_clear_error():
@@ -255,14 +241,13 @@ def _colour_detectors(enc) -> None:
             enc.conv[2].weight[c, c] = 20.0
 
 
-def test_goal_role_cues_read_the_roles_from_the_goal_and_the_places_from_the_scene(data):
-    """role_cues="goal": the base is the lowest cube of the goal's tower, whatever the prefix
+def test_the_role_encoder_reads_the_roles_from_the_goal_and_the_places_from_the_scene(data):
+    """The role encoder: the base is the lowest cube of the goal's tower, whatever the prefix
     frame shows, and each role's place is where that cube stands in the prefix frame. So a goal
     image taken over another layout (the probe's prefix swap) still gives this scene's places."""
     from vpc.model.role_encoder import RoleEncoder
 
     cfg = config_for_data(VPCConfig.from_preset("tiny", encoder="roles", encoder_channels=(3, 3)), data)
-    assert cfg.role_cues == "goal"
     torch.manual_seed(0)
     enc = RoleEncoder(cfg)
     _colour_detectors(enc)
@@ -279,17 +264,10 @@ def test_goal_role_cues_read_the_roles_from_the_goal_and_the_places_from_the_sce
         attention.append(a)
     torch.testing.assert_close(attention[0], attention[1], atol=2e-3, rtol=0)  # roles: the goal's alone (the
     # prefix enters only through its spots' spreads)
-    # the older cue (the base stays where it was) is what saved configs without the field read
-    still = VPCConfig.from_dict({**cfg.to_dict()} | {"role_cues": "still"})
-    assert RoleEncoder(still).cues == "still"
-    saved = {k: v for k, v in cfg.to_dict().items() if k != "role_cues"}
-    assert VPCConfig.from_dict(saved).role_cues == "still"
-    with pytest.raises(ConfigError, match="role_cues"):
-        VPCConfig.from_preset("tiny", role_cues="lowest")
 
 
 def test_goal_cues_warm_up_on_the_still_base_then_use_the_lowest(data, monkeypatch):
-    """The warm start of role_cues="goal" spends its first half on "the base stays" (which
+    """The role encoder's warm start spends its first half on "the base stays" (which
     teaches the colour detectors on consistent frames) and its second on the goal-frame cue, which
     the encoder keeps afterwards."""
     from vpc.model.role_encoder import RoleEncoder
@@ -304,10 +282,6 @@ def test_goal_cues_warm_up_on_the_still_base_then_use_the_lowest(data, monkeypat
     monkeypatch.setattr(RoleEncoder, "roles", lambda self, *a: seen.append(self.base_cue) or roles(self, *a))
     pretrain_layout(model, data, lay, steps=6, lr=1e-3, seed=0, progress=False)
     assert seen == ["still"] * 3 + ["low"] * 3 and enc.base_cue == "low"
-    old = _model(data, encoder="roles", encoder_channels=(4, 4), layout_weight=1.0, role_cues="still")
-    seen.clear()
-    pretrain_layout(old, data, layout_targets(old, data), steps=2, lr=1e-3, seed=0, progress=False)
-    assert seen == ["still", "still"]
 
 
 def test_layout_warm_start_lowers_the_readout_loss_before_training(data, tmp_path):

@@ -92,10 +92,8 @@ def test_no_background_memory_has_no_memory_path():
 def test_observed_memory_init_reads_the_first_observed_frame():
     """memory_init="observed": bg_0 is the first observed frame, so the first read memory is
     (1 - g_f) * frame_0 and a closed foreground gate shows the scene's own colours; without a
-    prefix, and with the paper's "grey" (and a saved config that predates the field), bg_0 stays 0."""
+    prefix, and with the paper's "grey", bg_0 stays 0."""
     assert VPCConfig().memory_init == "observed" and PAPER_RECIPE["memory_init"] == "grey"
-    saved = {k: v for k, v in VPCConfig.from_preset("tiny").to_dict().items() if k != "memory_init"}
-    assert VPCConfig.from_dict({**saved, "n_sequences": 3}).memory_init == "grey"
     model = build(memory_init="observed")
     frames, motor = data(model, B=1)
     s0 = torch.randn(3, model.config.s0_dim)

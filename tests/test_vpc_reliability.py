@@ -207,32 +207,28 @@ def test_float_noise_in_the_joints_is_the_same_data_a_real_change_is_not(dataset
     assert vpc.data.not_held_out(a, noisy) == "it is the run's own training data"
 
 
-def test_resume_onto_recollected_joints_of_an_older_checkpoint(dataset, tmp_path):
-    """A checkpoint without joint moments cannot tell float noise from a change: the resume is
-    refused with the way out named, and --allow-joint-drift continues it and logs the change."""
+def test_resume_of_a_checkpoint_without_joint_moments_needs_the_same_joints(dataset, tmp_path):
+    """A checkpoint without joint moments cannot tell float noise from a change: it resumes on
+    joints of the same hash, and a recollection whose hash differs is refused, nothing written."""
     import torch
     run = tmp_path / "run"
     cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", run, "--batch-size", 2)
     ck_path = run / "checkpoint.pt"
     ck = torch.load(ck_path, weights_only=False)
-    del ck["fingerprint"]["fields"]["joints_moments"]  # as written before the field existed
+    del ck["fingerprint"]["fields"]["joints_moments"]
     torch.save(ck, ck_path)
     noisy = _nudge_joints(dataset, tmp_path / "n.h5", "0", 2e-7)
     before = {p.name: p.read_bytes() for p in run.iterdir()}
-    with pytest.raises(RunDirError, match="predates the joint moments.*--allow-joint-drift"):
+    with pytest.raises(RunDirError, match="other data.*joints_sha256.*no joint moments"):
         cli("--data", noisy, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2, "--resume")
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before
-    assert cli("--data", noisy, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2, "--resume",
-               "--allow-joint-drift") == 0
-    (row,) = [json.loads(line) for line in (run / "data_history.jsonl").read_text().splitlines()]
-    assert row["epoch"] == 1 and row["change"][0].startswith("joints_sha256")
+    assert cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", run, "--batch-size", 2, "--resume") == 0
     assert read_checkpoint(ck_path)["epoch"] == 2
-    # the new checkpoint carries the moments: the next resume on this data needs no flag
+    # the new checkpoint carries the moments: float noise resumes, a real change does not
     assert cli("--data", noisy, "--preset", "tiny", "--epochs", 3, "--out", run, "--batch-size", 2, "--resume") == 0
     moved = _nudge_joints(dataset, tmp_path / "m.h5", "0", 0.01)
     with pytest.raises(RunDirError, match="other data.*joints_moments"):
-        cli("--data", moved, "--preset", "tiny", "--epochs", 4, "--out", run, "--batch-size", 2, "--resume",
-            "--allow-joint-drift")
+        cli("--data", moved, "--preset", "tiny", "--epochs", 4, "--out", run, "--batch-size", 2, "--resume")
 
 
 # ------------------------------------------------------------------ issue 28: bad config values and data

@@ -73,10 +73,6 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
                         "RUN's config with this command's flags on top, e.g. --set memory_init=observed; the "
                         "changes go to OUT/branch.json")
-    p.add_argument("--allow-joint-drift", action="store_true",
-                   help="with --resume: continue a run from before joint moments were recorded although "
-                        "its joint hash differs from --data's (the same episodes recollected on another "
-                        "machine); logged in RUN/data_history.jsonl")
     p.add_argument("--no-background-memory", action="store_true", help="ablation: no background memory")
     p.add_argument("--deterministic", action="store_true", help="ablation: deterministic intention (no sampling)")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where to train (default cpu)")
@@ -256,7 +252,6 @@ def run_train(args: argparse.Namespace) -> int:
             threads=args.threads,
             probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
             probe_every=getattr(args, "probe_every", 0) or 0,
-            allow_joint_drift=args.allow_joint_drift,
             branch_from=args.branch_from,
         )
     if result.start_epoch >= result.epochs:

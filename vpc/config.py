@@ -165,12 +165,6 @@ class VPCConfig:
             :class:`vpc.model.intention.IntentionEncoder`), ``"keypoints"`` (spatial-softmax
             keypoints, :class:`vpc.model.intention.KeypointEncoder`) or ``"roles"`` (keypoints
             with channel-symmetric role attention, :class:`vpc.model.role_encoder.RoleEncoder`).
-        role_cues: how the role encoder tells the roles apart: ``"goal"`` (default: from the goal
-            frame alone, the base being the lowest block of the goal's tower; the places are read
-            in the prefix frame) or ``"still"`` (the base is the block that stays where it was
-            between the two frames: what configs saved before this field read as). Only
-            ``"goal"`` reads a scene right when the goal image was taken over another layout
-            (the prefix swap; docs/training.md).
         lr_encoder: learning rate of the amortised encoder and the layout read-out (0: ``lr``).
 
     Fixed geometry:
@@ -196,7 +190,7 @@ class VPCConfig:
             first observed frame when a prefix is given, grey without one), so that the memory
             holds the scene's colours from the first step, which the streams' prediction of
             2-pixel blocks does not keep; or ``"grey"`` (0 in [-1, 1], the paper's, what
-            ``--paper-training`` and configs saved before this field use). Measured as a
+            ``--paper-training`` uses). Measured as a
             30-epoch branch of a grey-memory run: colours kept 0.00 -> 0.21, vision loss -8 %,
             plans as good (docs/training.md).
         observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
@@ -207,8 +201,7 @@ class VPCConfig:
     Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
     (network weights only), grad_clip (global gradient-norm clip).
 
-    Training levers (docs/training.md; each field's paper / pre-existing behaviour is in
-    :data:`PAPER_TRAINING`, which is also what a config saved before the field existed reads as).
+    Training levers (docs/training.md; each field's paper setting is in :data:`PAPER_TRAINING`).
     The defaults are the recipe that learnt in the comparison of docs/training.md (motor weight
     100, layout read-out 1000, AdamW, lr 2e-3 with a 40-update warm-up, posterior sigma 0.1);
     :data:`PAPER_RECIPE` (``vpc-stack train --paper-training``) restores the paper's:
@@ -264,7 +257,6 @@ class VPCConfig:
     encoder_channels: tuple[int, ...] = _SIZES["encoder_channels"]
     encoder_hidden: int = _SIZES["encoder_hidden"]
     encoder: str = "conv"
-    role_cues: str = "goal"
     lr_encoder: float = 0.0
     # geometry
     image_size: int = 64
@@ -338,8 +330,6 @@ class VPCConfig:
             problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
         if self.memory_init not in ("grey", "observed"):
             problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
-        if self.role_cues not in ("goal", "still"):
-            problems.append(f"role_cues must be 'goal' or 'still', not {self.role_cues!r}")
         if self.optimizer not in ("adam", "adamw"):
             problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
         if "recurrent_kernel" not in bad and self.recurrent_kernel % 2 == 0:
@@ -352,19 +342,27 @@ class VPCConfig:
         """The preset's sizes plus ``overrides`` (any field; unknown names are an error)."""
         if name not in PRESETS:
             raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
         values = {**PRESETS[name], "preset": name}
         return cls.from_dict({**dataclasses.asdict(cls()), **values, **overrides})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> VPCConfig:
-        """Rebuild a config from :meth:`to_dict` output (lists become tuples)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
-        if "n_sequences" in d:  # a saved config: fields it predates had their paper values
-            paper = {**PAPER_TRAINING, **SAVED_BEFORE, "teacher_weight_start": d.get("teacher_weight", 0.1)}
-            d = {**{k: v for k, v in paper.items() if k not in d}, **d}
+        """Rebuild a config from :meth:`to_dict` output (lists become tuples): every field, no
+        other. A config saved by an older version of this code is read through
+        :mod:`vpc.model.migrate`, which upgrades it to this one."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(names))
+        missing = [n for n in names if n not in d]
+        if unknown or missing:
+            problems = ([f"unknown config field(s): {', '.join(unknown)}"] if unknown else []) + (
+                [f"missing config field(s): {', '.join(missing)}"] if missing else [])
+            raise ConfigError(
+                "; ".join(problems) + " (a saved config is read with vpc.model.migrate.upgrade_config, which "
+                "upgrades older formats; a config from some fields is VPCConfig.from_preset(name, **fields))"
+            )
         return cls(**{k: _coerce(k, v) for k, v in d.items()})
 
     def teacher_weight_at(self, epoch: int) -> float:
@@ -477,9 +475,8 @@ def _number(name: str, value: Any) -> int | float:
     return int(x)
 
 
-#: The paper's (and this code's earlier) setting of every training lever (docs/training.md); a saved
-#: config that predates a field reads it from here, and ``vpc-stack train --paper-training``
-#: trains with all of them (plus the paper's lr 5e-4 and posterior sigma 1).
+#: The paper's setting of every training lever (docs/training.md): ``vpc-stack train
+#: --paper-training`` trains with all of them (plus the paper's lr 5e-4 and posterior sigma 1).
 PAPER_TRAINING: dict[str, Any] = dict(
     encoder="conv",
     lr_encoder=0.0,
@@ -496,9 +493,6 @@ PAPER_TRAINING: dict[str, Any] = dict(
     autocast_bf16=False,
     memory_init="grey",
 )
-
-#: Non-paper fields whose saved value predates them: what such a checkpoint was trained with.
-SAVED_BEFORE: dict[str, Any] = dict(role_cues="still")
 
 #: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
 PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}

@@ -88,29 +88,33 @@ class Fingerprint:
     def diff(self, other: Fingerprint, level: str = "format") -> list[str]:
         """``"field: mine vs theirs"`` for every differing field of ``level`` ('format' or 'episodes').
 
-        At the 'episodes' level the joint hash is not compared when both sides carry moments
-        that agree within :data:`JOINTS_ATOL` (the same episodes, collected elsewhere); a side
-        without moments (an older checkpoint) is compared by the hash alone.
+        At the 'episodes' level the joint trajectories are one item (:func:`joints_differ`).
         """
-        keys = FORMAT_FIELDS if level == "format" else tuple(dict.fromkeys((*self.fields, *other.fields)))
-        ma, mb = self.fields.get("joints_moments"), other.fields.get("joints_moments")
-        both = ma is not None and mb is not None
-        out = []
-        for k in keys:
-            a, b = self.fields.get(k), other.fields.get(k)
-            if k == "joints_moments":
-                d = (np.abs(np.subtract(ma, mb)).max() if len(ma) == len(mb) else float("inf")) if both else 0.0
-                if d > JOINTS_ATOL:
-                    out.append(f"joints_moments: differ by up to {d:.2g} (more than {JOINTS_ATOL:g})")
-            elif k == "joints_sha256" and both:
-                continue  # the moments decide
-            elif a != b:
-                out.append(f"{k}: {_short(a)} vs {_short(b)}")
-        return out
+        joints = ("joints_sha256", "joints_moments")
+        keys = FORMAT_FIELDS if level == "format" else tuple(
+            k for k in dict.fromkeys((*self.fields, *other.fields)) if k not in joints)
+        out = [f"{k}: {_short(self.fields.get(k))} vs {_short(other.fields.get(k))}"
+               for k in keys if self.fields.get(k) != other.fields.get(k)]
+        change = joints_differ(self.fields, other.fields) if level == "episodes" else None
+        return out + ([change] if change else [])
 
     def same_episodes(self, other: Fingerprint) -> bool:
         """The same training episodes (float noise in the joints aside)."""
         return not self.diff(other, "episodes")
+
+
+def joints_differ(a: dict[str, Any], b: dict[str, Any]) -> str | None:
+    """How the joint trajectories of two fingerprints' fields differ, or None where they are the
+    same episodes: equal hashes, or moments on both sides that agree within :data:`JOINTS_ATOL`
+    (float noise of another collection). Without moments on a side, only the hash can tell."""
+    ha, hb = a.get("joints_sha256"), b.get("joints_sha256")
+    ma, mb = a.get("joints_moments"), b.get("joints_moments")
+    if ha == hb:
+        return None
+    if ma is None or mb is None:
+        return f"joints_sha256: {_short(ha)} vs {_short(hb)} (no joint moments on one side to tell float noise from a change)"
+    d = np.abs(np.subtract(ma, mb)).max() if len(ma) == len(mb) else float("inf")
+    return None if d <= JOINTS_ATOL else f"joints_moments: differ by up to {d:.2g} (more than {JOINTS_ATOL:g})"
 
 
 def _short(v: Any) -> str:

@@ -2,10 +2,12 @@
 
 A checkpoint (``RUN_DIR/checkpoint.pt``) is a ``torch.save`` dict::
 
-    format       "vpc-checkpoint"        format_version  1
+    format       "vpc-checkpoint"        format_version  FORMAT_VERSION (vpc.model.migrate)
     config       VPCConfig.to_dict()     fingerprint     Fingerprint.to_dict() of the training data
     epoch        completed epochs        model           state_dict
     optimizer    Adam state_dict         seed            training seed
+
+Reading one upgrades it from the format it was written in (:func:`vpc.model.migrate.upgrade_checkpoint`).
 """
 
 from __future__ import annotations
@@ -22,10 +24,12 @@ from ..config import VPCConfig
 from ..data import EpisodeSet, Fingerprint, read_dataset
 from ..errors import CheckpointError, ConfigError, first_line
 from ..files import atomic_write
+from .migrate import FORMAT_VERSION, upgrade_checkpoint
 from .network import VPCNetwork
 
 FORMAT = "vpc-checkpoint"
-FORMAT_VERSION = 1
+__all__ = ["FORMAT", "FORMAT_VERSION", "CHECKPOINT_NAME", "LoadedRun", "checkpoint_path", "load", "read_checkpoint",
+           "save_checkpoint"]
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
@@ -60,7 +64,7 @@ def save_checkpoint(
 
 
 def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """The raw checkpoint dict, validated (format, config)."""
+    """The checkpoint dict, validated (format, config) and upgraded to the current format."""
     p = checkpoint_path(path)
     if not p.is_file():
         raise CheckpointError(f"no checkpoint at {p}; train one first (vpc-stack train --out RUN_DIR)")
@@ -75,10 +79,8 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         ) from e
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise CheckpointError(f"{p} is not a vpc checkpoint")
-    if ck.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {p} has format version {ck.get('format_version')}, this code reads {FORMAT_VERSION}")
     try:
-        VPCConfig.from_dict(ck["config"])
+        ck = upgrade_checkpoint(ck, p)
     except ConfigError as e:
         raise CheckpointError(f"checkpoint {p} has a config this code cannot rebuild: {e}") from e
     return ck

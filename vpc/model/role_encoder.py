@@ -25,8 +25,8 @@ the goal frame, :math:`d_k = m^g_k - m^0_k` the channel's move). A channel that 
 a small spread in both frames; :math:`c_k = \lambda (|s^0_k|_1 + |s^g_k|_1)` (``spread_penalty``,
 learned) keeps channels that see several blocks or the table out of every role.
 
-**Roles**, each an attention over channels (softmax over k), decided in order. With
-``role_cues="goal"`` (the default) they are read off the goal frame alone:
+**Roles**, each an attention over channels (softmax over k), decided in order, read off the goal
+frame alone:
 
 .. math::
 
@@ -48,14 +48,8 @@ table, so of three stacked cubes the base projects lowest), :math:`f_k = [m^g_k,
 :math:`\beta` learned (init ``LOW_LOG_SCALE``), :math:`\eta` = ``EXCLUSION``, and :math:`g`
 small MLPs (Linear -> ReLU -> Linear) shared by all channels. Role r's place in the observed
 frame is :math:`P_r = \sum_k a^r_k m^0_k`: *which* block plays a role comes from the goal,
-*where* it stands from the scene. With ``role_cues="still"`` (the checkpoints saved before the
-field) the base is instead the block that stays where it was,
-:math:`a^{base}_k \propto \exp(-\kappa |d_k|^2 - c_k)` (:math:`\kappa` learned, init
-:math:`e^5`), :math:`f_k = [m^0_k, s^0_k, m^g_k, s^g_k, d_k, |d_k|]` and the middle's exclusion
-is by channel, :math:`\eta (a^{base}_k + a^{top}_k)`. Both agree on a goal
-image of the observed scene; when the goal image was taken over another layout (the probe's
-prefix swap), no block stays, and "still" picks a wrong base in 80 % of the 45 test episodes
-(docs/training.md) where "goal" is unaffected.
+*where* it stands from the scene, so the roles are right also when the goal image was taken
+over another layout than the observed one (the probe's prefix swap; docs/training.md).
 
 **Intention.** ``P`` (3 x 2) and the prefix's sparse motor codes go through
 Linear -> LayerNorm -> ReLU -> Linear(2 S) (zero-initialised last layer, as in the other encoders)
@@ -114,14 +108,12 @@ class RoleEncoder(nn.Module):
         xy = torch.stack([grid.repeat(n), grid.repeat_interleave(n)], -1)
         self.register_buffer("grid", xy, persistent=False)  # (H*W, 2)
         hidden = config.encoder_hidden
-        self.cues = config.role_cues
-        #: the base's cue now: "still" (the block that stays) or "low" (the lowest of the tower);
-        #: "goal" cues warm up with "still" (:func:`vpc.training.loop.pretrain_layout`)
-        self.base_cue = "still" if self.cues == "still" else "low"
+        #: the base's cue now: "low" (the lowest of the goal's tower), or "still" (the block that
+        #: stays) during the first half of the warm start (:func:`vpc.training.loop.pretrain_layout`)
+        self.base_cue = "low"
         self.log_still = nn.Parameter(torch.tensor(STILL_LOG_SCALE))
-        if self.cues == "goal":
-            self.log_low = nn.Parameter(torch.tensor(LOW_LOG_SCALE))
-        n_in = 13 if self.cues == "still" else 6  # f_k and r_k
+        self.log_low = nn.Parameter(torch.tensor(LOW_LOG_SCALE))
+        n_in = 6  # f_k and r_k
         self.score_top = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, 1))
         self.score_middle = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, 1))
         self.spread_penalty = nn.Parameter(torch.tensor(SPREAD_PENALTY))
@@ -137,10 +129,9 @@ class RoleEncoder(nn.Module):
 
     def warm_start_stage(self, progress: float) -> None:
         """The base's cue at ``progress`` in [0, 1] of the supervised warm start
-        (:func:`vpc.training.loop.pretrain_layout`): goal cues use "the base stays" for the
-        first half, then "the lowest of the tower", which they keep; still cues never change."""
-        if self.cues == "goal":
-            self.base_cue = "still" if progress < 0.5 else "low"
+        (:func:`vpc.training.loop.pretrain_layout`): "the base stays" for the first half, then
+        "the lowest of the tower", which the encoder keeps."""
+        self.base_cue = "still" if progress < 0.5 else "low"
 
     def points(self, frame: Tensor) -> tuple[Tensor, Tensor]:
         """``(B, 3, H, W)`` -> soft-argmax points and spreads, ``(B, K, 2)`` each."""
@@ -156,10 +147,7 @@ class RoleEncoder(nn.Module):
         (m0, mg), (s0, sg) = m.chunk(2, 0), s.chunk(2, 0)
         diffuse = self.spread_penalty * (s0 + sg).sum(-1, keepdim=True)  # (B, K, 1)
         d = mg - m0
-        if self.cues == "still":
-            f = torch.cat([m0, s0, mg, sg, d, d.norm(dim=-1, keepdim=True)], -1)  # (B, K, 11)
-        else:
-            f = torch.cat([mg, sg], -1)  # (B, K, 4): the roles come from the goal frame only
+        f = torch.cat([mg, sg], -1)  # (B, K, 4): the roles come from the goal frame only
         if self.base_cue == "still":
             base = -self.log_still.exp() * (d**2).sum(-1, keepdim=True)  # the base is the block that stays
         else:
@@ -167,12 +155,11 @@ class RoleEncoder(nn.Module):
         a_base = (base - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
         rel = mg - a_base @ mg  # each channel's goal point relative to the base's
         a_top = (self.score_top(torch.cat([f, rel], -1)) - diffuse).transpose(1, 2).softmax(-1)  # (B, 1, K)
-        if self.cues == "still":
-            taken = EXCLUSION * (a_base + a_top).transpose(1, 2)  # the middle is the block left over
-        else:  # ... and so is every channel that sees the base's or the top's cube (duplicate detectors)
-            on = torch.cat([a_base, a_top], 1) @ mg  # (B, 2, 2): the base's and the top's goal points
-            near = torch.exp(-((mg.unsqueeze(2) - on.unsqueeze(1)) ** 2).sum(-1) / SAME_PLACE**2)  # (B, K, 2)
-            taken = EXCLUSION * near.sum(-1, keepdim=True)
+        # the middle is the block left over: every channel that sees the base's or the top's cube
+        # is out of its softmax (several channels may detect the same colour)
+        on = torch.cat([a_base, a_top], 1) @ mg  # (B, 2, 2): the base's and the top's goal points
+        near = torch.exp(-((mg.unsqueeze(2) - on.unsqueeze(1)) ** 2).sum(-1) / SAME_PLACE**2)  # (B, K, 2)
+        taken = EXCLUSION * near.sum(-1, keepdim=True)
         a_mid = (self.score_middle(torch.cat([f, rel], -1)) - diffuse - taken).transpose(1, 2).softmax(-1)
         a = torch.cat([a_base, a_mid, a_top], 1)
         return a @ m0, a

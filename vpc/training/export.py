@@ -12,13 +12,15 @@ from pathlib import Path
 
 import torch
 
-from ..files import atomic_write
+from ..config import VPCConfig
+from ..files import atomic_write, atomic_write_json
 from ..model.checkpoint import checkpoint_path, read_checkpoint
+from ..model.migrate import config_file_dict
 
 
 def export_run(run: str | Path, out: str | Path, half: bool = True) -> Path:
-    """Write ``out/checkpoint.pt`` from the run ``run``, with the run's config.json,
-    metrics.jsonl, probe.jsonl and branch.json where it has them."""
+    """Write ``out/checkpoint.pt`` from the run ``run`` (in the current format), its
+    ``config.json``, and the run's metrics.jsonl, probe.jsonl and branch.json where it has them."""
     src = checkpoint_path(run)
     ck = read_checkpoint(src)
     ck["optimizer"] = None
@@ -28,7 +30,8 @@ def export_run(run: str | Path, out: str | Path, half: bool = True) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "checkpoint.pt", lambda tmp: torch.save(ck, tmp))
-    for name in ("config.json", "metrics.jsonl", "probe.jsonl", "branch.json"):
+    atomic_write_json(out / "config.json", config_file_dict(VPCConfig.from_dict(ck["config"])))
+    for name in ("metrics.jsonl", "probe.jsonl", "branch.json"):
         if (src.parent / name).exists():
             shutil.copyfile(src.parent / name, out / name)
     return out / "checkpoint.pt"

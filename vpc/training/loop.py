@@ -43,13 +43,13 @@ from ..hardware import cpu_has_native_bf16, thread_count
 from ..files import atomic_write_json, atomic_write_text, remove_stale_tmp
 from ..model.checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
 from ..model.layout import role_targets
+from ..model.migrate import config_file_dict, read_config_file
 from ..model.motor import encoding_from_data
 from ..model.network import VPCNetwork
 
 METRICS_NAME = "metrics.jsonl"
 PROBE_NAME = "probe.jsonl"
 BRANCH_NAME = "branch.json"  # --branch-from: the source run, its epoch and the config changes
-DATA_HISTORY_NAME = "data_history.jsonl"  # one row per resume onto recollected joints
 CONFIG_NAME = "config.json"
 
 
@@ -78,7 +78,7 @@ def make_optimizer(model: VPCNetwork, config: VPCConfig) -> torch.optim.Optimize
     if model.layout is not None:
         encoder += list(model.layout.parameters())
     if not config.lr_encoder:
-        encoder = []  # one group with the weights, as before the field existed
+        encoder = []  # lr_encoder 0: the encoder trains in the weights' group
     special = {id(p) for p in model.intention.prior_parameters() + model.intention.posterior_parameters() + encoder}
     groups = [
         {"params": [p for p in model.parameters() if id(p) not in special], "lr": config.lr,
@@ -210,7 +210,7 @@ def run_config(out: str | Path) -> VPCConfig | None:
     if not path.is_file():
         return None
     try:
-        return VPCConfig.from_dict(json.loads(path.read_text()))
+        return read_config_file(json.loads(path.read_text()), path.parent)
     except (json.JSONDecodeError, ConfigError) as e:
         raise RunDirError(f"{path} is not a readable run config ({e}); restore it from the commit that "
                           f"holds the run (git show REV:{path})") from None
@@ -225,13 +225,10 @@ def _check_counts(**counts: int | None) -> None:
 
 def _check_run_dir(
     out: Path, config: VPCConfig, fingerprint: Fingerprint, resume: bool, epochs: int,
-    allow_joint_drift: bool = False, branch: bool = False,
+    branch: bool = False,
 ) -> dict[str, Any] | None:
     """Validate the run directory before anything is written; the checkpoint dict on resume.
 
-    ``allow_joint_drift``: resume although the joint hash differs, when everything else
-    (episode names included) matches and the checkpoint predates ``joints_moments`` (so float
-    noise cannot be told from a change); the caller logs it in ``DATA_HISTORY_NAME``.
     ``branch``: ``out`` is the source run of ``--branch-from``: same checks, except that the
     config may differ (the caller checks that the weights still fit).
     """
@@ -251,19 +248,7 @@ def _check_run_dir(
                           if branch else
                           f"--resume: {out} has no {CHECKPOINT_NAME} to resume; drop --resume to start a new run")
     ck = read_checkpoint(ck_path)
-    old = Fingerprint.from_dict(ck["fingerprint"])
-    fp_diff = old.diff(fingerprint, "episodes")
-    hash_only = bool(fp_diff) and "joints_moments" not in old.fields and all(
-        d.startswith("joints_sha256:") for d in fp_diff)  # an older checkpoint: noise or change?
-    if hash_only and allow_joint_drift:
-        fp_diff = []
-    elif hash_only:
-        raise RunDirError(
-            f"{flag}: {out} was trained on other joint values ({fp_diff[0]}; run vs given) of the same "
-            "episodes; its checkpoint predates the joint moments that tell float noise from a change. "
-            "Recollect with the run's code and libraries, or pass --allow-joint-drift to continue on "
-            f"this data (logged in {DATA_HISTORY_NAME})"
-        )
+    fp_diff = Fingerprint.from_dict(ck["fingerprint"]).diff(fingerprint, "episodes")
     if fp_diff:
         raise RunDirError(
             f"{flag}: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
@@ -324,7 +309,6 @@ def train(
     threads: int | None = None,
     probe: Callable[[VPCNetwork, int], dict[str, Any]] | None = None,
     probe_every: int = 0,
-    allow_joint_drift: bool = False,
     branch_from: str | Path | None = None,
 ) -> TrainResult:
     """Train (or resume training) a VPC network and write the run directory.
@@ -346,10 +330,6 @@ def train(
             quality), called on rank 0 every ``probe_every`` epochs and after the last one, with
             the model in eval mode; its rows (plus ``epoch`` and ``probe_seconds``) go to
             ``RUN_DIR/probe.jsonl``, written with the checkpoint.
-        allow_joint_drift: with ``resume``, continue a run whose checkpoint predates the joint
-            moments on a recollection of its episodes whose joint hash differs (float noise of
-            another machine cannot be told from a change there); a row with both fingerprints
-            goes to ``RUN_DIR/data_history.jsonl``.
         branch_from: start the new run ``out`` from another run's last checkpoint (weights,
             optimiser state, epoch count, metrics and probe rows) under a changed ``config``
             (e.g. a recipe or ``memory_init`` change; not one that changes the parameters): a
@@ -386,12 +366,11 @@ def train(
     source = None if branch_from is None else Path(branch_from)
     if source is not None and resume:
         raise RunDirError("--branch-from starts a new run from another one; drop --resume (or --branch-from)")
-    ck = _check_run_dir(out, cfg, ds.fingerprint, resume, epochs, allow_joint_drift)
+    ck = _check_run_dir(out, cfg, ds.fingerprint, resume, epochs)
     if source is not None:
         if source.resolve() == out.resolve():
             raise RunDirError(f"--branch-from {source} is --out itself; choose another --out for the branch")
-        ck = _check_run_dir(source, cfg, ds.fingerprint, True, epochs, allow_joint_drift, branch=True)
-    drift = ck is not None and Fingerprint.from_dict(ck["fingerprint"]).diff(ds.fingerprint, "episodes")
+        ck = _check_run_dir(source, cfg, ds.fingerprint, True, epochs, branch=True)
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
@@ -415,9 +394,6 @@ def train(
         else:
             model.load_state_dict(ck["model"])
             optimizer.load_state_dict(ck["optimizer"])
-            for g in optimizer.param_groups:  # checkpoints before the warm-up had no base_lr
-                g.setdefault("base_lr", {"weights": cfg.lr, "prior": cfg.lr, "posteriors": cfg.lr_posterior,
-                                         "encoder": cfg.lr_encoder}[g["name"]])
         start = int(ck["epoch"])
         history = out if source is None else source
         metrics = _read_metrics(history / METRICS_NAME, start)
@@ -425,7 +401,7 @@ def train(
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(out)  # left by a kill during a write
-        atomic_write_json(out / CONFIG_NAME, cfg.to_dict())
+        atomic_write_json(out / CONFIG_NAME, config_file_dict(cfg))
         if source is not None:
             atomic_write_json(out / BRANCH_NAME, {"from": str(source), "epoch": start, "config_changes": changes})
             atomic_write_text(out / METRICS_NAME, "".join(json.dumps(r) + "\n" for r in metrics))
@@ -435,10 +411,6 @@ def train(
             if progress:
                 print(f"branch of {source} at epoch {start}; config changes (source vs branch): "
                       f"{'; '.join(changes) or 'none'}", file=sys.stderr)
-        if drift:
-            row = {"epoch": start, "change": drift, "before": ck["fingerprint"], "after": ds.fingerprint.to_dict()}
-            with open(out / DATA_HISTORY_NAME, "a") as f:
-                f.write(json.dumps(row) + "\n")
     net: torch.nn.Module = model
     if d.world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
