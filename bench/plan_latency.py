@@ -3,18 +3,14 @@
 For each preset (``tiny``, ``cpu``; untrained weights: the cost does not depend on them) and
 T = 50 steps of 64x64 frames, the paper's full protocol (6 restarts x 16 samples x 50 epochs):
 
-- ``batched``: vpc.plan's default — per epoch one forward pass over all 96 samples without a
-  graph, then forward + backward over the 6 winners;
-- ``full_graph``: one forward pass over all 96 samples *with* the graph and the backward pass
-  through it (masked to the winners) — the same gradient, for comparison;
-- ``sequential``: a loop over restarts and samples, one rollout at a time (the baseline).
+- ``batched``: vpc.plan's search — per epoch one forward pass over all 96 samples without a
+  graph, then forward + backward over the 6 winners.
 
-The full protocol is timed for ``batched``; ``full_graph`` and ``sequential`` are timed over
-``--probe-epochs`` epochs and extrapolated to 50 (said so in the output). Every measurement
+Every measurement
 runs in its own process, so that its peak resident memory (``ru_maxrss`` minus the process's
 memory before planning) is its own.
 
-    .venv/bin/python bench/plan_latency.py [--presets tiny cpu] [--threads 2] [--probe-epochs 2]
+    .venv/bin/python bench/plan_latency.py [--presets tiny cpu] [--threads 2]
         [--json runs/plan_latency.json]
     .venv/bin/python bench/plan_latency.py --presets cpu --profile    # where one epoch's time goes
     .venv/bin/python bench/plan_latency.py --presets cpu --modes batched --baseline HEAD~1   # old vs new
@@ -99,10 +95,6 @@ def measure(preset: str, mode: str, epochs: int, threads: int, T: int) -> dict:
 
     model, frames, joints, goal = _problem(preset, threads, T)
     kw = dict(epochs=epochs, samples=16, restarts=6, seed=0)
-    if mode == "sequential":
-        kw["batched"] = False
-    elif mode == "full_graph":
-        kw["grad_pass"] = "full"
     vpc.plan(model, frames, joints[0], goal, epochs=1, samples=2, restarts=1)  # warm-up
     base = _rss_mib()
     t0 = time.perf_counter()
@@ -197,7 +189,7 @@ def run_child(preset: str, mode: str, epochs: int, threads: int, T: int, root: P
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-MODES = ("batched", "full_graph", "sequential")
+MODES = ("batched",)
 
 
 def _export(rev: str) -> Path:
@@ -233,15 +225,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "cpu"])
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--probe-epochs", type=int, default=2,
-                    help="epochs timed for the full-graph and sequential variants (extrapolated to 50)")
     ap.add_argument("--full-epochs", type=int, default=50, help="epochs timed for the batched default")
     ap.add_argument("--T", type=int, default=50)
     ap.add_argument("--json", default=None)
     ap.add_argument("--profile", action="store_true",
                     help="only profile one epoch of the full protocol per preset (top operators by self time)")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,
-                    help="which implementations of the search to time (default: all three)")
+                    help="what to time (the search)")
     ap.add_argument("--baseline", metavar="REV", default=None,
                     help="also time the batched full protocol of git revision REV (e.g. HEAD~1), in the same "
                          "run, alternating with this tree, and compare the loss histories")
@@ -269,7 +259,7 @@ def main() -> int:
     for preset in args.presets:
         flops = run_child(preset, "flops", 1, args.threads, args.T)
         for mode in args.modes:
-            epochs = args.full_epochs if mode == "batched" else args.probe_epochs
+            epochs = args.full_epochs
             if mode == "batched" and baseline_root is not None:
                 old = run_child(preset, mode, epochs, args.threads, args.T, baseline_root)
                 old["tree"] = args.baseline
@@ -292,10 +282,6 @@ def main() -> int:
                   f"{flops['flops_full_protocol'] / 1e12:.2f} TFLOP of matrix products and convolutions = "
                   f"{s['achieved_gflops']:.1f} GFLOP/s, {100 * s['fraction_of_gemm_peak']:.0f} % of this machine's "
                   f"fp32 GEMM rate ({flops['gemm_gflops']:.0f} GFLOP/s, {args.threads} threads)")
-            for m in ("sequential", "full_graph"):
-                if m in by:
-                    s[f"{m}_over_batched"] = by[m]["per_epoch_s"] / b["per_epoch_s"]
-                    print(f"{preset}: {m} / batched = {s[f'{m}_over_batched']:.2f}x")
             if baseline_root is not None:
                 old = next(r for r in rows if r["preset"] == preset and r["tree"] == args.baseline)
                 h_new, h_old = (np.array(x["loss_history"]) for x in (b, old))

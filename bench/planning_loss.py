@@ -227,7 +227,7 @@ def error_regression_path(model, pb, mu, sigma, beta: float, lr: float, steps: i
     out = []
     for _ in range(steps):
         kl = model.intention.kl(Gaussian(s, sigma))
-        loss = restart_losses(model, pb, s[:, None], kl[:, None], True)
+        loss = restart_losses(model, pb, s[:, None], kl[:, None])
         opt.zero_grad()
         loss.sum().backward()
         opt.step()

@@ -122,16 +122,35 @@ def test_figures_are_written(trained, tmp_path):
 
 
 # --------------------------------------------------------------------------- protocol mechanics
-def test_batched_sequential_and_full_gradient_give_the_same_plan(untrained):
+def test_the_winners_pass_gives_the_gradient_through_all_samples(untrained):
+    """Back-propagating through the R winners only (after a selection without a graph) gives the
+    gradient of back-propagating through all R x S rollouts masked to the winners."""
+    from vpc.model.intention import Gaussian
+    from vpc.planning import problem, search
+
     model, ds = untrained
     args = (model, ds.images[0], ds.joints[0], ds.images[0, -1])
+    pb, _ = problem.prepare(model, [args[1]], [args[2]], [args[3]], Protocol().with_fields(epochs=1))
+    gen = torch.Generator().manual_seed(4)
+    D = model.config.s0_dim
+    mu = torch.randn((1, 2, D), generator=gen).requires_grad_(True)
+    raw = torch.full((1, 2, D), -1.0).requires_grad_(True)
+    eps = torch.randn((1, 2, 3, D), generator=gen)
+    grads = []
+    for through_all in (False, True):
+        q = Gaussian(mu, model.intention.sigma(raw, mu))
+        kl = model.intention.kl(Gaussian(q.mu.reshape(2, D), q.sigma.reshape(2, D))).reshape(1, 2)
+        if through_all:
+            losses = problem.sample_losses(model, pb, q.mu[:, :, None] + eps * q.sigma[:, :, None], kl)
+            loss = torch.gather(losses, 2, losses.detach().argmin(-1)[..., None])[..., 0]
+        else:
+            loss = search._winners_pass(model, pb, q, eps, kl).loss
+        grads.append(torch.autograd.grad(loss.sum(), [mu, raw]))
+    for a, b in zip(*grads):
+        assert a.abs().sum() > 0
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
     kw = dict(epochs=3, samples=3, restarts=2, seed=4)
-    a = vpc.plan(*args, **kw)
-    b = vpc.plan(*args, batched=False, **kw)
-    c = vpc.plan(*args, grad_pass="full", **kw)
-    for other in (b, c):
-        np.testing.assert_allclose(other.loss_history, a.loss_history, rtol=1e-4)
-        np.testing.assert_allclose(other.s0, a.s0, rtol=1e-3, atol=1e-5)
+    vpc.plan(*args, **kw)
     assert all(p.requires_grad for p in model.parameters())  # unfrozen again
     before = {k: v.clone() for k, v in model.state_dict().items()}
     vpc.plan(*args, epochs=2, samples=2, restarts=1, lr=0.5)
@@ -334,7 +353,6 @@ def test_bad_input_gives_one_clear_error_each(untrained):
         (dict(samples=0), "samples must be >= 1"),
         (dict(restarts=0), "restarts must be >= 1"),
         (dict(lr=0.0), "lr must be > 0"),
-        (dict(grad_pass="some"), "grad_pass"),
     ]
     for change, msg in cases:
         kw = dict(frames=fr, joints=jo, goal_image=goal, epochs=1, samples=1, restarts=1)

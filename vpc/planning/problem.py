@@ -188,26 +188,16 @@ def total(terms: dict[str, Tensor], kl: Tensor, beta: float, colour_weight: floa
     return vision + terms["prefix_motor"] + beta * kl
 
 
-def sample_losses(model: VPCNetwork, pb: Problem, s0: Tensor, kl: Tensor, batched: bool) -> Tensor:
-    """L_p of every sample ``s0`` ``(N, R, S, D)`` -> ``(N, R, S)`` (with the graph when ``s0``
-    has one). ``batched=False`` loops over the samples one rollout at a time (the baseline)."""
+def sample_losses(model: VPCNetwork, pb: Problem, s0: Tensor, kl: Tensor) -> Tensor:
+    """L_p of every sample ``s0`` ``(N, R, S, D)`` -> ``(N, R, S)``, all in one forward pass
+    (with the graph when ``s0`` has one)."""
     N, R, S, D = s0.shape
     episode = torch.arange(N, device=s0.device)[:, None, None].expand(N, R, S).reshape(-1)
     kl_all = kl[:, :, None].expand(N, R, S).reshape(-1)
-    flat = s0.reshape(-1, D)
-    if batched:
-        ro = generate(model, flat, pb, episode, PLAN_LOSS_FIELDS, loss_only=True)
-        out = total(loss_terms(ro, pb, episode), kl_all, pb.beta, pb.colour_weight)
-    else:
-        parts = []
-        for i in range(flat.shape[0]):
-            e = episode[i : i + 1]
-            ro = generate(model, flat[i : i + 1], pb, e, PLAN_LOSS_FIELDS, loss_only=True)
-            parts.append(total(loss_terms(ro, pb, e), kl_all[i : i + 1], pb.beta, pb.colour_weight))
-        out = torch.cat(parts)
-    return out.reshape(N, R, S)
+    ro = generate(model, s0.reshape(-1, D), pb, episode, PLAN_LOSS_FIELDS, loss_only=True)
+    return total(loss_terms(ro, pb, episode), kl_all, pb.beta, pb.colour_weight).reshape(N, R, S)
 
 
-def restart_losses(model: VPCNetwork, pb: Problem, s0: Tensor, kl: Tensor, batched: bool) -> Tensor:
+def restart_losses(model: VPCNetwork, pb: Problem, s0: Tensor, kl: Tensor) -> Tensor:
     """L_p of one sample per restart ``s0`` ``(N, R, D)`` -> ``(N, R)``."""
-    return sample_losses(model, pb, s0[:, :, None], kl, batched)[..., 0]
+    return sample_losses(model, pb, s0[:, :, None], kl)[..., 0]

@@ -16,18 +16,16 @@ stochastic restart starts at that same (mu, sigma) (the samples make them differ
 deterministic model's restarts 1..R-1 start at mu + N(0, 1) noise, restart 0 at mu itself.
 With ``epochs=0`` the plan is the start's mean, evaluated once.
 
-One epoch is one of three passes (:data:`_PASSES`):
+One epoch is one of two passes:
 
-- ``winners`` (default): one forward pass over all episodes x restarts x samples without a
-  graph (the selection), then a forward + backward pass over the R winners only: the gradient
-  of the same "lowest sample drives the update" objective at a fraction of the memory and time;
-- ``full``: back-propagate through all R x S rollouts, masked to the winners (same gradient,
-  for comparison);
+- the winners' pass: one forward pass over all episodes x restarts x samples without a graph
+  (the selection), then a forward + backward pass over the R winners only: the gradient of the
+  "lowest sample drives the update" objective (back-propagating through all R x S rollouts,
+  masked to the winners, gives the same gradient) at a fraction of the memory and time;
 - one sample per restart (a deterministic model, or ``samples=1``): no selection.
 
-``batched=False`` loops over restarts and samples one rollout at a time (the baseline of
-``bench/plan_latency.py``). Several episodes can be planned in one batch (:func:`plan_batch`),
-which is what ``vpc-stack eval`` does.
+Several episodes can be planned in one batch (:func:`plan_batch`), which is what ``vpc-stack
+eval`` does.
 """
 
 from __future__ import annotations
@@ -37,7 +35,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Unpack
+from typing import Unpack
 
 import numpy as np
 import torch
@@ -51,15 +49,11 @@ from .plan import Plan
 from .problem import Problem, generate, loss_terms, prepare, restart_losses, sample_losses
 from .protocol import Protocol, ProtocolFields
 
-GRAD_PASSES = ("winners", "full")
-
 
 class SearchOptions(ProtocolFields, total=False):
     """The keywords of :func:`plan` and :func:`plan_batch` besides ``protocol``."""
 
     seed: int
-    batched: bool
-    grad_pass: str
     progress: bool
     callback: Callable[[int, float], None] | None
 
@@ -84,8 +78,6 @@ def plan_batch(
     protocol: Protocol | None = None,
     *,
     seed: int = 0,
-    batched: bool = True,
-    grad_pass: str = "winners",
     progress: bool = False,
     callback: Callable[[int, float], None] | None = None,
     **fields: Unpack[ProtocolFields],
@@ -106,9 +98,6 @@ def plan_batch(
         protocol: the numbers of the search (default :class:`Protocol`: the paper's, with the
             epochs of :func:`~vpc.planning.protocol.default_epochs`).
         seed: seeds the samples (the plans are reproducible).
-        batched: one forward pass over all restarts x samples (default), or a loop over them.
-        grad_pass: ``"winners"`` (back-propagate through the R selected samples only, default)
-            or ``"full"`` (through all R x S rollouts, masked to the winners; same gradient).
         progress: show a tqdm bar with the epoch and the mean over episodes of the best loss.
         callback: called as ``callback(epoch, mean best loss)`` after every epoch (from 1).
         **fields: :class:`Protocol` fields that replace ``protocol``'s (``epochs=10``).
@@ -120,8 +109,6 @@ def plan_batch(
         PlanningError: wrong image size/dtype, Tg larger than the given prefix or not shorter than
             the sequence, non-finite joints, non-positive or unknown protocol numbers.
     """
-    if grad_pass not in GRAD_PASSES:
-        raise PlanningError(f"grad_pass must be one of {', '.join(map(repr, GRAD_PASSES))}, not {grad_pass!r}")
     t_start = time.perf_counter()
     if isinstance(model, LoadedRun):
         model = model.model
@@ -132,7 +119,7 @@ def plan_batch(
     for q in frozen:
         q.requires_grad_(False)
     try:
-        return _search(model, pb, p, seed, batched, grad_pass, progress, callback, t_start)
+        return _search(model, pb, p, seed, progress, callback, t_start)
     finally:
         for q in frozen:
             q.requires_grad_(True)
@@ -149,34 +136,22 @@ class _Step:
     sample_losses: Tensor  # (N, R, S) L_p of every sample, no graph
 
 
-def _winners_pass(model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor, kl: Tensor, batched: bool) -> _Step:
+def _winners_pass(model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor, kl: Tensor) -> _Step:
     """Select without a graph, then forward + backward through the R winners only."""
     N, R, _, D = eps.shape
     with torch.no_grad():
-        losses = sample_losses(model, pb, q.mu[:, :, None] + eps * q.sigma[:, :, None], kl, batched)
+        losses = sample_losses(model, pb, q.mu[:, :, None] + eps * q.sigma[:, :, None], kl)
     winner = losses.argmin(-1)  # (N, R)
     eps_w = torch.gather(eps, 2, winner[..., None, None].expand(N, R, 1, D))[:, :, 0]
     s0_w = q.mu + eps_w * q.sigma  # differentiable
-    return _Step(restart_losses(model, pb, s0_w, kl, batched), s0_w, losses)
+    return _Step(restart_losses(model, pb, s0_w, kl), s0_w, losses)
 
 
-def _full_pass(model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor, kl: Tensor, batched: bool) -> _Step:
-    """One pass with the graph through all R x S rollouts; the winners' losses drive the update."""
-    N, R, _, D = eps.shape
-    losses = sample_losses(model, pb, q.mu[:, :, None] + eps * q.sigma[:, :, None], kl, batched)
-    winner = losses.detach().argmin(-1)
-    eps_w = torch.gather(eps, 2, winner[..., None, None].expand(N, R, 1, D))[:, :, 0]
-    return _Step(torch.gather(losses, 2, winner[..., None])[..., 0], q.mu + eps_w * q.sigma, losses.detach())
-
-
-def _single_pass(model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor, kl: Tensor, batched: bool) -> _Step:
+def _single_pass(model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor, kl: Tensor) -> _Step:
     """One sample per restart (a deterministic model, or ``samples=1``): no selection."""
     s0_w = q.mu + eps[:, :, 0] * q.sigma
-    loss = restart_losses(model, pb, s0_w, kl, batched)
+    loss = restart_losses(model, pb, s0_w, kl)
     return _Step(loss, s0_w, loss.detach()[..., None])
-
-
-_PASSES: dict[str, Callable[..., _Step]] = {"winners": _winners_pass, "full": _full_pass}
 
 
 # ---------------------------------------------------------------------------- the search
@@ -192,14 +167,14 @@ class _Best:
     restart: Tensor
 
     @classmethod
-    def start(cls, model: VPCNetwork, pb: Problem, q0: Gaussian, batched: bool) -> _Best:
+    def start(cls, model: VPCNetwork, pb: Problem, q0: Gaussian) -> _Best:
         """The start's mean s0 = mu_0 of each episode, evaluated under L_p (with the KL of q_0):
         the first candidate of every search (``epoch = -1``, restart 0)."""
         N, D = pb.N, q0.mu.shape[-1]
         mu, sigma = q0.mu.expand(N, D), q0.sigma.expand(N, D)
         with torch.no_grad():
             kl0 = model.intention.kl(Gaussian(mu, sigma))
-            loss = restart_losses(model, pb, mu[:, None], kl0[:, None], batched)[:, 0].float().cpu()
+            loss = restart_losses(model, pb, mu[:, None], kl0[:, None])[:, 0].float().cpu()
         never = torch.full((N,), -1, dtype=torch.long)
         return cls(loss, mu.cpu().clone(), mu.cpu().clone(), sigma.cpu().clone(), never, torch.zeros(N, dtype=torch.long))
 
@@ -225,8 +200,6 @@ def _search(
     pb: Problem,
     p: Protocol,
     seed: int,
-    batched: bool,
-    grad_pass: str,
     progress: bool,
     callback: Callable[[int, float], None] | None,
     t_start: float,
@@ -238,15 +211,15 @@ def _search(
         with torch.no_grad():
             q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)  # (1 or N, D)
             q0 = Gaussian(q0.mu.float(), q0.sigma.float())  # the intention stays float32
-        best = _Best.start(model, pb, q0, batched)
+        best = _Best.start(model, pb, q0)
         start_loss = best.loss.clone()  # (N,) L_p of the start's mean
         if p.epochs == 0:  # the plan is the start's mean; its loss is the history's one row
             history = start_loss.numpy()[None, :, None].repeat(p.restarts, -1)
             restart_epochs = np.zeros((N, p.restarts), dtype=int)
         else:
-            history, restart_epochs = _regress(model, pb, p, q0, best, gen, batched, grad_pass, progress, callback)
+            history, restart_epochs = _regress(model, pb, p, q0, best, gen, progress, callback)
     seconds = (time.perf_counter() - t_start) / N
-    proto = {**p.to_dict(), "batched": batched, "grad_pass": grad_pass, "seed": int(seed),
+    proto = {**p.to_dict(), "seed": int(seed),
              "start": "encoder" if intention.amortised else "prior", "episodes_in_batch": N,
              "epochs_run": int(history.shape[0]) if p.epochs else 0}
     ep_index = torch.arange(N, device=dev)
@@ -293,8 +266,6 @@ def _regress(
     q0: Gaussian,
     best: _Best,
     gen: torch.Generator,
-    batched: bool,
-    grad_pass: str,
     progress: bool,
     callback: Callable[[int, float], None] | None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -317,7 +288,7 @@ def _regress(
         raw = intention.raw(q0.sigma.expand(N, D))[:, None].repeat(1, R, 1).clone().requires_grad_(True)
         params.append(raw)
     opt = torch.optim.Adam(params, lr=p.lr)
-    one_epoch = _PASSES[grad_pass] if S > 1 else _single_pass
+    one_epoch = _winners_pass if S > 1 else _single_pass
     history = np.zeros((E, N, R))
     active = torch.ones((N, R), dtype=torch.bool)  # early stopping drops the restarts that stalled
     restart_epochs = np.zeros((N, R), dtype=int)
@@ -334,8 +305,8 @@ def _regress(
                 eps = torch.randn((N, R, S, D), generator=gen).to(dev)
             else:
                 eps = torch.zeros((N, R, 1, D), device=dev)
-            step = one_epoch(model, pb, q, eps, kl, batched) if bool(active.all()) else \
-                _active_pass(one_epoch, model, pb, q, eps, kl, batched, active)
+            step = one_epoch(model, pb, q, eps, kl) if bool(active.all()) else \
+                _active_pass(one_epoch, model, pb, q, eps, kl, active)
             if not torch.isfinite(step.loss).all():
                 raise PlanningError(f"the planning loss became non-finite at epoch {epoch + 1}; lower lr (now {p.lr})")
             restart_best = step.sample_losses.min(-1).values.cpu()  # (N, R); inf where stopped
@@ -363,7 +334,7 @@ def _regress(
 
 
 def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor,
-                 kl: Tensor, batched: bool, active: Tensor) -> _Step:
+                 kl: Tensor, active: Tensor) -> _Step:
     """``one_epoch`` over the restarts still running only (early stopping), as one restart of
     each of A sub-episodes; the result is scattered back to ``(N, R)``, ``inf`` where stopped.
     Each restart's numbers are those of the full pass (same draws; Adam is elementwise)."""
@@ -372,7 +343,7 @@ def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem
     n, r = (i.to(dev) for i in torch.nonzero(active, as_tuple=True))
     sub = replace(pb, obs_frames=pb.obs_frames[n], obs_motor=pb.obs_motor[n], goal=pb.goal[n])
     part = one_epoch(model, sub, Gaussian(q.mu[n, r][:, None], q.sigma[n, r][:, None]), eps[n, r][:, None],
-                     kl[n, r][:, None], batched)
+                     kl[n, r][:, None])
     losses = part.sample_losses.new_full((N, R, part.sample_losses.shape[-1]), float("inf"))
     losses[n, r] = part.sample_losses[:, 0]
     s0 = part.s0.new_zeros((N, R, part.s0.shape[-1]))
