@@ -45,7 +45,7 @@ from ..model.checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
 from ..model.layout import role_targets
 from ..model.migrate import config_file_dict, read_config_file
 from ..model.motor import encoding_from_data
-from ..model.network import VPCNetwork
+from ..model.network import Losses, VPCNetwork
 
 METRICS_NAME = "metrics.jsonl"
 PROBE_NAME = "probe.jsonl"
@@ -343,151 +343,202 @@ def train(
         NonFiniteLossError: a NaN/inf loss or gradient; the last good checkpoint is kept.
     """
     _check_counts(epochs=epochs, checkpoint_every=checkpoint_every, threads=threads, batch_size=config.batch_size)
-    d, dev = _init_distributed(device)
-    if config.autocast_bf16 and dev.type == "cpu" and cpu_has_native_bf16() is False:
-        warnings.warn("autocast_bf16 on a CPU without AMX-BF16 / AVX512-BF16: bfloat16 is emulated and "
-                      "training runs several times slower than float32 (4.3x measured on an AVX2 CPU); "
-                      "set autocast_bf16=false here", RuntimeWarning, stacklevel=2)
-    if threads is not None:
-        torch.set_num_threads(thread_count(threads, processes=d.world if dev.type == "cpu" else 1))
-    elif d.world > 1 and dev.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // d.world))
-    ds = data if isinstance(data, EpisodeSet) else read_dataset(data, expect_image_size=config.image_size)
-    if ds.image_size != config.image_size:
-        raise ConfigError(f"dataset frames are {ds.image_size}x{ds.image_size}; the model needs {config.image_size}")
-    failed = [name for name, ok in zip(ds.names, ds.success) if not ok]
-    if failed and d.main:
-        warnings.warn(f"dataset {ds.path}: {len(failed)} of {len(ds)} episode(s) are marked unsuccessful "
-                      f"(success=False: episode(s) {', '.join(failed[:5])}{', ...' if len(failed) > 5 else ''}); "
-                      "training imitates them like the successful demonstrations; re-collect the data "
-                      "(vpc-stack collect keeps successful episodes only)", RuntimeWarning, stacklevel=2)
+    d, dev = _start_processes(config, device, threads)
+    ds = _training_data(data, config, d.main)
     cfg = config_for_data(config, ds)
     out = Path(out)
     source = None if branch_from is None else Path(branch_from)
-    if source is not None and resume:
-        raise RunDirError("--branch-from starts a new run from another one; drop --resume (or --branch-from)")
-    ck = _check_run_dir(out, cfg, ds.fingerprint, resume, epochs)
-    if source is not None:
-        if source.resolve() == out.resolve():
-            raise RunDirError(f"--branch-from {source} is --out itself; choose another --out for the branch")
-        ck = _check_run_dir(source, cfg, ds.fingerprint, True, epochs, branch=True)
+    ck = _starting_checkpoint(out, source, cfg, ds.fingerprint, resume, epochs)
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
-    layout_all = layout_targets(model, ds)
-    if layout_all is not None:
-        model.layout.fit(layout_all)
-    warm_start = cfg.layout_pretrain_steps > 0 and model.intention.encoder is not None and model.layout is not None
-    if warm_start and d.world > 1:
-        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
-    if ck is None and warm_start:
-        pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, seed,
-                        progress and d.main)
-    optimizer = make_optimizer(model, cfg)
-    start = 0
-    metrics: list[dict[str, Any]] = []
-    probe_rows: list[dict[str, Any]] = []
-    changes: list[str] = []
-    if ck is not None:
-        if source is not None:
-            changes = _branch(model, optimizer, ck, cfg, source)
-        else:
-            model.load_state_dict(ck["model"])
-            optimizer.load_state_dict(ck["optimizer"])
-        start = int(ck["epoch"])
-        history = out if source is None else source
-        metrics = _read_metrics(history / METRICS_NAME, start)
-        probe_rows = _read_metrics(history / PROBE_NAME, start)
+    layout_all = _layout_start(model, ds, d, warm_start=ck is None, seed=seed, progress=progress and d.main)
+    run = _Run(out, cfg, ds, model, model, make_optimizer(model, cfg), layout_all, d, dev, seed)
+    start = _restore(run, ck, source)
     if d.main:
-        out.mkdir(parents=True, exist_ok=True)
-        remove_stale_tmp(out)  # left by a kill during a write
-        atomic_write_json(out / CONFIG_NAME, config_file_dict(cfg))
-        if source is not None:
-            atomic_write_json(out / BRANCH_NAME, {"from": str(source), "epoch": start, "config_changes": changes})
-            atomic_write_text(out / METRICS_NAME, "".join(json.dumps(r) + "\n" for r in metrics))
-            if probe_rows:
-                atomic_write_text(out / PROBE_NAME, "".join(json.dumps(r) + "\n" for r in probe_rows))
-            save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, start, optimizer, seed)
-            if progress:
-                print(f"branch of {source} at epoch {start}; config changes (source vs branch): "
-                      f"{'; '.join(changes) or 'none'}", file=sys.stderr)
-    net: torch.nn.Module = model
+        _write_start(run, source, start, progress)
     if d.world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
-
-    N, T, B = len(ds), ds.T, cfg.batch_size
-    motor_all = model.encode_joints(torch.from_numpy(ds.joints).to(dev)).cpu()
-    batches_per_epoch = math.ceil(N / B)
+        run.net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[dev.index] if dev.type == "cuda" else None)
     if d.main and progress:
         err = model.motor_encoding.roundtrip_error().max().item()
-        print(
-            f"training {cfg.preset} preset ({model.num_parameters():,} parameters) on {N} episodes x {T} steps, "
-            f"batch {B}, {d.world} process(es) on {dev}; motor round-trip error <= {err:.1e} of range",
-            file=sys.stderr,
-        )
-    bar = tqdm(
-        total=(epochs - start) * batches_per_epoch,
-        disable=not (progress and d.main),
-        unit="batch",
-        dynamic_ncols=True,
-    )
-    saved = start if ck is not None else None
+        print(f"training {cfg.preset} preset ({model.num_parameters():,} parameters) on {len(ds)} episodes x "
+              f"{ds.T} steps, batch {cfg.batch_size}, {d.world} process(es) on {dev}; motor round-trip error "
+              f"<= {err:.1e} of range", file=sys.stderr)
+    bar = tqdm(total=(epochs - start) * math.ceil(len(ds) / cfg.batch_size), disable=not (progress and d.main),
+               unit="batch", dynamic_ncols=True)
     try:
-        for epoch in range(start, epochs):
-            try:
-                row = _train_epoch(net, model, optimizer, ds, motor_all, layout_all, cfg, epoch, epochs, seed, d,
-                                   dev, bar)
-            except NonFiniteLossError as e:
-                kept = (
-                    f"the last good checkpoint (epoch {saved}) is kept in {out / CHECKPOINT_NAME}"
-                    if saved is not None
-                    else "no checkpoint had been written yet"
-                )
-                raise NonFiniteLossError(
-                    f"{e}; training stopped, {kept}; lower the learning rate (--set lr=...) or check the data"
-                ) from None
-            metrics.append(row)
-            done = epoch + 1
-            if probe is not None and d.main and probe_every > 0 and (done % probe_every == 0 or done == epochs):
-                t_probe = time.perf_counter()
-                model.eval()
-                prow = dict(probe(model, done))
-                model.train()
-                prow.update(epoch=done, probe_seconds=time.perf_counter() - t_probe,
-                            train_seconds=sum(r["seconds"] for r in metrics))
-                probe_rows.append(prow)
-                atomic_write_text(out / PROBE_NAME, "".join(json.dumps(r) + "\n" for r in probe_rows))
-            if done % checkpoint_every == 0 or done == epochs:
-                if d.main:  # metrics first: the checkpoint's epoch commits them (resume drops later rows)
-                    atomic_write_text(out / METRICS_NAME, "".join(json.dumps(r) + "\n" for r in metrics))
-                    save_checkpoint(out / CHECKPOINT_NAME, model, cfg, ds.fingerprint, done, optimizer, seed)
-                saved = done
+        _train_epochs(run, start, epochs, ck is not None, bar, probe, probe_every, checkpoint_every)
     finally:
         bar.close()
         if d.world > 1 and dist.is_initialized():
             dist.barrier()
-    return TrainResult(out, cfg, epochs, metrics, model, start)
+    return TrainResult(out, cfg, epochs, run.metrics, model, start)
 
 
-def _train_epoch(
-    net: torch.nn.Module,
-    model: VPCNetwork,
-    optimizer: torch.optim.Optimizer,
-    ds: EpisodeSet,
-    motor_all: torch.Tensor,
-    layout_all: torch.Tensor | None,
-    cfg: VPCConfig,
-    epoch: int,
-    epochs: int,
-    seed: int,
-    d: _Dist,
-    dev: torch.device,
-    bar: tqdm,
-) -> dict[str, Any]:
-    net.train()
+@dataclass
+class _Run:
+    """What one :func:`train` call works on, in this process."""
+
+    out: Path
+    cfg: VPCConfig
+    ds: EpisodeSet
+    model: VPCNetwork
+    net: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
+    optimizer: torch.optim.Optimizer
+    layout_all: torch.Tensor | None
+    d: _Dist
+    dev: torch.device
+    seed: int
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    probe_rows: list[dict[str, Any]] = field(default_factory=list)
+    changes: list[str] = field(default_factory=list)  # a branch's config changes
+
+
+def _start_processes(config: VPCConfig, device: str, threads: int | None) -> tuple[_Dist, torch.device]:
+    """Join the process group (under torchrun), pick the device and the thread count; warn where
+    ``autocast_bf16`` would be emulated."""
+    d, dev = _init_distributed(device)
+    if config.autocast_bf16 and dev.type == "cpu" and cpu_has_native_bf16() is False:
+        warnings.warn("autocast_bf16 on a CPU without AMX-BF16 / AVX512-BF16: bfloat16 is emulated and "
+                      "training runs several times slower than float32 (4.3x measured on an AVX2 CPU); "
+                      "set autocast_bf16=false here", RuntimeWarning, stacklevel=3)
+    if threads is not None:
+        torch.set_num_threads(thread_count(threads, processes=d.world if dev.type == "cpu" else 1))
+    elif d.world > 1 and dev.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // d.world))
+    return d, dev
+
+
+def _training_data(data: str | Path | EpisodeSet, config: VPCConfig, main: bool) -> EpisodeSet:
+    """The training set, checked against the config's image size; warns (on rank 0) about
+    episodes marked unsuccessful."""
+    ds = data if isinstance(data, EpisodeSet) else read_dataset(data, expect_image_size=config.image_size)
+    if ds.image_size != config.image_size:
+        raise ConfigError(f"dataset frames are {ds.image_size}x{ds.image_size}; the model needs {config.image_size}")
+    failed = [name for name, ok in zip(ds.names, ds.success) if not ok]
+    if failed and main:
+        warnings.warn(f"dataset {ds.path}: {len(failed)} of {len(ds)} episode(s) are marked unsuccessful "
+                      f"(success=False: episode(s) {', '.join(failed[:5])}{', ...' if len(failed) > 5 else ''}); "
+                      "training imitates them like the successful demonstrations; re-collect the data "
+                      "(vpc-stack collect keeps successful episodes only)", RuntimeWarning, stacklevel=3)
+    return ds
+
+
+def _starting_checkpoint(out: Path, source: Path | None, cfg: VPCConfig, fingerprint: Fingerprint, resume: bool,
+                         epochs: int) -> dict[str, Any] | None:
+    """The checkpoint training continues from (``out``'s on resume, ``source``'s for a branch),
+    None for a new run; every run directory is checked before anything is written."""
+    if source is not None and resume:
+        raise RunDirError("--branch-from starts a new run from another one; drop --resume (or --branch-from)")
+    ck = _check_run_dir(out, cfg, fingerprint, resume, epochs)
+    if source is None:
+        return ck
+    if source.resolve() == out.resolve():
+        raise RunDirError(f"--branch-from {source} is --out itself; choose another --out for the branch")
+    return _check_run_dir(source, cfg, fingerprint, True, epochs, branch=True)
+
+
+def _layout_start(model: VPCNetwork, ds: EpisodeSet, d: _Dist, warm_start: bool, seed: int,
+                  progress: bool) -> torch.Tensor | None:
+    """The layout read-out's targets (None when it is off), with the read-out fitted to them;
+    the encoder's supervised warm start where the config asks for one and ``warm_start``."""
+    cfg = model.config
+    layout_all = layout_targets(model, ds)
+    if layout_all is not None:
+        model.layout.fit(layout_all)
+    warm = cfg.layout_pretrain_steps > 0 and model.intention.encoder is not None and model.layout is not None
+    if warm and d.world > 1:
+        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
+    if warm and warm_start:
+        pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, seed, progress)
+    return layout_all
+
+
+def _restore(run: _Run, ck: dict[str, Any] | None, source: Path | None) -> int:
+    """Load the checkpoint's weights and optimiser state (a branch's under its own rates) and
+    the committed metrics and probe rows; the epochs done."""
+    if ck is None:
+        return 0
+    if source is not None:
+        run.changes = _branch(run.model, run.optimizer, ck, run.cfg, source)
+    else:
+        run.model.load_state_dict(ck["model"])
+        run.optimizer.load_state_dict(ck["optimizer"])
+    start = int(ck["epoch"])
+    history = run.out if source is None else source
+    run.metrics = _read_metrics(history / METRICS_NAME, start)
+    run.probe_rows = _read_metrics(history / PROBE_NAME, start)
+    return start
+
+
+def _write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
+
+
+def _write_start(run: _Run, source: Path | None, start: int, progress: bool) -> None:
+    """Rank 0: create the run directory and write its config; a branch also gets its source's
+    history and a first checkpoint, and ``branch.json``."""
+    out = run.out
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(out)  # left by a kill during a write
+    atomic_write_json(out / CONFIG_NAME, config_file_dict(run.cfg))
+    if source is None:
+        return
+    atomic_write_json(out / BRANCH_NAME, {"from": str(source), "epoch": start, "config_changes": run.changes})
+    _write_rows(out / METRICS_NAME, run.metrics)
+    if run.probe_rows:
+        _write_rows(out / PROBE_NAME, run.probe_rows)
+    save_checkpoint(out / CHECKPOINT_NAME, run.model, run.cfg, run.ds.fingerprint, start, run.optimizer, run.seed)
+    if progress:
+        print(f"branch of {source} at epoch {start}; config changes (source vs branch): "
+              f"{'; '.join(run.changes) or 'none'}", file=sys.stderr)
+
+
+def _train_epochs(run: _Run, start: int, epochs: int, has_checkpoint: bool, bar: tqdm,
+                  probe: Callable[[VPCNetwork, int], dict[str, Any]] | None, probe_every: int,
+                  checkpoint_every: int) -> None:
+    """Epochs ``start`` .. ``epochs - 1``: each appends its metrics row; the probe and the
+    checkpoint (metrics first: the checkpoint's epoch commits them) follow on their schedule."""
+    model, out, d = run.model, run.out, run.d
+    motor_all = model.encode_joints(torch.from_numpy(run.ds.joints).to(run.dev)).cpu()
+    saved = start if has_checkpoint else None
+    for epoch in range(start, epochs):
+        try:
+            row = _train_epoch(run, motor_all, epoch, epochs, bar)
+        except NonFiniteLossError as e:
+            kept = (f"the last good checkpoint (epoch {saved}) is kept in {out / CHECKPOINT_NAME}"
+                    if saved is not None else "no checkpoint had been written yet")
+            raise NonFiniteLossError(
+                f"{e}; training stopped, {kept}; lower the learning rate (--set lr=...) or check the data"
+            ) from None
+        run.metrics.append(row)
+        done = epoch + 1
+        if probe is not None and d.main and probe_every > 0 and (done % probe_every == 0 or done == epochs):
+            t_probe = time.perf_counter()
+            model.eval()
+            prow = dict(probe(model, done))
+            model.train()
+            prow.update(epoch=done, probe_seconds=time.perf_counter() - t_probe,
+                        train_seconds=sum(r["seconds"] for r in run.metrics))
+            run.probe_rows.append(prow)
+            _write_rows(out / PROBE_NAME, run.probe_rows)
+        if done % checkpoint_every == 0 or done == epochs:
+            if d.main:
+                _write_rows(out / METRICS_NAME, run.metrics)
+                save_checkpoint(out / CHECKPOINT_NAME, model, run.cfg, run.ds.fingerprint, done, run.optimizer,
+                                run.seed)
+            saved = done
+
+
+def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, bar: tqdm) -> dict[str, Any]:
+    """One epoch over the shuffled training set (this process's share of every batch); its
+    metrics row (losses averaged over all processes' sequences)."""
+    cfg, ds, d, dev = run.cfg, run.ds, run.d, run.dev
+    run.net.train()
     N, T, B = len(ds), ds.T, cfg.batch_size
-    perm = torch.randperm(N, generator=torch.Generator().manual_seed(_epoch_seed(seed, epoch)))
-    torch.manual_seed(_epoch_seed(seed, epoch, d.rank))  # the intention's noise
+    perm = torch.randperm(N, generator=torch.Generator().manual_seed(_epoch_seed(run.seed, epoch)))
+    torch.manual_seed(_epoch_seed(run.seed, epoch, d.rank))  # the intention's noise
     sums = torch.zeros(6, dtype=torch.float64)  # loss, vision, motor, kl, sequences, layout
     t0 = time.perf_counter()
     teacher = cfg.teacher_weight_at(epoch)
@@ -502,25 +553,8 @@ def _train_epoch(
                 continue  # every process needs a share
             batch = batch[d.rank :: d.world]
         idx = batch.sort().values
-        frames = frames_to_tensor(ds.images[idx.numpy()]).to(dev, non_blocking=True)
-        motor = motor_all[idx].to(dev, non_blocking=True)
-        layout = None if layout_all is None else layout_all[idx].to(dev)
-        lr_factor = set_learning_rate(optimizer, cfg, epoch * batches + b)
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.autocast_bf16):
-            losses = net(frames, motor, idx.to(dev), layout, teacher)
-        optimizer.zero_grad(set_to_none=True)
-        losses.loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        finite = torch.tensor(float(torch.isfinite(losses.loss) and torch.isfinite(grad_norm)), device=dev)
-        if d.world > 1:
-            dist.all_reduce(finite, op=dist.ReduceOp.MIN)
-        if finite.item() < 1:
-            raise NonFiniteLossError(
-                f"non-finite loss or gradient at epoch {epoch + 1}, batch {b + 1} "
-                f"(loss {losses.loss.item():.4g}, vision {losses.vision.item():.4g}, motor {losses.motor.item():.4g}, "
-                f"kl {losses.kl.item():.4g})"
-            )
-        optimizer.step()
+        lr_factor = set_learning_rate(run.optimizer, cfg, epoch * batches + b)
+        losses = _train_step(run, idx, motor_all, teacher, f"epoch {epoch + 1}, batch {b + 1}")
         n = len(idx)
         lb = 0.0 if losses.layout is None else losses.layout.item()
         sums += torch.tensor([losses.loss.item() * n, losses.vision.item() * n, losses.motor.item() * n,
@@ -549,6 +583,31 @@ def _train_epoch(
         "teacher_weight": teacher,
         "lr_factor": lr_factor,
     }
-    if layout_all is not None:
+    if run.layout_all is not None:
         row["layout"] = sums[5].item() / n
     return row
+
+
+def _train_step(run: _Run, idx: torch.Tensor, motor_all: torch.Tensor, teacher: float, where: str) -> Losses:
+    """One update on the sequences ``idx``: the loss, its backward pass, the gradient-norm clip
+    and the optimiser step; a non-finite loss or gradient (on any process) stops it first."""
+    cfg, dev = run.cfg, run.dev
+    frames = frames_to_tensor(run.ds.images[idx.numpy()]).to(dev, non_blocking=True)
+    motor = motor_all[idx].to(dev, non_blocking=True)
+    layout = None if run.layout_all is None else run.layout_all[idx].to(dev)
+    with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.autocast_bf16):
+        losses = run.net(frames, motor, idx.to(dev), layout, teacher)
+    run.optimizer.zero_grad(set_to_none=True)
+    losses.loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), cfg.grad_clip)
+    finite = torch.tensor(float(torch.isfinite(losses.loss) and torch.isfinite(grad_norm)), device=dev)
+    if run.d.world > 1:
+        dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+    if finite.item() < 1:
+        raise NonFiniteLossError(
+            f"non-finite loss or gradient at {where} "
+            f"(loss {losses.loss.item():.4g}, vision {losses.vision.item():.4g}, motor {losses.motor.item():.4g}, "
+            f"kl {losses.kl.item():.4g})"
+        )
+    run.optimizer.step()
+    return losses
