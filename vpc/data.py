@@ -207,86 +207,15 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
             names the file, and the episodes where it is theirs.
     """
     path = Path(path)
-    if path.is_dir():
-        inside = ", ".join(p.name for p in sorted(path.glob("*.h5"))[:3])
-        raise DatasetError(f"dataset {path} is a directory; a dataset is one .h5 file written by vpc-stack collect"
-                           + (f" (this directory holds {inside})" if inside else ""))
-    if not path.is_file():
-        raise DatasetError(f"dataset {path} does not exist; collect it first (vpc-stack collect)")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise DatasetError(f"dataset {path} is not a readable HDF5 file ({e}); re-collect it") from e
+    f = _open(path)
     with f, _readable(path, "its root"):
-        attrs = {k: _plain(v) for k, v in f.attrs.items()}
-        missing = [k for k in REQUIRED_ROOT_ATTRS if k not in attrs]
-        if missing:
-            raise DatasetError(f"dataset {path} lacks root attribute(s) {', '.join(missing)}; re-collect it")
-        if attrs["version"] not in DATASET_VERSIONS:
-            raise DatasetError(
-                f"dataset {path} has layout version {_short(attrs['version'])}, but this code reads version "
-                f"{', '.join(map(str, DATASET_VERSIONS))}; re-collect it with this code (vpc-stack collect)"
-            )
+        attrs = _root_attrs(f, path, expect_image_size)
         T, S = int(attrs["T"]), int(attrs["image_size"])
         names_j = [str(x) for x in attrs["joint_names"]]
         ranges = np.asarray(attrs["joint_ranges"], dtype=np.float64)
-        if ranges.shape != (len(names_j), 2):
-            raise DatasetError(
-                f"dataset {path}: joint_ranges has shape {ranges.shape}, expected ({len(names_j)}, 2)"
-            )
-        if expect_image_size is not None and S != expect_image_size:
-            raise DatasetError(
-                f"dataset {path} has image_size {S}, but the model needs {expect_image_size}x{expect_image_size} frames"
-            )
-        if "episodes" not in f or not isinstance(f["episodes"], h5py.Group):
-            raise DatasetError(f"dataset {path} has no /episodes group")
-        group = f["episodes"]
-        try:
-            names = sorted(group.keys(), key=int)
-        except ValueError as e:
-            raise DatasetError(f"dataset {path}: episode names must be decimal indices ({e})") from e
-        if not names:
-            raise DatasetError(f"dataset {path} has no episodes")
-        N, J = len(names), len(names_j)
-        frames = np.zeros((N, T, S, S, 3), np.uint8)
-        joints = np.empty((N, T, J), np.float32)
-        goals, success = [], np.zeros(N, bool)
-        has_blocks = True
-        for name in names:
-            with _readable(path, f"episode {name}"):
-                has_blocks = has_blocks and "blocks" in group[name]
-        blocks0 = np.zeros((N if has_blocks else 0, 3, 3), np.float32)
-        finite_blocks = np.ones(N, bool)
-        for i, name in enumerate(names):
-            with _readable(path, f"episode {name}"):
-                ep = group[name]
-                for key in ("images", "joints"):
-                    if key not in ep:
-                        raise DatasetError(f"dataset {path}: episode {name} lacks '{key}'")
-                if ep["images"].shape != (T, S, S, 3) or ep["images"].dtype != np.uint8:
-                    raise DatasetError(
-                        f"dataset {path}: episode {name} images are {ep['images'].dtype} {ep['images'].shape}, "
-                        f"expected uint8 {(T, S, S, 3)} (root T={T}, image_size={S})"
-                    )
-                if ep["joints"].shape != (T, J):
-                    raise DatasetError(
-                        f"dataset {path}: episode {name} joints have shape {ep['joints'].shape}, expected {(T, J)}"
-                    )
-                if images:
-                    frames[i] = ep["images"][()]
-                joints[i] = ep["joints"][()]
-                if has_blocks:
-                    b = ep["blocks"]
-                    if b.ndim != 3 or b.shape[1:] != (3, 7):
-                        raise DatasetError(
-                            f"dataset {path}: episode {name} blocks have shape {b.shape}, expected (T, 3, 7)"
-                        )
-                    poses = b[()]
-                    finite_blocks[i] = np.isfinite(poses).all()
-                    blocks0[i] = poses[0, :, :3]
-                goals.append(str(_plain(ep.attrs.get("goal", ""))))
-                success[i] = bool(ep.attrs.get("success", True))
-    _check_values(path, names, joints, ranges, names_j, finite_blocks)
+        names = _episode_names(f, path)
+        eps = _read_episodes(path, f["episodes"], names, T, S, len(names_j), images)
+    _check_values(path, names, eps.joints, ranges, names_j, eps.finite_blocks)
     fp = Fingerprint(
         {
             "T": T,
@@ -294,13 +223,121 @@ def read_dataset(path: str | Path, expect_image_size: int | None = None, images:
             "joint_names": names_j,
             "joint_ranges": np.round(ranges, 9).tolist(),
             "split": str(attrs.get("split", "")),
-            "n_episodes": N,
+            "n_episodes": len(names),
             "episode_names": _digest(names),
-            "joints_sha256": hashlib.sha256(joints.tobytes()).hexdigest()[:16],
-            "joints_moments": joints_moments(joints),
+            "joints_sha256": hashlib.sha256(eps.joints.tobytes()).hexdigest()[:16],
+            "joints_moments": joints_moments(eps.joints),
         }
     )
-    return EpisodeSet(frames, joints, goals, names, attrs, fp, path, success, blocks0)
+    return EpisodeSet(eps.frames, eps.joints, eps.goals, names, attrs, fp, path, eps.success, eps.blocks0)
+
+
+def _open(path: Path) -> h5py.File:
+    """The dataset file, open for reading; a missing file, a directory or a non-HDF5 file is a
+    :class:`DatasetError` that says what to do."""
+    if path.is_dir():
+        inside = ", ".join(p.name for p in sorted(path.glob("*.h5"))[:3])
+        raise DatasetError(f"dataset {path} is a directory; a dataset is one .h5 file written by vpc-stack collect"
+                           + (f" (this directory holds {inside})" if inside else ""))
+    if not path.is_file():
+        raise DatasetError(f"dataset {path} does not exist; collect it first (vpc-stack collect)")
+    try:
+        return h5py.File(path, "r")
+    except OSError as e:
+        raise DatasetError(f"dataset {path} is not a readable HDF5 file ({e}); re-collect it") from e
+
+
+def _root_attrs(f: h5py.File, path: Path, expect_image_size: int | None) -> dict[str, Any]:
+    """The root attributes (JSON-friendly), checked: the required ones, the layout version,
+    the joint ranges' shape and the image size the caller expects."""
+    attrs = {k: _plain(v) for k, v in f.attrs.items()}
+    missing = [k for k in REQUIRED_ROOT_ATTRS if k not in attrs]
+    if missing:
+        raise DatasetError(f"dataset {path} lacks root attribute(s) {', '.join(missing)}; re-collect it")
+    if attrs["version"] not in DATASET_VERSIONS:
+        raise DatasetError(
+            f"dataset {path} has layout version {_short(attrs['version'])}, but this code reads version "
+            f"{', '.join(map(str, DATASET_VERSIONS))}; re-collect it with this code (vpc-stack collect)"
+        )
+    n_joints = len(attrs["joint_names"])
+    ranges = np.asarray(attrs["joint_ranges"], dtype=np.float64)
+    if ranges.shape != (n_joints, 2):
+        raise DatasetError(f"dataset {path}: joint_ranges has shape {ranges.shape}, expected ({n_joints}, 2)")
+    S = int(attrs["image_size"])
+    if expect_image_size is not None and S != expect_image_size:
+        raise DatasetError(
+            f"dataset {path} has image_size {S}, but the model needs {expect_image_size}x{expect_image_size} frames"
+        )
+    return attrs
+
+
+def _episode_names(f: h5py.File, path: Path) -> list[str]:
+    """The subgroups of ``/episodes``, in numeric order (at least one)."""
+    if "episodes" not in f or not isinstance(f["episodes"], h5py.Group):
+        raise DatasetError(f"dataset {path} has no /episodes group")
+    try:
+        names = sorted(f["episodes"].keys(), key=int)
+    except ValueError as e:
+        raise DatasetError(f"dataset {path}: episode names must be decimal indices ({e})") from e
+    if not names:
+        raise DatasetError(f"dataset {path} has no episodes")
+    return names
+
+
+@dataclass
+class _Episodes:
+    """The per-episode arrays of a dataset, as :func:`read_dataset` reads them."""
+
+    frames: np.ndarray
+    joints: np.ndarray
+    goals: list[str]
+    success: np.ndarray
+    blocks0: np.ndarray
+    finite_blocks: np.ndarray
+
+
+def _read_episodes(path: Path, group: h5py.Group, names: list[str], T: int, S: int, J: int,
+                   images: bool) -> _Episodes:
+    """Every episode's arrays, their shapes checked against the root's ``T``, ``image_size``
+    and joint count; the frames only where ``images``; the blocks only if every episode has them."""
+    N = len(names)
+    has_blocks = True
+    for name in names:
+        with _readable(path, f"episode {name}"):
+            has_blocks = has_blocks and "blocks" in group[name]
+    out = _Episodes(np.zeros((N, T, S, S, 3), np.uint8), np.empty((N, T, J), np.float32), [], np.zeros(N, bool),
+                    np.zeros((N if has_blocks else 0, 3, 3), np.float32), np.ones(N, bool))
+    for i, name in enumerate(names):
+        with _readable(path, f"episode {name}"):
+            ep = group[name]
+            _check_episode(path, name, ep, T, S, J)
+            if images:
+                out.frames[i] = ep["images"][()]
+            out.joints[i] = ep["joints"][()]
+            if has_blocks:
+                b = ep["blocks"]
+                if b.ndim != 3 or b.shape[1:] != (3, 7):
+                    raise DatasetError(f"dataset {path}: episode {name} blocks have shape {b.shape}, expected (T, 3, 7)")
+                poses = b[()]
+                out.finite_blocks[i] = np.isfinite(poses).all()
+                out.blocks0[i] = poses[0, :, :3]
+            out.goals.append(str(_plain(ep.attrs.get("goal", ""))))
+            out.success[i] = bool(ep.attrs.get("success", True))
+    return out
+
+
+def _check_episode(path: Path, name: str, ep: h5py.Group, T: int, S: int, J: int) -> None:
+    """An episode has ``images`` uint8 ``(T, S, S, 3)`` and ``joints`` ``(T, J)``."""
+    for key in ("images", "joints"):
+        if key not in ep:
+            raise DatasetError(f"dataset {path}: episode {name} lacks '{key}'")
+    if ep["images"].shape != (T, S, S, 3) or ep["images"].dtype != np.uint8:
+        raise DatasetError(
+            f"dataset {path}: episode {name} images are {ep['images'].dtype} {ep['images'].shape}, "
+            f"expected uint8 {(T, S, S, 3)} (root T={T}, image_size={S})"
+        )
+    if ep["joints"].shape != (T, J):
+        raise DatasetError(f"dataset {path}: episode {name} joints have shape {ep['joints'].shape}, expected {(T, J)}")
 
 
 def _check_values(path: Path, names: list[str], joints: np.ndarray, ranges: np.ndarray, joint_names: list[str],

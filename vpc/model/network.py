@@ -31,7 +31,7 @@ Planning (error regression) uses the same pieces on a batch of intentions, e.g.:
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
@@ -258,24 +258,10 @@ class VPCNetwork(nn.Module):
         if P > steps:
             raise ModelInputError(f"the prefix ({P} steps) is longer than the rollout ({steps} steps)")
         keep = lambda name: record is None or name in record  # noqa: E731
-        keep_step = lambda t: True  # noqa: E731
-        if keep_steps is not None:
-            kept = {int(t) for t in keep_steps}
-            if not kept or min(kept) < 0 or max(kept) >= steps:
-                raise ModelInputError(f"keep_steps must be non-empty steps in 0..{steps - 1}, got {sorted(kept)}")
-            if keep("inputs") or keep("input_motor"):
-                raise ModelInputError("keep_steps keeps predictions only: pass a record without inputs/input_motor")
-            keep_step = kept.__contains__
+        keep_step = _kept_steps(keep_steps, steps, keep("inputs") or keep("input_motor"))
         keep_inputs = keep("inputs") or keep("input_motor")
         state = self.initial(s0)
-        bg = None
-        if self.config.background_memory:
-            size = self.config.image_size
-            if self.config.memory_init == "observed" and P > 0:
-                bg = prefix_frames[:, 0].to(s0.dtype).expand(B, -1, -1, -1).contiguous()
-            else:
-                bg = s0.new_zeros(B, 3, size, size)
-        pred = self.predict(state, bg)
+        pred = self.predict(state, self._initial_memory(s0, prefix_frames))
         preds, inputs, input_motor = [pred] if keep_step(0) else [], [], []
         for t in range(steps - 1):
             if t < P:
@@ -297,19 +283,17 @@ class VPCNetwork(nn.Module):
             pred = self.predict(state, pred.background)
             if keep_step(t + 1):
                 preds.append(pred)
-        stack = lambda xs: None if xs[0] is None else torch.stack(xs, 1)  # noqa: E731
-        out = {
-            f.name: stack([getattr(p, f.name) for p in preds]) if keep(f.name) else None
-            for f in fields(StepPrediction)
-        }
-        for name, xs, like in (("inputs", inputs, pred.frame), ("input_motor", input_motor, pred.motor_logp)):
-            if not keep(name):
-                out[name] = None
-            elif xs:
-                out[name] = torch.stack(xs, 1)
-            else:
-                out[name] = like.new_zeros(B, 0, *like.shape[1:])
-        return Rollout(**out)
+        return _stacked(preds, {"inputs": inputs, "input_motor": input_motor}, keep, B)
+
+    def _initial_memory(self, s0: Tensor, prefix_frames: Tensor | None) -> Tensor | None:
+        """bg_0 for a batch of ``s0``: the first observed frame (``memory_init="observed"`` with
+        a prefix), else grey (0); None without the background memory."""
+        if not self.config.background_memory:
+            return None
+        if self.config.memory_init == "observed" and prefix_frames is not None and prefix_frames.shape[1] > 0:
+            return prefix_frames[:, 0].to(s0.dtype).expand(s0.shape[0], -1, -1, -1).contiguous()
+        size = self.config.image_size
+        return s0.new_zeros(s0.shape[0], 3, size, size)
 
     def generate(self, s0: Tensor, steps: int, observed_frames: Tensor | None = None,
                  observed_motor: Tensor | None = None) -> Rollout:
@@ -424,3 +408,38 @@ class VPCNetwork(nn.Module):
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+def _kept_steps(keep_steps: Collection[int] | None, steps: int, keeps_inputs: bool) -> Callable[[int], bool]:
+    """Whether :meth:`VPCNetwork.rollout` keeps step t's prediction (every step without
+    ``keep_steps``); ``keep_steps`` must be non-empty steps in ``0..steps-1``, and cannot go
+    with recorded inputs."""
+    if keep_steps is None:
+        return lambda t: True
+    kept = {int(t) for t in keep_steps}
+    if not kept or min(kept) < 0 or max(kept) >= steps:
+        raise ModelInputError(f"keep_steps must be non-empty steps in 0..{steps - 1}, got {sorted(kept)}")
+    if keeps_inputs:
+        raise ModelInputError("keep_steps keeps predictions only: pass a record without inputs/input_motor")
+    return kept.__contains__
+
+
+def _stacked(preds: list[StepPrediction], inputs: dict[str, list[Tensor]], keep: Callable[[str], bool],
+             B: int) -> Rollout:
+    """The :class:`Rollout` of the kept steps' predictions and the fed inputs, each stacked on
+    the time axis (dim 1); a field not kept is None, inputs of a rollout without fed steps are
+    empty ``(B, 0, ...)``."""
+    stack = lambda xs: None if xs[0] is None else torch.stack(xs, 1)  # noqa: E731
+    out = {f.name: stack([getattr(p, f.name) for p in preds]) if keep(f.name) else None
+           for f in fields(StepPrediction)}
+    last = preds[-1] if preds else None
+    for name, like_field in (("inputs", "frame"), ("input_motor", "motor_logp")):
+        xs = inputs[name]
+        if not keep(name):
+            out[name] = None
+        elif xs:
+            out[name] = torch.stack(xs, 1)
+        else:
+            like = getattr(last, like_field)
+            out[name] = like.new_zeros(B, 0, *like.shape[1:])
+    return Rollout(**out)
