@@ -301,3 +301,17 @@ def test_layout_warm_start_lowers_the_readout_loss_before_training(data, tmp_pat
         pretrain_layout(_model(data, intention="free"), data, lay, 1, 1e-3, 0, False)
     r = train(data, tmp_path / "run", VPCConfig.from_preset("tiny", layout_pretrain_steps=5), 1, progress=False)
     assert np.isfinite(r.metrics[-1]["layout"])
+
+
+def test_the_default_config_is_its_preset():
+    """VPCConfig() is VPCConfig.from_preset(DEFAULT_PRESET), every field (the encoder recipe
+    included), and every preset sets the encoder recipe, so no preset inherits another's."""
+    from vpc.config import CONV_ENCODER, DEFAULT_PRESET, ENCODER_FIELDS, PRESETS, SHIPPED_ENCODER
+
+    assert VPCConfig() == VPCConfig.from_preset(DEFAULT_PRESET) and VPCConfig().preset == DEFAULT_PRESET
+    assert VPCConfig().encoder == "roles" and VPCConfig().to_dict() == VPCConfig.from_preset("cpu").to_dict()
+    for name, row in PRESETS.items():
+        cfg = VPCConfig.from_preset(name)
+        assert {k: getattr(cfg, k) for k in ENCODER_FIELDS} == {k: row[k] for k in ENCODER_FIELDS}, name
+    assert VPCConfig.from_preset("tiny").encoder == VPCConfig.from_preset("paper").encoder == CONV_ENCODER["encoder"]
+    assert VPCConfig.from_preset("shipped").encoder == SHIPPED_ENCODER["encoder"]

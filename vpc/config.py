@@ -7,9 +7,12 @@ training sequences, sequence length) that :func:`vpc.train` fills in from the da
 The checkpoint stores it (``config.json`` beside it), and :func:`vpc.load` rebuilds the same
 network from it.
 
-A preset sets the sizes (:data:`SIZE_FIELDS`); :data:`PRESETS` holds them, one row per preset,
-and the size fields' defaults are the row of :data:`DEFAULT_PRESET` (``cpu``). The ``cpu`` row
-also carries the shipped model's encoder recipe (:data:`SHIPPED_ENCODER`).
+A preset is a recipe: it sets the sizes (:data:`SIZE_FIELDS`) and the encoder recipe
+(:data:`ENCODER_FIELDS`), and may set other fields; :data:`PRESETS` holds them, one row per
+preset, and the fields' defaults are the row of :data:`DEFAULT_PRESET` (``cpu``), so that
+``VPCConfig()`` is ``VPCConfig.from_preset("cpu")``. The ``cpu`` row carries the shipped model's
+encoder recipe (:data:`SHIPPED_ENCODER`), ``paper`` and ``tiny`` the plain convolutional
+encoder (:data:`CONV_ENCODER`).
 
 The ``cpu`` preset doubles the paper's batch: on 2 CPU cores a training step is dominated by a
 per-time-step cost that does not grow with the batch (small convolutions' backward passes), so
@@ -39,21 +42,29 @@ SIZE_FIELDS = (
     "batch_size",
 )
 
+#: The encoder recipe's fields, which every preset sets too.
+ENCODER_FIELDS = ("encoder", "layout_pretrain_steps", "layout_pretrain_lr", "lr_encoder")
+
 #: Fields filled from the training data by :meth:`VPCConfig.with_data`.
 DATA_FIELDS = ("n_sequences", "seq_len", "motor_range", "motor_sigma")
 
 #: The encoder recipe of the shipped model (docs/training.md, finding 7), part of the ``cpu``
 #: preset: the role encoder, warm-started on the layout read-out for 2,000 steps, then frozen
-#: (a tiny lr keeps it the layout reader it was warm-started as). The encoder fields' defaults
-#: (and the ``paper`` and ``tiny`` presets; ``tiny`` for the tests' speed) keep the plain
-#: convolutional encoder.
+#: (a tiny lr keeps it the layout reader it was warm-started as).
 SHIPPED_ENCODER: dict[str, Any] = dict(
     encoder="roles", layout_pretrain_steps=2000, layout_pretrain_lr=5e-3, lr_encoder=1e-6,
 )
+#: The plain convolutional encoder, trained with the network (no warm start): the ``paper`` and
+#: ``tiny`` presets' (``tiny`` for the tests' speed).
+CONV_ENCODER: dict[str, Any] = dict(encoder="conv", layout_pretrain_steps=0, layout_pretrain_lr=2e-3, lr_encoder=0.0)
 
 
 def _row(*sizes: Any, **recipe: Any) -> dict[str, Any]:
-    """One preset: the values of :data:`SIZE_FIELDS` in their order, then other fields."""
+    """One preset: the values of :data:`SIZE_FIELDS` in their order, then the encoder recipe
+    (every one of :data:`ENCODER_FIELDS`) and other fields."""
+    missing = [k for k in ENCODER_FIELDS if k not in recipe]
+    if missing:
+        raise ConfigError(f"a preset row needs every encoder field; missing {', '.join(missing)}")
     return {**dict(zip(SIZE_FIELDS, sizes, strict=True)), **recipe}
 
 
@@ -61,19 +72,19 @@ def _row(*sizes: Any, **recipe: Any) -> dict[str, Any]:
 PRESETS: dict[str, dict[str, Any]] = {
     # SIZE_FIELDS: visual_channels, recurrent_kernel, motor_units, integration_units,
     #              head_hidden, encoder_channels, encoder_hidden, batch_size
-    "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10),
+    "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10, **CONV_ENCODER),
     "cpu": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER),
     # the shipped model's recipe in one run: the cpu row with the block pixels weighted in the
     # vision loss (and the background memory starting from the first observed frame, the
     # default) from the first epoch, instead of a chain of branches
     "shipped": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER,
                     vision_colour_weight=20.0, memory_init="observed"),
-    "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10),
+    "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10, **CONV_ENCODER),
 }
 
-#: The preset of ``VPCConfig()`` and ``vpc-stack train``; its row gives the size defaults.
+#: The preset of ``VPCConfig()`` and ``vpc-stack train``; its row gives the fields' defaults.
 DEFAULT_PRESET = "cpu"
-_SIZES = PRESETS[DEFAULT_PRESET]
+_DEFAULT_ROW = PRESETS[DEFAULT_PRESET]
 
 
 @dataclass(frozen=True)
@@ -248,16 +259,16 @@ class VPCConfig:
     """
 
     preset: str = DEFAULT_PRESET
-    # sizes: the default preset's row of PRESETS
-    visual_channels: tuple[int, ...] = _SIZES["visual_channels"]
-    recurrent_kernel: int = _SIZES["recurrent_kernel"]
-    motor_units: tuple[int, ...] = _SIZES["motor_units"]
-    integration_units: int = _SIZES["integration_units"]
-    head_hidden: int = _SIZES["head_hidden"]
-    encoder_channels: tuple[int, ...] = _SIZES["encoder_channels"]
-    encoder_hidden: int = _SIZES["encoder_hidden"]
-    encoder: str = "conv"
-    lr_encoder: float = 0.0
+    # sizes (and below, the encoder recipe): the default preset's row of PRESETS
+    visual_channels: tuple[int, ...] = _DEFAULT_ROW["visual_channels"]
+    recurrent_kernel: int = _DEFAULT_ROW["recurrent_kernel"]
+    motor_units: tuple[int, ...] = _DEFAULT_ROW["motor_units"]
+    integration_units: int = _DEFAULT_ROW["integration_units"]
+    head_hidden: int = _DEFAULT_ROW["head_hidden"]
+    encoder_channels: tuple[int, ...] = _DEFAULT_ROW["encoder_channels"]
+    encoder_hidden: int = _DEFAULT_ROW["encoder_hidden"]
+    encoder: str = _DEFAULT_ROW["encoder"]
+    lr_encoder: float = _DEFAULT_ROW["lr_encoder"]
     # geometry
     image_size: int = 64
     view_size: int = 32
@@ -279,7 +290,7 @@ class VPCConfig:
     prefix_len: int = 5
     teacher_weight: float = 0.1
     # training
-    batch_size: int = _SIZES["batch_size"]
+    batch_size: int = _DEFAULT_ROW["batch_size"]
     lr: float = 2e-3
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
@@ -288,8 +299,8 @@ class VPCConfig:
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
     layout_weight: float = 1000.0
-    layout_pretrain_steps: int = 0
-    layout_pretrain_lr: float = 2e-3
+    layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]
+    layout_pretrain_lr: float = _DEFAULT_ROW["layout_pretrain_lr"]
     optimizer: str = "adamw"
     warmup_updates: int = 40
     feedback_grad: bool = True
