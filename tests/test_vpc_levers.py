@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -315,3 +316,28 @@ def test_the_default_config_is_its_preset():
         assert {k: getattr(cfg, k) for k in ENCODER_FIELDS} == {k: row[k] for k in ENCODER_FIELDS}, name
     assert VPCConfig.from_preset("tiny").encoder == VPCConfig.from_preset("paper").encoder == CONV_ENCODER["encoder"]
     assert VPCConfig.from_preset("shipped").encoder == SHIPPED_ENCODER["encoder"]
+
+
+def test_the_config_has_three_parts_and_reads_flat():
+    """Architecture, recipe and data partition the fields; each reads as a config attribute,
+    to_dict is flat (the stored format) and round-trips, and a change lands in its part."""
+    import pickle
+
+    from vpc.config import FIELD_NAMES, FIELDS, PARTS, Architecture, DataFields, Recipe
+
+    names = [f.name for part in PARTS.values() for f in dataclasses.fields(part)]
+    assert len(names) == len(set(names)) and set(FIELD_NAMES) == {"preset", *names}
+    assert {f.name for f in dataclasses.fields(DataFields)} == set(vpc.config.DATA_FIELDS)
+    cfg = VPCConfig.from_preset("tiny").with_data(3, 10, [[0.0, 1.0]] * 8, [0.1] * 8)
+    assert isinstance(cfg.architecture, Architecture) and isinstance(cfg.recipe, Recipe)
+    assert cfg.lr == cfg.recipe.lr and cfg.visual_channels == cfg.architecture.visual_channels == (4, 4, 8)
+    assert cfg.n_sequences == cfg.data.n_sequences == 3
+    assert list(cfg.to_dict()) == list(FIELD_NAMES) and VPCConfig.from_dict(cfg.to_dict()) == cfg
+    faster = cfg.replace(lr=1e-3)
+    assert faster.recipe.lr == 1e-3 and faster.architecture == cfg.architecture and faster.data == cfg.data
+    assert pickle.loads(pickle.dumps(cfg)) == cfg
+    with pytest.raises(AttributeError, match="no field 'lrr'"):
+        cfg.lrr
+    with pytest.raises(ConfigError, match="recipe must be a Recipe"):
+        VPCConfig(recipe=cfg.architecture)
+    assert len(FIELDS) == len(names)

@@ -255,7 +255,7 @@ def test_every_numeric_config_field_has_a_range_checked_when_built():
     or NaN (in one entry of a tuple field) is a ConfigError naming the field."""
     from vpc.config import RANGES
 
-    numeric = [f.name for f in dataclasses.fields(vpc.VPCConfig) if f.type not in ("str", "bool")]
+    numeric = [f.name for f in vpc.config.FIELDS if f.type not in ("str", "bool")]
     assert sorted(numeric) == sorted(RANGES)
     base = vpc.VPCConfig.from_preset("tiny").with_data(4, 10, [[0.0, 1.0]] * 8, [0.01] * 8).to_dict()
     for name in numeric:

@@ -1,11 +1,13 @@
 """The model/training config and its presets.
 
-One frozen dataclass holds everything that defines a trained model: the layer sizes (set by a
-*preset*), the behaviour flags of the paper's ablations and of our intention variants, the
-training hyper-parameters and the data-derived fields (motor encoding ranges, number of
-training sequences, sequence length) that :func:`vpc.train` fills in from the dataset.
-The checkpoint stores it (``config.json`` beside it), and :func:`vpc.load` rebuilds the same
-network from it.
+:class:`VPCConfig` holds everything that defines a trained model, in three frozen parts: the
+network's :class:`Architecture` (layer sizes, the encoder, geometry, the intention and the
+behaviour flags of the paper's ablations and of our intention variants), the training
+:class:`Recipe` (optimiser, loss weights, schedule) and the :class:`DataFields` that
+:func:`vpc.train` fills in from the dataset (number of training sequences, sequence length, the
+motor encoding's ranges and sigmas). Every field also reads as an attribute of the config, and
+it is stored flat (one key per field): the checkpoint stores it (``config.json`` beside it), and
+:func:`vpc.load` rebuilds the same network from it.
 
 A preset is a recipe: it sets the sizes (:data:`SIZE_FIELDS`) and the encoder recipe
 (:data:`ENCODER_FIELDS`), and may set other fields; :data:`PRESETS` holds them, one row per
@@ -162,8 +164,9 @@ def range_problem(name: str, value: Any, flag: str | None = None) -> str | None:
 
 
 @dataclass(frozen=True)
-class VPCConfig:
-    """Everything that defines a VPC network and its training.
+class Architecture:
+    """The network's architecture: what its parameters' shapes and its forward pass depend on
+    (besides :class:`DataFields`). Validated as part of a :class:`VPCConfig`.
 
     Sizes (per preset):
         visual_channels: feature maps of the 3 ConvLSTM layers of each stream's visual pathway.
@@ -176,7 +179,6 @@ class VPCConfig:
             :class:`vpc.model.intention.IntentionEncoder`), ``"keypoints"`` (spatial-softmax
             keypoints, :class:`vpc.model.intention.KeypointEncoder`) or ``"roles"`` (keypoints
             with channel-symmetric role attention, :class:`vpc.model.role_encoder.RoleEncoder`).
-        lr_encoder: learning rate of the amortised encoder and the layout read-out (0: ``lr``).
 
     Fixed geometry:
         image_size: side of the input/predicted frames (64 in the paper and the datasets).
@@ -191,9 +193,7 @@ class VPCConfig:
         s0_dim: dimension of s0 (an information bottleneck when small).
         stochastic: False = the paper's deterministic ablation (s0 = mu, KL with sigma fixed to 1).
         sigma_floor: lower bound on every sigma (sigma = floor + exp(raw)).
-        posterior_sigma_init: initial sigma of the prior and of the free posteriors (paper: 1).
         learn_prior: learn the shared prior's mu and sigma (paper) or keep N(0, I).
-        beta: KL weight of the loss L = L_v + L_m + beta * KL.
 
     Behaviour:
         background_memory: False = the paper's ablation (no memory, no read-memory input).
@@ -207,10 +207,59 @@ class VPCConfig:
         observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
             input (blending starts at t = prefix_len); False = paper-exact (prefix only in the loss).
         prefix_len: Tg, the number of observed steps (5).
-        teacher_weight: weight of the target in the closed-loop input blend (0.1: 0.9 own + 0.1 target).
 
-    Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
-    (network weights only), grad_clip (global gradient-norm clip).
+    Motor encoding: motor_margin (fraction of the range the reference points extend beyond the
+    training data's on each side).
+
+    Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
+    ``min_zoom`` and the initial-state map (see :mod:`vpc.model.network`).
+    ``observe_prefix=True`` and ``intention="amortised"`` are the defaults because that variant
+    planned best of the three trained with the same budget (prefix as input or only in the loss
+    with free posteriors, amortised; ``bench/planning_quality.py``, docs/planning_quality.md,
+    README "Which variant is the default").
+    """
+
+    # sizes (and the encoder): the default preset's row of PRESETS
+    visual_channels: tuple[int, ...] = _DEFAULT_ROW["visual_channels"]
+    recurrent_kernel: int = _DEFAULT_ROW["recurrent_kernel"]
+    motor_units: tuple[int, ...] = _DEFAULT_ROW["motor_units"]
+    integration_units: int = _DEFAULT_ROW["integration_units"]
+    head_hidden: int = _DEFAULT_ROW["head_hidden"]
+    encoder_channels: tuple[int, ...] = _DEFAULT_ROW["encoder_channels"]
+    encoder_hidden: int = _DEFAULT_ROW["encoder_hidden"]
+    encoder: str = _DEFAULT_ROW["encoder"]
+    # geometry
+    image_size: int = 64
+    view_size: int = 32
+    n_joints: int = 8
+    n_refs: int = 10
+    min_zoom: float = 0.25
+    # intention
+    intention: str = "amortised"
+    s0_dim: int = 16
+    stochastic: bool = True
+    sigma_floor: float = 0.0
+    learn_prior: bool = True
+    # behaviour
+    background_memory: bool = True
+    memory_init: str = "observed"
+    observe_prefix: bool = True
+    prefix_len: int = 5
+    # motor encoding
+    motor_margin: float = 0.2
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How the network is trained: the optimiser, the loss weights and the schedule (the
+    training levers). Validated as part of a :class:`VPCConfig`.
+
+    Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), lr_encoder
+    (the amortised encoder and the layout read-out; 0: ``lr``), weight_decay (network weights
+    only), grad_clip (global gradient-norm clip), posterior_sigma_init (initial sigma of the
+    prior and of the free posteriors; paper: 1), beta (KL weight of L = L_v + L_m + beta KL),
+    teacher_weight (weight of the target in the closed-loop input blend; 0.1: 0.9 own + 0.1
+    target).
 
     Training levers (docs/training.md; each field's paper setting is in :data:`PAPER_TRAINING`).
     The defaults are the recipe that learnt in the comparison of docs/training.md (motor weight
@@ -244,57 +293,18 @@ class VPCConfig:
         autocast_bf16: run the training forward/backward under CPU/CUDA bfloat16 autocast. It pays
             only where the CPU computes bf16 natively (AMX / AVX512-BF16) or on a GPU: on an AVX2
             CPU it is emulated, 4.3x slower than float32 (training warns; docs/training.md).
-
-    Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
-    ``min_zoom`` and the initial-state map (see :mod:`vpc.model.network`).
-    ``observe_prefix=True`` and ``intention="amortised"`` are the defaults because that variant
-    planned best of the three trained with the same budget (prefix as input or only in the loss
-    with free posteriors, amortised; ``bench/planning_quality.py``, docs/planning_quality.md,
-    README "Which variant is the default").
-
-    Data-derived (filled by :meth:`with_data`): n_sequences (training sequences, one free
-    posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the training data),
-    motor_margin (fraction of the range the reference points extend beyond it on each side),
-    motor_sigma (per-joint sigma of the sparse encoding).
     """
 
-    preset: str = DEFAULT_PRESET
-    # sizes (and below, the encoder recipe): the default preset's row of PRESETS
-    visual_channels: tuple[int, ...] = _DEFAULT_ROW["visual_channels"]
-    recurrent_kernel: int = _DEFAULT_ROW["recurrent_kernel"]
-    motor_units: tuple[int, ...] = _DEFAULT_ROW["motor_units"]
-    integration_units: int = _DEFAULT_ROW["integration_units"]
-    head_hidden: int = _DEFAULT_ROW["head_hidden"]
-    encoder_channels: tuple[int, ...] = _DEFAULT_ROW["encoder_channels"]
-    encoder_hidden: int = _DEFAULT_ROW["encoder_hidden"]
-    encoder: str = _DEFAULT_ROW["encoder"]
-    lr_encoder: float = _DEFAULT_ROW["lr_encoder"]
-    # geometry
-    image_size: int = 64
-    view_size: int = 32
-    n_joints: int = 8
-    n_refs: int = 10
-    min_zoom: float = 0.25
-    # intention
-    intention: str = "amortised"
-    s0_dim: int = 16
-    stochastic: bool = True
-    sigma_floor: float = 0.0
-    posterior_sigma_init: float = 0.1
-    learn_prior: bool = True
-    beta: float = 1e-5
-    # behaviour
-    background_memory: bool = True
-    memory_init: str = "observed"
-    observe_prefix: bool = True
-    prefix_len: int = 5
-    teacher_weight: float = 0.1
-    # training
+    # training (batch_size and the encoder's rates: the default preset's row of PRESETS)
     batch_size: int = _DEFAULT_ROW["batch_size"]
     lr: float = 2e-3
+    lr_encoder: float = _DEFAULT_ROW["lr_encoder"]
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
     grad_clip: float = 0.2
+    posterior_sigma_init: float = 0.1
+    beta: float = 1e-5
+    teacher_weight: float = 0.1
     # training levers (docs/training.md; see PAPER_TRAINING)
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
@@ -307,18 +317,59 @@ class VPCConfig:
     teacher_weight_start: float = 0.1  # read only when teacher_anneal_epochs > 0
     teacher_anneal_epochs: int = 0
     autocast_bf16: bool = False
-    # data-derived
+
+
+@dataclass(frozen=True)
+class DataFields:
+    """What comes from the training data (:meth:`VPCConfig.with_data`): n_sequences (training
+    sequences, one free posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the
+    training data), motor_sigma (per-joint sigma of the sparse encoding)."""
+
     n_sequences: int = 0
     seq_len: int = 50
     motor_range: tuple[tuple[float, float], ...] = field(default=())
-    motor_margin: float = 0.2
     motor_sigma: tuple[float, ...] = field(default=())
+
+
+#: The config's three parts: attribute of :class:`VPCConfig` -> its dataclass.
+PARTS: dict[str, type] = {"architecture": Architecture, "recipe": Recipe, "data": DataFields}
+#: Every config field (``preset`` first, then each part's) in the order of :meth:`VPCConfig.to_dict`.
+FIELDS: tuple[dataclasses.Field, ...] = tuple(
+    f for part in PARTS.values() for f in dataclasses.fields(part))
+_PART_OF: dict[str, str] = {f.name: name for name, part in PARTS.items() for f in dataclasses.fields(part)}
+FIELD_NAMES: tuple[str, ...] = ("preset", *(f.name for f in FIELDS))
+
+
+@dataclass(frozen=True)
+class VPCConfig:
+    """Everything that defines a VPC network and its training, in three parts: the network's
+    :class:`Architecture`, the training :class:`Recipe` and the :class:`DataFields`, plus the
+    name of the ``preset`` it started from. Every field of a part reads as an attribute of the
+    config too (``config.lr`` is ``config.recipe.lr``), and :meth:`to_dict` is flat: one key per
+    field, the format of a saved config.
+    """
+
+    preset: str = DEFAULT_PRESET
+    architecture: Architecture = field(default_factory=Architecture)
+    recipe: Recipe = field(default_factory=Recipe)
+    data: DataFields = field(default_factory=DataFields)
+
+    def __getattr__(self, name: str) -> Any:
+        """A part's field (called only where ``name`` is no attribute of the config itself)."""
+        part = _PART_OF.get(name)
+        if part is None:
+            raise AttributeError(f"VPCConfig has no field {name!r}")
+        return getattr(object.__getattribute__(self, part), name)
 
     # ------------------------------------------------------------------ construction
     def __post_init__(self) -> None:
         """Check every field: each numeric one against its :data:`RANGES` entry, then the
         choices, the layer counts and the relations between fields (a relation is checked only
         when its fields are in range, so that e.g. ``view_size=0`` is one clear problem)."""
+        wrong = [f"{name} must be a {part.__name__}, not {type(getattr(self, name)).__name__}"
+                 for name, part in PARTS.items() if not isinstance(getattr(self, name), part)]
+        if wrong:
+            raise ConfigError("invalid config: " + "; ".join(wrong))
         checked = {name: range_problem(name, getattr(self, name)) for name in RANGES}
         problems = [p for p in checked.values() if p]
         bad = {name for name, p in checked.items() if p}
@@ -353,20 +404,19 @@ class VPCConfig:
         """The preset's sizes plus ``overrides`` (any field; unknown names are an error)."""
         if name not in PRESETS:
             raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
+        unknown = sorted(set(overrides) - set(FIELD_NAMES))
         if unknown:
             raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
         values = {**PRESETS[name], "preset": name}
-        return cls.from_dict({**dataclasses.asdict(cls()), **values, **overrides})
+        return cls.from_dict({**cls().fields(), **values, **overrides})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> VPCConfig:
         """Rebuild a config from :meth:`to_dict` output (lists become tuples): every field, no
         other. A config saved by an older version of this code is read through
         :mod:`vpc.model.migrate`, which upgrades it to this one."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(d) - set(names))
-        missing = [n for n in names if n not in d]
+        unknown = sorted(set(d) - set(FIELD_NAMES))
+        missing = [n for n in FIELD_NAMES if n not in d]
         if unknown or missing:
             problems = ([f"unknown config field(s): {', '.join(unknown)}"] if unknown else []) + (
                 [f"missing config field(s): {', '.join(missing)}"] if missing else [])
@@ -374,7 +424,10 @@ class VPCConfig:
                 "; ".join(problems) + " (a saved config is read with vpc.model.migrate.upgrade_config, which "
                 "upgrades older formats; a config from some fields is VPCConfig.from_preset(name, **fields))"
             )
-        return cls(**{k: _coerce(k, v) for k, v in d.items()})
+        values = {k: _coerce(k, v) for k, v in d.items() if k != "preset"}
+        parts = {name: part(**{f.name: values[f.name] for f in dataclasses.fields(part)})
+                 for name, part in PARTS.items()}
+        return cls(preset=str(d["preset"]), **parts)
 
     def teacher_weight_at(self, epoch: int) -> float:
         """The closed-loop blend's target weight in (0-based) ``epoch``: linear from
@@ -384,13 +437,17 @@ class VPCConfig:
         f = min(1.0, epoch / self.teacher_anneal_epochs)
         return self.teacher_weight_start + f * (self.teacher_weight - self.teacher_weight_start)
 
+    def fields(self) -> dict[str, Any]:
+        """Every field's value, flat (``preset`` and each part's fields), as stored."""
+        return {"preset": self.preset, **{f.name: getattr(self, f.name) for f in FIELDS}}
+
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-friendly dict of every field."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """A JSON-friendly flat dict of every field (the format of ``config.json``)."""
+        return json.loads(json.dumps(self.fields()))
 
     def replace(self, **changes: Any) -> VPCConfig:
-        """A copy with some fields changed (validated, lists coerced)."""
-        return self.from_dict({**dataclasses.asdict(self), **changes})
+        """A copy with some fields (of any part) changed (validated, lists coerced)."""
+        return self.from_dict({**self.fields(), **changes})
 
     def with_data(
         self,
@@ -424,7 +481,7 @@ class VPCConfig:
 
 
 #: The integer fields (their own and their entries' values): a fraction is refused, not truncated.
-INT_FIELDS = frozenset(f.name for f in dataclasses.fields(VPCConfig) if f.type in ("int", "tuple[int, ...]"))
+INT_FIELDS = frozenset(f.name for f in FIELDS if f.type in ("int", "tuple[int, ...]"))
 
 
 def _short(v: Any) -> str:
@@ -453,7 +510,7 @@ def _coerce(name: str, value: Any) -> Any:
             return tuple(_number(name, x) for x in value)
         except (TypeError, ValueError) as e:
             raise ConfigError(f"config field {name} needs a list of {kind} (e.g. [4, 8, 16]), not {_short(given)}") from e
-    default = {f.name: f.default for f in dataclasses.fields(VPCConfig)}[name]
+    default = {f.name: f.default for f in FIELDS}.get(name, "")
     if isinstance(default, bool):
         if isinstance(value, str):
             if value.lower() in ("1", "true", "yes", "on"):
@@ -516,7 +573,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     :class:`ConfigError` that quotes the ``--set`` item, before any work.
     """
     out: dict[str, Any] = {}
-    names = {f.name for f in dataclasses.fields(VPCConfig)}
+    names = set(FIELD_NAMES)
     for item in items or []:
         if "=" not in item:
             raise ConfigError(f"--set needs KEY=VALUE, got {item!r}")
