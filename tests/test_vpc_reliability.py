@@ -2,7 +2,6 @@
 items 4, 5, 12, 13 and 16)."""
 
 import argparse
-import dataclasses
 import json
 import math
 import os
