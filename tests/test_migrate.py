@@ -160,6 +160,21 @@ def test_resume_of_a_format_1_run(tmp_path):
     assert a["epoch"] == 2 and all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
 
 
+def test_an_export_writes_the_current_format(tmp_path):
+    """vpc.training.export writes the checkpoint and config.json in the current format, and the
+    export loads to the run's config."""
+    from vpc.training.export import export_run
+
+    data = write_synthetic_dataset(tmp_path / "train.h5", n_episodes=4, T=10, seed=0)
+    vpc.train(data, tmp_path / "run", VPCConfig.from_preset("tiny", batch_size=2), epochs=1, progress=False)
+    _as_format_1(tmp_path / "run")
+    export_run(tmp_path / "run", tmp_path / "out")
+    stored = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert stored[VERSION_KEY] == FORMAT_VERSION and "role_cues" not in stored
+    assert read_config_file(stored, "out") == vpc.load(tmp_path / "out").config == run_config(tmp_path / "run")
+    assert torch.load(tmp_path / "out" / "checkpoint.pt", weights_only=True)["format_version"] == FORMAT_VERSION
+
+
 def test_unknown_versions_and_incomplete_configs_are_named():
     d = VPCConfig.from_preset("tiny").to_dict()
     with pytest.raises(UnmigratableRunError, match="runs/x: format version 9.*newer version"):
@@ -176,6 +191,9 @@ def test_unknown_versions_and_incomplete_configs_are_named():
     assert up.teacher_weight_start == 0.2 and up.teacher_weight_at(0) == up.teacher_weight_at(50) == 0.2
     with pytest.raises(UnmigratableRunError, match="runs/x: cannot be upgraded: role_cues is absent"):
         upgrade_config({**old, "encoder": "roles"}, 1, "runs/x")
+    nameless = {"format_version": 1, "config": d, "optimizer": {"state": {}, "param_groups": [{"lr": 1e-3}]}}
+    with pytest.raises(UnmigratableRunError, match=r"runs/x: cannot be upgraded: optimizer parameter group\(s\) \[0\]"):
+        upgrade_checkpoint(nameless, "runs/x")
 
 
 SHIMS = {

@@ -75,7 +75,14 @@ def _v1_to_v2_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
         cfg = ck["config"]
         rates = {"weights": cfg["lr"], "prior": cfg["lr"], "posteriors": cfg["lr_posterior"],
                  "encoder": cfg["lr_encoder"]}
-        groups = [{"base_lr": rates[g["name"]], **g} for g in opt["param_groups"]]
+        unnamed = [i for i, g in enumerate(opt["param_groups"]) if g.get("name") not in rates and "base_lr" not in g]
+        if unnamed:
+            raise UnmigratableRunError(
+                f"{source}: cannot be upgraded: optimizer parameter group(s) {unnamed} have no name (weights, "
+                "encoder, prior, posteriors) to restore their learning rate from; load the weights alone "
+                "(drop the checkpoint's 'optimizer') or retrain the run"
+            )
+        groups = [{"base_lr": rates[g["name"]], **g} if "base_lr" not in g else g for g in opt["param_groups"]]
         ck["optimizer"] = {**opt, "param_groups": groups}
     return ck
 
