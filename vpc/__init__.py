@@ -30,7 +30,8 @@ config.py says which fields and values are the paper's. Shared by all of them: c
 config and its presets), data.py (the HDF5 dataset format and its fingerprints), errors.py,
 files.py (atomic writes for the whole project), synthetic.py (small datasets for tests and
 benchmarks), cli.py (the ``train``, ``plan`` and ``eval`` subcommands of ``vpc-stack``),
-model/checkpoint.py (saving, and :func:`load`), training/export.py (a run's weights for
+model/checkpoint.py (saving, and :func:`load`), model/migrate.py (upgrading saved runs of
+older formats), training/export.py (a run's weights for
 shipping).
 
 Quick start::
@@ -50,6 +51,7 @@ from .errors import (
     DatasetError,
     NonFiniteLossError,
     RunDirError,
+    UnmigratableRunError,
     VPCError,
 )
 from .model import (
@@ -85,6 +87,7 @@ __all__ = [
     "RunDirError",
     "SparseMotorEncoding",
     "TrainResult",
+    "UnmigratableRunError",
     "VPCConfig",
     "VPCError",
     "VPCNetwork",

@@ -24,6 +24,11 @@ class CheckpointError(VPCError):
     """A checkpoint that is missing, corrupt, or does not fit the config or data it is used with."""
 
 
+class UnmigratableRunError(CheckpointError):
+    """A saved run (checkpoint or ``config.json``) whose format this code cannot upgrade
+    (:mod:`vpc.model.migrate`); the message names the run, the field, why, and what to do."""
+
+
 class RunDirError(VPCError):
     """A run directory that cannot be used as asked (e.g. it exists and ``--resume`` was not given)."""
 

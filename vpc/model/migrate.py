@@ -10,7 +10,8 @@ format, so a field added to :class:`vpc.config.VPCConfig` comes with a step here
 The versions:
 
 1. The config may lack fields that were added while version 1 was written: each reads as the
-   behaviour the run had before the field existed (:data:`V1_BEFORE_FIELD`). It has a
+   behaviour the run had before the field existed (:data:`V1_BEFORE_FIELD`;
+   ``teacher_weight_start`` is then ``teacher_weight``: a fixed blend). It has a
    ``role_cues`` field (absent: ``"still"``). The optimiser's parameter groups may lack
    ``base_lr`` (the learning rate before the warm-up's scaling), which is then the group's
    configured rate.
@@ -27,7 +28,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..config import VPCConfig
-from ..errors import CheckpointError
+from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
 FORMAT_VERSION = 2
@@ -41,13 +42,11 @@ V1_BEFORE_FIELD: dict[str, Any] = dict(
     role_cues="still",
 )
 
+__all__ = ["FORMAT_VERSION", "V1_BEFORE_FIELD", "VERSION_KEY", "UnmigratableRunError", "config_file_dict",
+           "read_config_file", "upgrade_checkpoint", "upgrade_config"]
+
 #: The key of the format version in a run's ``config.json``.
 VERSION_KEY = "format_version"
-
-
-class UnmigratableRunError(CheckpointError):
-    """A saved run whose format this code cannot upgrade (the message names the run, the field,
-    why, and what to do)."""
 
 
 def _v1_to_v2_config(d: dict[str, Any], source: str) -> dict[str, Any]:
