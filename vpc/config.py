@@ -333,10 +333,11 @@ class DataFields:
 
 #: The config's three parts: attribute of :class:`VPCConfig` -> its dataclass.
 PARTS: dict[str, type] = {"architecture": Architecture, "recipe": Recipe, "data": DataFields}
-#: Every config field (``preset`` first, then each part's) in the order of :meth:`VPCConfig.to_dict`.
+#: Every part's field, in the order of :meth:`VPCConfig.to_dict` (which puts ``preset`` first).
 FIELDS: tuple[dataclasses.Field, ...] = tuple(
     f for part in PARTS.values() for f in dataclasses.fields(part))
 _PART_OF: dict[str, str] = {f.name: name for name, part in PARTS.items() for f in dataclasses.fields(part)}
+#: The names of a stored config's keys: ``preset`` and every part's field.
 FIELD_NAMES: tuple[str, ...] = ("preset", *(f.name for f in FIELDS))
 
 
@@ -401,7 +402,8 @@ class VPCConfig:
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> VPCConfig:
-        """The preset's sizes plus ``overrides`` (any field; unknown names are an error)."""
+        """The preset's row of :data:`PRESETS` (the defaults elsewhere) plus ``overrides`` (any
+        field of any part; unknown names are an error)."""
         if name not in PRESETS:
             raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
         unknown = sorted(set(overrides) - set(FIELD_NAMES))
