@@ -38,15 +38,17 @@ UNMIGRATABLE = {
 }
 
 
-def _tracked(pattern: str) -> list[str]:
+def _tracked(name: str) -> list[str]:
+    """The committed files ``runs/**/<name>`` (every such file where the tree is no git checkout)."""
     try:
-        out = subprocess.run(["git", "ls-files", pattern], cwd=ROOT, capture_output=True, text=True, check=True)
+        out = subprocess.run(["git", "ls-files", f"runs/*{name}"], cwd=ROOT, capture_output=True, text=True,
+                             check=True)
+        return out.stdout.split()
     except (OSError, subprocess.CalledProcessError):
-        pytest.skip("not a git checkout")
-    return out.stdout.split()
+        return sorted(str(p.relative_to(ROOT)) for p in ROOT.glob(f"runs/**/{name}"))
 
 
-@pytest.mark.parametrize("path", _tracked("runs/*config.json"))
+@pytest.mark.parametrize("path", _tracked("config.json"))
 def test_every_committed_config_upgrades_or_is_refused_by_name(path):
     run = str(Path(path).parent)
     d = json.loads((ROOT / path).read_text())
@@ -66,11 +68,11 @@ def test_every_committed_config_upgrades_or_is_refused_by_name(path):
 
 
 def test_the_unmigratable_list_names_only_committed_runs():
-    runs = {str(Path(p).parent) for p in _tracked("runs/*config.json")}
+    runs = {str(Path(p).parent) for p in _tracked("config.json")}
     assert set(UNMIGRATABLE) <= runs
 
 
-@pytest.mark.parametrize("path", _tracked("runs/*checkpoint.pt"))
+@pytest.mark.parametrize("path", _tracked("checkpoint.pt"))
 def test_every_committed_checkpoint_reads_through_the_migration(path):
     run = str(Path(path).parent)
     if run in UNMIGRATABLE:
