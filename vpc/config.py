@@ -1,15 +1,20 @@
 """The model/training config and its presets.
 
-One frozen dataclass holds everything that defines a trained model: the layer sizes (set by a
-*preset*), the behaviour flags of the paper's ablations and of our intention variants, the
-training hyper-parameters and the data-derived fields (motor encoding ranges, number of
-training sequences, sequence length) that :func:`vpc.train` fills in from the dataset.
-The checkpoint stores it (``config.json`` beside it), and :func:`vpc.load` rebuilds the same
-network from it.
+:class:`VPCConfig` holds everything that defines a trained model, in three frozen parts: the
+network's :class:`Architecture` (layer sizes, the encoder, geometry, the intention and the
+behaviour flags of the paper's ablations and of our intention variants), the training
+:class:`Recipe` (optimiser, loss weights, schedule) and the :class:`DataFields` that
+:func:`vpc.train` fills in from the dataset (number of training sequences, sequence length, the
+motor encoding's ranges and sigmas). Every field also reads as an attribute of the config, and
+it is stored flat (one key per field): the checkpoint stores it (``config.json`` beside it), and
+:func:`vpc.load` rebuilds the same network from it.
 
-A preset sets the sizes (:data:`SIZE_FIELDS`); :data:`PRESETS` holds them, one row per preset,
-and the size fields' defaults are the row of :data:`DEFAULT_PRESET` (``cpu``). The ``cpu`` row
-also carries the shipped model's encoder recipe (:data:`SHIPPED_ENCODER`).
+A preset is a recipe: it sets the sizes (:data:`SIZE_FIELDS`) and the encoder recipe
+(:data:`ENCODER_FIELDS`), and may set other fields; :data:`PRESETS` holds them, one row per
+preset, and the fields' defaults are the row of :data:`DEFAULT_PRESET` (``cpu``), so that
+``VPCConfig()`` is ``VPCConfig.from_preset("cpu")``. The ``cpu`` row carries the shipped model's
+encoder recipe (:data:`SHIPPED_ENCODER`), ``paper`` and ``tiny`` the plain convolutional
+encoder (:data:`CONV_ENCODER`).
 
 The ``cpu`` preset doubles the paper's batch: on 2 CPU cores a training step is dominated by a
 per-time-step cost that does not grow with the batch (small convolutions' backward passes), so
@@ -39,21 +44,29 @@ SIZE_FIELDS = (
     "batch_size",
 )
 
+#: The encoder recipe's fields, which every preset sets too.
+ENCODER_FIELDS = ("encoder", "layout_pretrain_steps", "layout_pretrain_lr", "lr_encoder")
+
 #: Fields filled from the training data by :meth:`VPCConfig.with_data`.
 DATA_FIELDS = ("n_sequences", "seq_len", "motor_range", "motor_sigma")
 
 #: The encoder recipe of the shipped model (docs/training.md, finding 7), part of the ``cpu``
 #: preset: the role encoder, warm-started on the layout read-out for 2,000 steps, then frozen
-#: (a tiny lr keeps it the layout reader it was warm-started as). The encoder fields' defaults
-#: (and the ``paper`` and ``tiny`` presets; ``tiny`` for the tests' speed) keep the plain
-#: convolutional encoder.
+#: (a tiny lr keeps it the layout reader it was warm-started as).
 SHIPPED_ENCODER: dict[str, Any] = dict(
     encoder="roles", layout_pretrain_steps=2000, layout_pretrain_lr=5e-3, lr_encoder=1e-6,
 )
+#: The plain convolutional encoder, trained with the network (no warm start): the ``paper`` and
+#: ``tiny`` presets' (``tiny`` for the tests' speed).
+CONV_ENCODER: dict[str, Any] = dict(encoder="conv", layout_pretrain_steps=0, layout_pretrain_lr=2e-3, lr_encoder=0.0)
 
 
 def _row(*sizes: Any, **recipe: Any) -> dict[str, Any]:
-    """One preset: the values of :data:`SIZE_FIELDS` in their order, then other fields."""
+    """One preset: the values of :data:`SIZE_FIELDS` in their order, then the encoder recipe
+    (every one of :data:`ENCODER_FIELDS`) and other fields."""
+    missing = [k for k in ENCODER_FIELDS if k not in recipe]
+    if missing:
+        raise ConfigError(f"a preset row needs every encoder field; missing {', '.join(missing)}")
     return {**dict(zip(SIZE_FIELDS, sizes, strict=True)), **recipe}
 
 
@@ -61,19 +74,19 @@ def _row(*sizes: Any, **recipe: Any) -> dict[str, Any]:
 PRESETS: dict[str, dict[str, Any]] = {
     # SIZE_FIELDS: visual_channels, recurrent_kernel, motor_units, integration_units,
     #              head_hidden, encoder_channels, encoder_hidden, batch_size
-    "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10),
+    "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10, **CONV_ENCODER),
     "cpu": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER),
     # the shipped model's recipe in one run: the cpu row with the block pixels weighted in the
     # vision loss (and the background memory starting from the first observed frame, the
     # default) from the first epoch, instead of a chain of branches
     "shipped": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER,
                     vision_colour_weight=20.0, memory_init="observed"),
-    "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10),
+    "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10, **CONV_ENCODER),
 }
 
-#: The preset of ``VPCConfig()`` and ``vpc-stack train``; its row gives the size defaults.
+#: The preset of ``VPCConfig()`` and ``vpc-stack train``; its row gives the fields' defaults.
 DEFAULT_PRESET = "cpu"
-_SIZES = PRESETS[DEFAULT_PRESET]
+_DEFAULT_ROW = PRESETS[DEFAULT_PRESET]
 
 
 @dataclass(frozen=True)
@@ -151,8 +164,9 @@ def range_problem(name: str, value: Any, flag: str | None = None) -> str | None:
 
 
 @dataclass(frozen=True)
-class VPCConfig:
-    """Everything that defines a VPC network and its training.
+class Architecture:
+    """The network's architecture: what its parameters' shapes and its forward pass depend on
+    (besides :class:`DataFields`). Validated as part of a :class:`VPCConfig`.
 
     Sizes (per preset):
         visual_channels: feature maps of the 3 ConvLSTM layers of each stream's visual pathway.
@@ -165,13 +179,6 @@ class VPCConfig:
             :class:`vpc.model.intention.IntentionEncoder`), ``"keypoints"`` (spatial-softmax
             keypoints, :class:`vpc.model.intention.KeypointEncoder`) or ``"roles"`` (keypoints
             with channel-symmetric role attention, :class:`vpc.model.role_encoder.RoleEncoder`).
-        role_cues: how the role encoder tells the roles apart: ``"goal"`` (default: from the goal
-            frame alone, the base being the lowest block of the goal's tower; the places are read
-            in the prefix frame) or ``"still"`` (the base is the block that stays where it was
-            between the two frames: what configs saved before this field read as). Only
-            ``"goal"`` reads a scene right when the goal image was taken over another layout
-            (the prefix swap; docs/training.md).
-        lr_encoder: learning rate of the amortised encoder and the layout read-out (0: ``lr``).
 
     Fixed geometry:
         image_size: side of the input/predicted frames (64 in the paper and the datasets).
@@ -186,9 +193,7 @@ class VPCConfig:
         s0_dim: dimension of s0 (an information bottleneck when small).
         stochastic: False = the paper's deterministic ablation (s0 = mu, KL with sigma fixed to 1).
         sigma_floor: lower bound on every sigma (sigma = floor + exp(raw)).
-        posterior_sigma_init: initial sigma of the prior and of the free posteriors (paper: 1).
         learn_prior: learn the shared prior's mu and sigma (paper) or keep N(0, I).
-        beta: KL weight of the loss L = L_v + L_m + beta * KL.
 
     Behaviour:
         background_memory: False = the paper's ablation (no memory, no read-memory input).
@@ -196,19 +201,67 @@ class VPCConfig:
             first observed frame when a prefix is given, grey without one), so that the memory
             holds the scene's colours from the first step, which the streams' prediction of
             2-pixel blocks does not keep; or ``"grey"`` (0 in [-1, 1], the paper's, what
-            ``--paper-training`` and configs saved before this field use). Measured as a
+            ``--paper-training`` uses). Measured as a
             30-epoch branch of a grey-memory run: colours kept 0.00 -> 0.21, vision loss -8 %,
             plans as good (docs/training.md).
         observe_prefix: True = the first ``prefix_len`` observed frames/joints are the network's
             input (blending starts at t = prefix_len); False = paper-exact (prefix only in the loss).
         prefix_len: Tg, the number of observed steps (5).
-        teacher_weight: weight of the target in the closed-loop input blend (0.1: 0.9 own + 0.1 target).
 
-    Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), weight_decay
-    (network weights only), grad_clip (global gradient-norm clip).
+    Motor encoding: motor_margin (fraction of the range the reference points extend beyond the
+    training data's on each side).
 
-    Training levers (docs/training.md; each field's paper / pre-existing behaviour is in
-    :data:`PAPER_TRAINING`, which is also what a config saved before the field existed reads as).
+    Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
+    ``min_zoom`` and the initial-state map (see :mod:`vpc.model.network`).
+    ``observe_prefix=True`` and ``intention="amortised"`` are the defaults because that variant
+    planned best of the three trained with the same budget (prefix as input or only in the loss
+    with free posteriors, amortised; ``bench/planning_quality.py``, docs/planning_quality.md,
+    README "Which variant is the default").
+    """
+
+    # sizes (and the encoder): the default preset's row of PRESETS
+    visual_channels: tuple[int, ...] = _DEFAULT_ROW["visual_channels"]
+    recurrent_kernel: int = _DEFAULT_ROW["recurrent_kernel"]
+    motor_units: tuple[int, ...] = _DEFAULT_ROW["motor_units"]
+    integration_units: int = _DEFAULT_ROW["integration_units"]
+    head_hidden: int = _DEFAULT_ROW["head_hidden"]
+    encoder_channels: tuple[int, ...] = _DEFAULT_ROW["encoder_channels"]
+    encoder_hidden: int = _DEFAULT_ROW["encoder_hidden"]
+    encoder: str = _DEFAULT_ROW["encoder"]
+    # geometry
+    image_size: int = 64
+    view_size: int = 32
+    n_joints: int = 8
+    n_refs: int = 10
+    min_zoom: float = 0.25
+    # intention
+    intention: str = "amortised"
+    s0_dim: int = 16
+    stochastic: bool = True
+    sigma_floor: float = 0.0
+    learn_prior: bool = True
+    # behaviour
+    background_memory: bool = True
+    memory_init: str = "observed"
+    observe_prefix: bool = True
+    prefix_len: int = 5
+    # motor encoding
+    motor_margin: float = 0.2
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How the network is trained: the optimiser, the loss weights and the schedule (the
+    training levers). Validated as part of a :class:`VPCConfig`.
+
+    Training: batch_size, lr (weights and prior), lr_posterior (free posteriors), lr_encoder
+    (the amortised encoder and the layout read-out; 0: ``lr``), weight_decay (network weights
+    only), grad_clip (global gradient-norm clip), posterior_sigma_init (initial sigma of the
+    prior and of the free posteriors; paper: 1), beta (KL weight of L = L_v + L_m + beta KL),
+    teacher_weight (weight of the target in the closed-loop input blend; 0.1: 0.9 own + 0.1
+    target).
+
+    Training levers (docs/training.md; each field's paper setting is in :data:`PAPER_TRAINING`).
     The defaults are the recipe that learnt in the comparison of docs/training.md (motor weight
     100, layout read-out 1000, AdamW, lr 2e-3 with a 40-update warm-up, posterior sigma 0.1);
     :data:`PAPER_RECIPE` (``vpc-stack train --paper-training``) restores the paper's:
@@ -240,82 +293,84 @@ class VPCConfig:
         autocast_bf16: run the training forward/backward under CPU/CUDA bfloat16 autocast. It pays
             only where the CPU computes bf16 natively (AMX / AVX512-BF16) or on a GPU: on an AVX2
             CPU it is emulated, 4.3x slower than float32 (training warns; docs/training.md).
-
-    Not from the paper (it does not state them): ``s0_dim`` (16), ``recurrent_kernel``,
-    ``min_zoom`` and the initial-state map (see :mod:`vpc.model.network`).
-    ``observe_prefix=True`` and ``intention="amortised"`` are the defaults because that variant
-    planned best of the three trained with the same budget (prefix as input or only in the loss
-    with free posteriors, amortised; ``bench/planning_quality.py``, docs/planning_quality.md,
-    README "Which variant is the default").
-
-    Data-derived (filled by :meth:`with_data`): n_sequences (training sequences, one free
-    posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the training data),
-    motor_margin (fraction of the range the reference points extend beyond it on each side),
-    motor_sigma (per-joint sigma of the sparse encoding).
     """
 
-    preset: str = DEFAULT_PRESET
-    # sizes: the default preset's row of PRESETS
-    visual_channels: tuple[int, ...] = _SIZES["visual_channels"]
-    recurrent_kernel: int = _SIZES["recurrent_kernel"]
-    motor_units: tuple[int, ...] = _SIZES["motor_units"]
-    integration_units: int = _SIZES["integration_units"]
-    head_hidden: int = _SIZES["head_hidden"]
-    encoder_channels: tuple[int, ...] = _SIZES["encoder_channels"]
-    encoder_hidden: int = _SIZES["encoder_hidden"]
-    encoder: str = "conv"
-    role_cues: str = "goal"
-    lr_encoder: float = 0.0
-    # geometry
-    image_size: int = 64
-    view_size: int = 32
-    n_joints: int = 8
-    n_refs: int = 10
-    min_zoom: float = 0.25
-    # intention
-    intention: str = "amortised"
-    s0_dim: int = 16
-    stochastic: bool = True
-    sigma_floor: float = 0.0
-    posterior_sigma_init: float = 0.1
-    learn_prior: bool = True
-    beta: float = 1e-5
-    # behaviour
-    background_memory: bool = True
-    memory_init: str = "observed"
-    observe_prefix: bool = True
-    prefix_len: int = 5
-    teacher_weight: float = 0.1
-    # training
-    batch_size: int = _SIZES["batch_size"]
+    # training (batch_size and the encoder's rates: the default preset's row of PRESETS)
+    batch_size: int = _DEFAULT_ROW["batch_size"]
     lr: float = 2e-3
+    lr_encoder: float = _DEFAULT_ROW["lr_encoder"]
     lr_posterior: float = 0.015
     weight_decay: float = 1e-4
     grad_clip: float = 0.2
+    posterior_sigma_init: float = 0.1
+    beta: float = 1e-5
+    teacher_weight: float = 0.1
     # training levers (docs/training.md; see PAPER_TRAINING)
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
     layout_weight: float = 1000.0
-    layout_pretrain_steps: int = 0
-    layout_pretrain_lr: float = 2e-3
+    layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]
+    layout_pretrain_lr: float = _DEFAULT_ROW["layout_pretrain_lr"]
     optimizer: str = "adamw"
     warmup_updates: int = 40
     feedback_grad: bool = True
     teacher_weight_start: float = 0.1  # read only when teacher_anneal_epochs > 0
     teacher_anneal_epochs: int = 0
     autocast_bf16: bool = False
-    # data-derived
+
+
+@dataclass(frozen=True)
+class DataFields:
+    """What comes from the training data (:meth:`VPCConfig.with_data`): n_sequences (training
+    sequences, one free posterior each), seq_len (T), motor_range (per-joint [lo, hi] of the
+    training data), motor_sigma (per-joint sigma of the sparse encoding)."""
+
     n_sequences: int = 0
     seq_len: int = 50
     motor_range: tuple[tuple[float, float], ...] = field(default=())
-    motor_margin: float = 0.2
     motor_sigma: tuple[float, ...] = field(default=())
+
+
+#: The config's three parts: attribute of :class:`VPCConfig` -> its dataclass.
+PARTS: dict[str, type] = {"architecture": Architecture, "recipe": Recipe, "data": DataFields}
+#: Every part's field, in the order of :meth:`VPCConfig.to_dict` (which puts ``preset`` first).
+FIELDS: tuple[dataclasses.Field, ...] = tuple(
+    f for part in PARTS.values() for f in dataclasses.fields(part))
+_PART_OF: dict[str, str] = {f.name: name for name, part in PARTS.items() for f in dataclasses.fields(part)}
+#: The names of a stored config's keys: ``preset`` and every part's field.
+FIELD_NAMES: tuple[str, ...] = ("preset", *(f.name for f in FIELDS))
+
+
+@dataclass(frozen=True)
+class VPCConfig:
+    """Everything that defines a VPC network and its training, in three parts: the network's
+    :class:`Architecture`, the training :class:`Recipe` and the :class:`DataFields`, plus the
+    name of the ``preset`` it started from. Every field of a part reads as an attribute of the
+    config too (``config.lr`` is ``config.recipe.lr``), and :meth:`to_dict` is flat: one key per
+    field, the format of a saved config.
+    """
+
+    preset: str = DEFAULT_PRESET
+    architecture: Architecture = field(default_factory=Architecture)
+    recipe: Recipe = field(default_factory=Recipe)
+    data: DataFields = field(default_factory=DataFields)
+
+    def __getattr__(self, name: str) -> Any:
+        """A part's field (called only where ``name`` is no attribute of the config itself)."""
+        part = _PART_OF.get(name)
+        if part is None:
+            raise AttributeError(f"VPCConfig has no field {name!r}")
+        return getattr(object.__getattribute__(self, part), name)
 
     # ------------------------------------------------------------------ construction
     def __post_init__(self) -> None:
         """Check every field: each numeric one against its :data:`RANGES` entry, then the
         choices, the layer counts and the relations between fields (a relation is checked only
         when its fields are in range, so that e.g. ``view_size=0`` is one clear problem)."""
+        wrong = [f"{name} must be a {part.__name__}, not {type(getattr(self, name)).__name__}"
+                 for name, part in PARTS.items() if not isinstance(getattr(self, name), part)]
+        if wrong:
+            raise ConfigError("invalid config: " + "; ".join(wrong))
         checked = {name: range_problem(name, getattr(self, name)) for name in RANGES}
         problems = [p for p in checked.values() if p]
         bad = {name for name, p in checked.items() if p}
@@ -338,8 +393,6 @@ class VPCConfig:
             problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
         if self.memory_init not in ("grey", "observed"):
             problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
-        if self.role_cues not in ("goal", "still"):
-            problems.append(f"role_cues must be 'goal' or 'still', not {self.role_cues!r}")
         if self.optimizer not in ("adam", "adamw"):
             problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
         if "recurrent_kernel" not in bad and self.recurrent_kernel % 2 == 0:
@@ -349,23 +402,34 @@ class VPCConfig:
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> VPCConfig:
-        """The preset's sizes plus ``overrides`` (any field; unknown names are an error)."""
+        """The preset's row of :data:`PRESETS` (the defaults elsewhere) plus ``overrides`` (any
+        field of any part; unknown names are an error)."""
         if name not in PRESETS:
             raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        unknown = sorted(set(overrides) - set(FIELD_NAMES))
+        if unknown:
+            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
         values = {**PRESETS[name], "preset": name}
-        return cls.from_dict({**dataclasses.asdict(cls()), **values, **overrides})
+        return cls.from_dict({**cls().fields(), **values, **overrides})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> VPCConfig:
-        """Rebuild a config from :meth:`to_dict` output (lists become tuples)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
-        if "n_sequences" in d:  # a saved config: fields it predates had their paper values
-            paper = {**PAPER_TRAINING, **SAVED_BEFORE, "teacher_weight_start": d.get("teacher_weight", 0.1)}
-            d = {**{k: v for k, v in paper.items() if k not in d}, **d}
-        return cls(**{k: _coerce(k, v) for k, v in d.items()})
+        """Rebuild a config from :meth:`to_dict` output (lists become tuples): every field, no
+        other. A config saved by an older version of this code is read through
+        :mod:`vpc.model.migrate`, which upgrades it to this one."""
+        unknown = sorted(set(d) - set(FIELD_NAMES))
+        missing = [n for n in FIELD_NAMES if n not in d]
+        if unknown or missing:
+            problems = ([f"unknown config field(s): {', '.join(unknown)}"] if unknown else []) + (
+                [f"missing config field(s): {', '.join(missing)}"] if missing else [])
+            raise ConfigError(
+                "; ".join(problems) + " (a saved config is read with vpc.model.migrate.upgrade_config, which "
+                "upgrades older formats; a config from some fields is VPCConfig.from_preset(name, **fields))"
+            )
+        values = {k: _coerce(k, v) for k, v in d.items() if k != "preset"}
+        parts = {name: part(**{f.name: values[f.name] for f in dataclasses.fields(part)})
+                 for name, part in PARTS.items()}
+        return cls(preset=str(d["preset"]), **parts)
 
     def teacher_weight_at(self, epoch: int) -> float:
         """The closed-loop blend's target weight in (0-based) ``epoch``: linear from
@@ -375,13 +439,17 @@ class VPCConfig:
         f = min(1.0, epoch / self.teacher_anneal_epochs)
         return self.teacher_weight_start + f * (self.teacher_weight - self.teacher_weight_start)
 
+    def fields(self) -> dict[str, Any]:
+        """Every field's value, flat (``preset`` and each part's fields), as stored."""
+        return {"preset": self.preset, **{f.name: getattr(self, f.name) for f in FIELDS}}
+
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-friendly dict of every field."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """A JSON-friendly flat dict of every field (the format of ``config.json``)."""
+        return json.loads(json.dumps(self.fields()))
 
     def replace(self, **changes: Any) -> VPCConfig:
-        """A copy with some fields changed (validated, lists coerced)."""
-        return self.from_dict({**dataclasses.asdict(self), **changes})
+        """A copy with some fields (of any part) changed (validated, lists coerced)."""
+        return self.from_dict({**self.fields(), **changes})
 
     def with_data(
         self,
@@ -415,7 +483,7 @@ class VPCConfig:
 
 
 #: The integer fields (their own and their entries' values): a fraction is refused, not truncated.
-INT_FIELDS = frozenset(f.name for f in dataclasses.fields(VPCConfig) if f.type in ("int", "tuple[int, ...]"))
+INT_FIELDS = frozenset(f.name for f in FIELDS if f.type in ("int", "tuple[int, ...]"))
 
 
 def _short(v: Any) -> str:
@@ -444,7 +512,7 @@ def _coerce(name: str, value: Any) -> Any:
             return tuple(_number(name, x) for x in value)
         except (TypeError, ValueError) as e:
             raise ConfigError(f"config field {name} needs a list of {kind} (e.g. [4, 8, 16]), not {_short(given)}") from e
-    default = {f.name: f.default for f in dataclasses.fields(VPCConfig)}[name]
+    default = {f.name: f.default for f in FIELDS}.get(name, "")
     if isinstance(default, bool):
         if isinstance(value, str):
             if value.lower() in ("1", "true", "yes", "on"):
@@ -477,9 +545,8 @@ def _number(name: str, value: Any) -> int | float:
     return int(x)
 
 
-#: The paper's (and this code's earlier) setting of every training lever (docs/training.md); a saved
-#: config that predates a field reads it from here, and ``vpc-stack train --paper-training``
-#: trains with all of them (plus the paper's lr 5e-4 and posterior sigma 1).
+#: The paper's setting of every training lever (docs/training.md): ``vpc-stack train
+#: --paper-training`` trains with all of them (plus the paper's lr 5e-4 and posterior sigma 1).
 PAPER_TRAINING: dict[str, Any] = dict(
     encoder="conv",
     lr_encoder=0.0,
@@ -497,9 +564,6 @@ PAPER_TRAINING: dict[str, Any] = dict(
     memory_init="grey",
 )
 
-#: Non-paper fields whose saved value predates them: what such a checkpoint was trained with.
-SAVED_BEFORE: dict[str, Any] = dict(role_cues="still")
-
 #: ``--paper-training``: PAPER_TRAINING and the two older fields whose default changed with it.
 PAPER_RECIPE: dict[str, Any] = {**PAPER_TRAINING, "lr": 5e-4, "posterior_sigma_init": 1.0}
 
@@ -511,7 +575,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     :class:`ConfigError` that quotes the ``--set`` item, before any work.
     """
     out: dict[str, Any] = {}
-    names = {f.name for f in dataclasses.fields(VPCConfig)}
+    names = set(FIELD_NAMES)
     for item in items or []:
         if "=" not in item:
             raise ConfigError(f"--set needs KEY=VALUE, got {item!r}")
