@@ -70,12 +70,15 @@ def _aggregate(rows: list[dict]) -> dict:
 
 
 def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool, ...] = (False, True),
-                     protocol: Protocol | None = None, seed: int = 0, progress=None) -> list[dict]:
+                     protocol: Protocol | None = None, seed: int = 0, progress=None,
+                     plans: dict | None = None) -> list[dict]:
     """Rows and aggregates (all / seen / unseen) of executed plans for one run: one result per
     grounding setting in ``grounds`` (default both: the raw plan and the grounded one). Each
     episode is planned once and that plan is executed under every setting, so the grounding
     ablation is paired. The kinematics stage runs all its smoothing rounds (no wall-time
-    budget): a verdict must not depend on how loaded the machine was.
+    budget): a verdict must not depend on how loaded the machine was. ``plans`` ({episode:
+    :class:`vpc.Plan`} made by this run for these episodes) are executed as they are, without
+    planning again.
 
     Every stage before execution (planning, grounding, kinematics and its verdict) sees only
     the camera, the joints and the blocks perceived in the first frame; the dataset's cells
@@ -93,7 +96,7 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
         meta = [(i, str(f["episodes"][str(i)].attrs["goal"]), f["episodes"][str(i)].attrs["cells"][()])
                 for i in episodes]
     for n, (i, goal, cells) in enumerate(meta):
-        plan = None
+        plan = (plans or {}).get(i)
         for g in grounds:
             t = time.perf_counter()
             res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,

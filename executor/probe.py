@@ -20,6 +20,9 @@ loss falls can still plan at chance). One probe row holds:
 - ``own_colour_kept`` / ``val_start_colour_kept``: does the mental simulation keep the three
   block colours where the blocks are? :func:`colour_kept` (within 2 px of the true colour) of
   the closed-loop frames against the episode's frames;
+- ``own_attention_px`` / ``val_start_attention_px`` (and ``*_centre_px``, the fixed image
+  centre): the attention window's mean distance to the projected TCP in the same rollouts,
+  the paper's smooth pursuit of the hand measured across training;
 - ``*_layout_cm`` (models with the layout read-out, :mod:`vpc.model.layout`): the RMS distance
   between the block places read off the intention and the true ones;
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
@@ -46,6 +49,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import binary_dilation
 
+from executor.attention import attention_vs_tcp
 from executor.evaluate import goal_identification
 from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from executor.grounding import colour_masks
@@ -191,10 +195,13 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
     """Closed-loop rollouts of intentions ``s0`` (K, S) after each episode's observed prefix:
     decoded joints (K, T, 8) with the observed prefix as the first Tg waypoints, and the
     per-sequence closed-loop motor loss (K,); with ``colours`` also :func:`colour_kept` of the
-    closed-loop frames (t >= Tg) against the episodes' own."""
+    closed-loop frames (t >= Tg) against the episodes' own, and the attention window's and the
+    image centre's mean distance (px) to the projected TCP of the decoded joints (the paper's
+    smooth pursuit: a window that tracks the hand is nearer to it than the fixed centre is)."""
     import torch
 
     import vpc
+    from vpc.model.stn import window_pixels
 
     cfg = model.config
     Tg, T = cfg.prefix_len, images.shape[1]
@@ -209,7 +216,12 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
         pred = vpc.tensor_to_frames(ro.frame[:, Tg:]) if colours else None
     q[:, :Tg] = joints[:, :Tg]
     if colours:
-        return q, motor_loss, colour_kept(pred, images[:, Tg:])
+        # window centres count from the top-left pixel's centre, the camera from its corner
+        px = window_pixels(ro.attention.float(), cfg.image_size)[..., :2].numpy() + 0.5
+        att = [attention_vs_tcp(px[k], q[k]) for k in range(len(q))]
+        distances = (float(np.mean([a["mean_px"] for a in att])),
+                     float(np.mean([a["centre_baseline_mean_px"] for a in att])))
+        return q, motor_loss, colour_kept(pred, images[:, Tg:]), distances
     return q, motor_loss
 
 
@@ -294,7 +306,8 @@ def probe(
     t0 = time.perf_counter()
     row: dict[str, Any] = dict(references or {})
     own = _own_intentions(model, train, train.index)
-    q, motor, row["own_colour_kept"] = _rollout_joints(model, own, train.images, train.joints, colours=True)
+    q, motor, row["own_colour_kept"], (row["own_attention_px"], row["own_centre_px"]) = _rollout_joints(
+        model, own, train.images, train.joints, colours=True)
     rows, dtws = _score(q, train)
     row["motor_own_closed_loop"] = float(motor.mean())
     row.update({f"own_{k}": v for k, v in summarise(rows, dtws).items()})
@@ -318,7 +331,8 @@ def probe(
         if model.layout is not None:
             row["val_start_layout_cm"] = _layout_cm(model, start, val)
             row["val_start_layout_cm_seen"] = _layout_cm(model, start, val, seen)
-        qv, _, row["val_start_colour_kept"] = _rollout_joints(model, start, val.images, val.joints, colours=True)
+        qv, _, row["val_start_colour_kept"], (row["val_start_attention_px"], row["val_start_centre_px"]) = (
+            _rollout_joints(model, start, val.images, val.joints, colours=True))
         rows, dtws = _score(qv, val)
         row.update({f"val_start_{k}": v for k, v in summarise(rows, dtws, seen).items()})
         p = (PROBE_PROTOCOL if protocol is None else protocol).resolved(model)

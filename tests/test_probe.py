@@ -64,8 +64,11 @@ def test_probe_cli_and_train_flag(tiny_run, tmp_path, capsys):
     row = json.loads(out.read_text())
     for key in ("ref_time_mean", "motor_own_closed_loop", "own_order", "own_grasp_xy_cm", "own_dtw",
                 "swap_follows", "swap_encoder_follows", "val_start_order", "own_colour_kept",
-                "val_start_colour_kept", "val_er_order", "val_er_order_seen", "val_er_dtw"):
+                "val_start_colour_kept", "val_er_order", "val_er_order_seen", "val_er_dtw",
+                "own_attention_px", "own_centre_px", "val_start_attention_px", "val_start_centre_px"):
         assert key in row, key
+    # distances in pixels of a 64 px image: the fixed centre is within the image's diagonal
+    assert 0 < row["val_start_centre_px"] < 64 * 2 ** 0.5 and 0 <= row["val_start_attention_px"] < 64 * 2 ** 0.5
     rc = main(["train", "--data", data, "--preset", "tiny", "--epochs", "1", "--out", str(tmp_path / "r"),
                "--probe-every", "1"])
     assert rc == 2 and "--probe-data" in capsys.readouterr().err

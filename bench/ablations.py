@@ -1,0 +1,229 @@
+"""The paper's comparison, paired: the proposed model against its ablations on the same episodes.
+
+Each run plans every selected episode with the protocol it is meant for (its own
+:class:`vpc.Protocol` defaults, or ``--paper-protocol``: the paper's search, 500 epochs for a
+deterministic model). Per episode and run:
+
+- ``dtw``: DTW of the planned joints to the demonstration (:func:`vpc.evaluation.plan_metrics`);
+- ``ssim``, ``psnr``: of the mental simulation to the recorded frames;
+- ``block_distance``: the perceptual distance, :func:`block_mask_distance` (LPIPS needs
+  ImageNet weights that no package ships; the paper's point about the background memory is
+  whether blocks stay in the mental simulation, which this measures directly);
+- ``colours_kept``: :func:`executor.probe.colour_kept` of the mental simulation;
+- ``order``, ``grasp_xy_cm``: the plan's pick-and-place order and grasp error
+  (:func:`executor.probe.plan_metrics`, against the simulator's initial blocks: verification);
+- ``attention_px`` and ``centre_px``: the attention centre's and the image centre's mean
+  distance to the projected TCP (:func:`executor.attention.attention_vs_tcp`);
+- with ``--execute``: executed success, grounded and raw (the fair raw ablation), of the same plans.
+
+The summary gives mean and standard deviation per run, and for every run after the first the
+paired difference to the first with a bootstrap 95 % interval (episodes resampled with
+replacement, the same resample for both runs). ``--figure`` draws the paper's qualitative
+comparison: for a few episodes, the recorded frames and each run's mental simulation, row by row.
+
+    MUJOCO_GL=egl python bench/ablations.py proposed=runs/A no_memory=runs/B deterministic=runs/C \\
+        --data data/test.h5 --episodes 45 --execute --json runs/ablations_test.json --figure docs/ablations.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+METRICS = ("dtw", "ssim", "psnr", "block_distance", "colours_kept", "order", "grasp_xy_cm",
+           "attention_px", "centre_px", "success_grounded", "success_raw")
+
+
+def block_mask_distance(pred: np.ndarray, true: np.ndarray) -> float:
+    r"""1 - the mean intersection over union of the blocks' colour masks (R, G, B of
+    :func:`executor.grounding.colour_masks`) between predicted and recorded frames, over the
+    frames and colours visible in the recorded frame: 0 when every block is drawn where it is,
+    1 when none is (a block left out, smeared or drawn at its old place). ``pred``, ``true``:
+    uint8 ``(T, H, W, 3)``."""
+    from executor.grounding import colour_masks
+
+    ious = []
+    for p, t in zip(np.asarray(pred), np.asarray(true)):
+        for mp, mt in zip(colour_masks(p), colour_masks(t)):
+            if mt.any():
+                ious.append(np.count_nonzero(mp & mt) / np.count_nonzero(mp | mt))
+    return 1.0 - float(np.mean(ious)) if ious else float("nan")
+
+
+def paired_interval(a: np.ndarray, b: np.ndarray, resamples: int = 10_000, seed: int = 0) -> dict:
+    """Mean of ``b - a`` over the episodes both have, with its bootstrap 95 % interval."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    d = b[ok] - a[ok]
+    if d.size == 0:
+        return {"n": 0, "mean": math.nan, "lo": math.nan, "hi": math.nan}
+    idx = np.random.default_rng(seed).integers(0, d.size, size=(resamples, d.size))
+    means = d[idx].mean(axis=1)
+    return {"n": int(d.size), "mean": float(d.mean()), "lo": float(np.percentile(means, 2.5)),
+            "hi": float(np.percentile(means, 97.5))}
+
+
+def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: int) -> tuple[list[dict], dict]:
+    """Plan ``episodes`` with ``run``; per-episode rows and the plans (by episode)."""
+    import vpc
+    from executor.attention import attention_vs_tcp
+    from executor.probe import colour_kept, plan_metrics as task_metrics
+    from tqdm import tqdm
+    from vpc.evaluation.evaluate import plan_metrics
+
+    model = vpc.load(run, data=ds).model.eval()
+    protocol = vpc.paper_protocol(model) if paper else None
+    rows, plans = [], {}
+    for i in tqdm(episodes, desc=f"plan {name}", leave=False):
+        p = vpc.plan(model, ds.images[i], ds.joints[i], ds.images[i, -1], protocol, seed=seed)
+        plans[i] = p
+        frames = np.asarray(p.frames)
+        task = task_metrics(p.joints, ds.blocks0[i], ds.goals[i])
+        att = attention_vs_tcp(np.asarray(p.attention_px) + 0.5, p.joints)
+        rows.append({"episode": int(i), "goal": ds.goals[i],
+                     **{k: v for k, v in plan_metrics(p, ds.images[i], ds.joints[i]).items() if k in METRICS},
+                     "block_distance": block_mask_distance(frames, ds.images[i][: len(frames)]),
+                     "colours_kept": colour_kept(frames, ds.images[i][: len(frames)]),
+                     "order": float(task["order"]), "grasp_xy_cm": float(np.nanmean(task["grasp_xy_cm"])),
+                     "attention_px": att["mean_px"], "centre_px": att["centre_baseline_mean_px"],
+                     "plan_seconds": p.seconds})
+    return rows, plans
+
+
+def execute_rows(run: str, data: str, rows: list[dict], plans: dict) -> None:
+    """Add executed success, grounded and raw, of the same plans to ``rows``."""
+    from executor.evaluate import execute_episodes
+
+    out = execute_episodes(run, data, [r["episode"] for r in rows], grounds=(True, False), plans=plans)
+    for res in out:
+        key = "success_grounded" if res["ground"] else "success_raw"
+        by_ep = {r["episode"]: r for r in res["rows"]}
+        for r in rows:
+            r[key] = float(by_ep[r["episode"]]["success"])
+
+
+def summary(results: dict[str, list[dict]]) -> dict:
+    """Per run: mean and std of each metric; after the first run: the paired difference to it."""
+    names = list(results)
+    out: dict = {}
+    for n in names:
+        out[n] = {}
+        for m in METRICS:
+            v = np.array([r.get(m, math.nan) for r in results[n]], float)
+            if np.isfinite(v).any():
+                out[n][m] = {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v))}
+                if n != names[0]:
+                    base = np.array([r.get(m, math.nan) for r in results[names[0]]], float)
+                    out[n][m]["minus_" + names[0]] = paired_interval(base, v)
+    return out
+
+
+def table(s: dict) -> str:
+    """The summary as a markdown table: mean +- std, and [lo, hi] of the paired difference."""
+    names = list(s)
+    metrics = [m for m in METRICS if m in s[names[0]]]
+    lines = ["metric | " + " | ".join(names), "--- |" + " --- |" * len(names)]
+    for m in metrics:
+        cells = []
+        for n in names:
+            c = s[n].get(m)
+            if c is None:
+                cells.append("")
+                continue
+            cell = f"{c['mean']:.3g} +- {c['std']:.2g}"
+            d = c.get("minus_" + names[0])
+            if d and d["n"]:
+                cell += f" (diff {d['mean']:+.3g} [{d['lo']:+.3g}, {d['hi']:+.3g}])"
+            cells.append(cell)
+        lines.append(f"{m} | " + " | ".join(cells))
+    return "\n".join(lines)
+
+
+def figure(plans: dict[str, dict], ds, episodes: list[int], path: str, columns: int = 8) -> None:
+    """The paper's qualitative comparison: per episode, the recorded frames, then each run's
+    mental simulation, one row each, at ``columns`` steps."""
+    from vpc.evaluation.figures import pyplot, save_png, shown_steps
+
+    plt = pyplot()
+    names = list(plans)
+    T = len(next(iter(plans[names[0]].values())).frames)
+    steps = shown_steps(T, columns)
+    rows = len(episodes) * (1 + len(names))
+    fig, axes = plt.subplots(rows, len(steps), figsize=(1.1 * len(steps), 1.15 * rows), squeeze=False)
+    r = 0
+    for i in episodes:
+        for label, frames in [(f"ep {i} {ds.goals[i]}\nrecorded", ds.images[i])] + [
+                (n, np.asarray(plans[n][i].frames)) for n in names]:
+            for c, t in enumerate(steps):
+                ax = axes[r, c]
+                ax.imshow(frames[t])
+                ax.set_xticks([]), ax.set_yticks([])
+                if r == 0:
+                    ax.set_title(f"t={t}", fontsize=7)
+                if c == 0:
+                    ax.set_ylabel(label, fontsize=7)
+            r += 1
+    fig.tight_layout(pad=0.2)
+    save_png(fig, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", metavar="NAME=RUN", help="the first is the reference (proposed)")
+    ap.add_argument("--data", required=True, help="the split to evaluate on (.h5)")
+    ap.add_argument("--episodes", type=int, default=45)
+    ap.add_argument("--paper-protocol", action="store_true",
+                    help="plan with vpc.paper_protocol (the paper's search) instead of each model's default")
+    ap.add_argument("--execute", action="store_true", help="also execute the plans, grounded and raw")
+    ap.add_argument("--figure", default=None, help="write the qualitative comparison here (.png)")
+    ap.add_argument("--figure-episodes", default=None,
+                    help="comma-separated episodes for the figure (default: the first three selected)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    pairs = [s.split("=", 1) for s in a.runs]
+    if any(len(p) != 2 or not p[0] or not p[1] for p in pairs):
+        ap.error("each run is NAME=RUN_DIRECTORY, e.g. proposed=runs/recipe_shipped")
+    if len({n for n, _ in pairs}) != len(pairs):
+        ap.error("run names must differ")
+    import torch
+
+    import vpc
+    from vpc.evaluation.evaluate import select_episodes
+
+    torch.set_num_threads(a.threads)
+    ds = vpc.read_dataset(a.data)
+    if len(ds.blocks0) != len(ds):
+        ap.error(f"{a.data} stores no initial block poses; re-collect it with vpc-stack collect")
+    episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
+    results, plans, t0 = {}, {}, time.perf_counter()
+    for name, run in pairs:
+        results[name], plans[name] = plan_rows(name, run, ds, episodes, a.paper_protocol, a.seed)
+        if a.execute:
+            execute_rows(run, a.data, results[name], plans[name])
+    s = summary(results)
+    print(table(s))
+    print(f"({len(episodes)} episodes of {a.data}, {time.perf_counter() - t0:.0f} s)")
+    if a.figure:
+        shown = ([int(x) for x in a.figure_episodes.split(",")] if a.figure_episodes else episodes[:3])
+        figure(plans, ds, shown, a.figure)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"data": a.data, "episodes": episodes, "runs": dict(pairs),
+                       "protocol": "paper" if a.paper_protocol else "each model's default",
+                       "rows": results, "summary": s}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

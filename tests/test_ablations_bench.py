@@ -1,0 +1,53 @@
+"""bench/ablations.py's own measures: the block-mask distance and the paired bootstrap interval."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robots.scene import BLOCK_NAMES
+
+_spec = importlib.util.spec_from_file_location("ablations", Path(__file__).parents[1] / "bench" / "ablations.py")
+ablations = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ablations)
+
+
+def _frame(places: dict[str, tuple[int, int]]) -> np.ndarray:
+    """A grey 64 px frame with saturated 4 px squares of the named colours at (row, col)."""
+    img = np.full((64, 64, 3), 128, np.uint8)
+    for name, (r, c) in places.items():
+        colour = np.zeros(3, np.uint8)
+        colour[BLOCK_NAMES.index(name)] = 230
+        img[r:r + 4, c:c + 4] = colour
+    return img
+
+
+def test_block_mask_distance_is_zero_in_place_and_grows_as_blocks_move_or_vanish():
+    true = np.stack([_frame({"R": (10, 10), "G": (30, 30), "B": (50, 20)})] * 3)
+    assert ablations.block_mask_distance(true, true) == pytest.approx(0.0)
+    half = np.stack([_frame({"R": (10, 12), "G": (30, 30), "B": (50, 20)})] * 3)  # R 2 px off
+    gone = np.stack([_frame({"G": (30, 30), "B": (50, 20)})] * 3)  # R not drawn
+    d_half, d_gone = ablations.block_mask_distance(half, true), ablations.block_mask_distance(gone, true)
+    assert 0 < d_half < d_gone
+    assert d_gone == pytest.approx(1 / 3)  # one of three colours lost in every frame
+
+
+def test_paired_interval_covers_the_true_difference_and_excludes_zero_for_a_clear_effect():
+    rng = np.random.default_rng(1)
+    a = rng.normal(0, 1, 45)
+    b = a + 0.5 + rng.normal(0, 0.2, 45)  # paired: the episodes' spread cancels
+    d = ablations.paired_interval(a, b)
+    assert d["n"] == 45 and d["lo"] < 0.5 < d["hi"] and d["lo"] > 0
+    same = ablations.paired_interval(a, a.copy())
+    assert same["mean"] == 0 and same["lo"] == 0 == same["hi"]
+    a[3] = np.nan  # an episode a metric is undefined for is left out of the pairs
+    assert ablations.paired_interval(a, b)["n"] == 44
+
+
+def test_the_summary_pairs_every_run_with_the_first():
+    rows = {"p": [{"dtw": 1.0}, {"dtw": 2.0}], "q": [{"dtw": 2.0}, {"dtw": 3.5}]}
+    s = ablations.summary(rows)
+    assert "minus_p" not in s["p"]["dtw"]
+    assert s["q"]["dtw"]["minus_p"]["mean"] == pytest.approx(1.25)
+    assert "diff +1.25" in ablations.table(s)
