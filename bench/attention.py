@@ -1,0 +1,130 @@
+"""Why the attention window does (not) follow the hand: what the ventral glimpse buys the loss.
+
+The paper's model "self-organized smooth pursuit-like movements that tracked the end effector".
+The window's place gets a gradient only through what the ventral (central) stream contributes
+to the predicted frame: its image ``cv`` written into the window where the gate ``g_w`` is open
+(eq. 13, ``w = (1 - f_w(g_w)) up(pv) + f_w(g_w) f_w(cv)``). If that contribution does not
+lower the vision loss, nothing pulls the window to the hand. Per run, on K episodes of a split,
+from the encoder's (or the prior's) intention, teacher-forced as in training:
+
+- ``attention_px`` / ``centre_px``: the window centre's and the fixed image centre's mean
+  distance to the projected TCP of the demonstrated joints (:func:`executor.attention.attention_vs_tcp`);
+  ``ratio`` = attention / centre (the issue's gate: <= 0.6);
+- ``half_px``: the window's mean half-width in image pixels (a window covering the whole image
+  sees no more than the periphery);
+- ``gate_in_window``: the mean write gate inside the window (how much of the window the
+  ventral image replaces);
+- ``ventral_share``: the frame's error without the ventral write (``w = up(pv)``) minus the
+  error with it, over the error with it: what the central glimpse removes from the frame term;
+  ``ventral_share_of_lv``: the same over the whole vision loss (whose second term, the
+  periphery's own error, the glimpse cannot lower);
+  ``ventral_share_blocks``: the same on the block pixels (the colour-weighted part);
+- ``peripheral_detail``: the vision loss of the frame upsampled from the periphery's own
+  resolution (the image downsampled to the view size and back) over the loss of a constant grey
+  frame: how much a periphery at the view resolution already explains, i.e. how little detail
+  is left for a glimpse to add.
+
+    MUJOCO_GL=egl python bench/attention.py runs/shipped [RUN ...] --data data/val.h5 --episodes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+
+def diagnose(run: str, ds, episodes: list[int]) -> dict:
+    """The measures of the module docstring for one run, means over ``episodes``."""
+    import torch
+
+    import vpc
+    from executor.attention import attention_vs_tcp
+    from executor.grounding import colour_masks
+    from vpc.model.resample import downsample, upsample
+    from vpc.model.stn import window_pixels
+
+    model = vpc.load(run, data=ds).model.eval()
+    cfg = model.config
+    Tg = cfg.prefix_len
+    images, joints = ds.images[episodes], ds.joints[episodes]
+    with torch.no_grad():
+        frames = vpc.frames_to_tensor(images)
+        motor = model.encode_joints(torch.as_tensor(joints, dtype=torch.float32))
+        s0 = model.intention_start(frames[:, :Tg], motor[:, :Tg], frames[:, -1]).mu
+        ro = model.training_rollout(s0, frames, motor)
+        # the frame without the ventral write: w = up(pv) where the write gate was
+        if ro.read_memory is not None:
+            fg = ro.foreground
+            v_plain = ro.read_memory + fg * ro.peripheral
+        else:
+            v_plain = ro.peripheral
+        k = model.loss_start  # the steps the training loss reads
+        target, v, v_plain = frames[:, k:], ro.frame[:, k:], v_plain[:, k:]
+        blocks = torch.as_tensor(np.stack([[colour_masks(f).any(0) for f in ep[k:]] for ep in images]))
+        blocks = blocks[:, :, None].float()  # (K, T-k, 1, H, W)
+        err = ((v - target) ** 2).sum(2, keepdim=True)
+        err_plain = ((v_plain - target) ** 2).sum(2, keepdim=True)
+        # L_v = |v - target|^2 + |up(pv) - target|^2: the periphery is trained to explain the
+        # whole frame on its own as well; the glimpse can only lower the first term
+        err_periphery = ((ro.peripheral[:, k:] - target) ** 2).sum()
+        share = float((err_plain.sum() - err.sum()) / err.sum())
+        share_lv = float((err_plain.sum() - err.sum()) / (err.sum() + err_periphery))
+        share_blocks = float(((err_plain - err) * blocks).sum() / (err * blocks).sum().clamp_min(1e-9))
+        K, T = frames.shape[:2]
+        low = upsample(downsample(frames.flatten(0, 1), cfg.image_size // cfg.view_size), cfg.image_size)
+        detail = float(((low - frames.flatten(0, 1)) ** 2).sum() / (frames ** 2).sum())
+        px = window_pixels(ro.attention.flatten(0, 1).float(), cfg.image_size).reshape(K, T, 3).numpy()
+        mask = ro.write_mask  # (K, T, 1, H, W): f_w(g_w), zero outside the window
+        inside = _window_masks(px, cfg.image_size)
+        gate = float((mask[:, :, 0].numpy() * inside).sum() / max(inside.sum(), 1))
+    att = [attention_vs_tcp(px[k, :, :2] + 0.5, joints[k]) for k in range(K)]
+    a, c = float(np.mean([x["mean_px"] for x in att])), float(np.mean([x["centre_baseline_mean_px"] for x in att]))
+    return {"run": run, "episodes": len(episodes), "attention_px": a, "centre_px": c, "ratio": a / c,
+            "half_px": float(px[..., 2].mean()), "gate_in_window": gate, "ventral_share": share, "ventral_share_of_lv": share_lv,
+            "ventral_share_blocks": share_blocks, "peripheral_detail": detail}
+
+
+def _window_masks(px: np.ndarray, size: int) -> np.ndarray:
+    """(K, T, size, size) booleans: the pixels inside each window (centre u, v and half-width)."""
+    r = np.arange(size) + 0.5
+    u, v, h = px[..., 0, None, None], px[..., 1, None, None], px[..., 2, None, None]
+    return (np.abs(r[None, None, None, :] - u) <= h) & (np.abs(r[None, None, :, None] - v) <= h)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    import torch
+
+    import vpc
+    from vpc.evaluation.evaluate import select_episodes
+
+    torch.set_num_threads(a.threads)
+    ds = vpc.read_dataset(a.data)
+    episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
+    rows = [diagnose(run, ds, episodes) for run in a.runs]
+    keys = [k for k in rows[0] if k not in ("run", "episodes")]
+    print("run | " + " | ".join(keys))
+    print("--- |" + " --- |" * len(keys))
+    for r in rows:
+        print(f"{r['run']} | " + " | ".join(f"{r[k]:.3g}" for k in keys))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"data": a.data, "episodes": episodes, "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
