@@ -215,8 +215,8 @@ class Architecture:
     ``min_zoom`` and the initial-state map (see :mod:`vpc.model.network`).
     ``observe_prefix=True`` and ``intention="amortised"`` are the defaults because that variant
     planned best of the three trained with the same budget (prefix as input or only in the loss
-    with free posteriors, amortised; ``bench/planning_quality.py``, docs/planning_quality.md,
-    README "Which variant is the default").
+    with free posteriors, amortised; docs/planning_quality.md and docs/history.md, "Which
+    variant is the default").
     """
 
     # sizes (and the encoder): the default preset's row of PRESETS

@@ -358,7 +358,7 @@ def stalled_restarts(history: np.ndarray, patience: int, min_improvement: float)
 
     Per restart rather than per episode (an episode stopped when its best over all restarts
     stalls): on one paper-protocol search of 4 validation episodes
-    (``bench/early_stopping.py``, docs/planning_quality.md) the per-restart rule saved more
+    (docs/planning_quality.md, "Early stopping") the per-restart rule saved more
     rollouts at a smaller loss cost at every patience (10: 57 % saved, best loss +1.5 %;
     per episode 48 %, +1.6 %)."""
     if history.shape[0] <= patience:
