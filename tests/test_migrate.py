@@ -88,12 +88,13 @@ def test_every_committed_checkpoint_reads_through_the_migration(path):
 
 def test_the_shipped_checkpoint_loads_to_the_same_network_as_its_stored_weights():
     """vpc.load (through the migration) against the stored config and weights read directly:
-    the migration drops role_cues='goal' and changes nothing else, and both networks give the
-    same outputs on a fixed input."""
+    the migration drops role_cues='goal', adds the periphery the run had (the view's size) and
+    changes nothing else, and both networks give the same outputs on a fixed input."""
     raw = torch.load(ROOT / "runs/shipped/checkpoint.pt", map_location="cpu", weights_only=True)
     assert raw["format_version"] == 1 and raw["config"]["role_cues"] == "goal"
     loaded = vpc.load(ROOT / "runs/shipped")
-    stored = {k: v for k, v in raw["config"].items() if k != "role_cues"}
+    stored = {**{k: v for k, v in raw["config"].items() if k != "role_cues"},
+              "periphery_factor": 1}
     assert loaded.config.to_dict() == stored
     direct = vpc.VPCNetwork(VPCConfig.from_dict(stored))
     direct.load_state_dict(raw["model"])
@@ -123,7 +124,8 @@ def test_a_config_written_by_format_1_migrates_to_an_equal_config():
     now = VPCConfig.from_preset("shipped").with_data(d["n_sequences"], d["seq_len"], d["motor_range"],
                                                      d["motor_sigma"])
     assert cfg == now and cfg.diff(now) == []
-    assert cfg.to_dict() == {k: v for k, v in d.items() if k != "role_cues"}
+    # role_cues is gone; periphery_factor (added in format 3) is 1, the periphery the run had
+    assert cfg.to_dict() == {**{k: v for k, v in d.items() if k != "role_cues"}, "periphery_factor": 1}
     assert read_config_file(config_file_dict(cfg), "new") == cfg  # the current format round-trips
 
 
@@ -212,3 +214,13 @@ def test_the_shims_are_gone_outside_the_migration():
             if p.name != "migrate.py" for s, why in SHIMS.items() if s in p.read_text()]
     assert hits == []
     assert "--allow-joint-drift" not in (ROOT / "vpc" / "cli.py").read_text()
+
+
+def test_a_format_2_config_gets_the_periphery_it_was_trained_with():
+    """Format 2 predates periphery_factor: it reads as 1 (the paper's periphery), and a config
+    with another periphery round-trips in the current format."""
+    cfg = VPCConfig.from_preset("tiny")
+    d = {k: v for k, v in cfg.to_dict().items() if k != "periphery_factor"}
+    assert upgrade_config(d, 2, "runs/x") == cfg and cfg.periphery_factor == 1
+    coarse = cfg.replace(periphery_factor=2)
+    assert read_config_file(config_file_dict(coarse), "new") == coarse

@@ -341,3 +341,20 @@ def test_the_config_has_three_parts_and_reads_flat():
     with pytest.raises(ConfigError, match="recipe must be a Recipe"):
         VPCConfig(recipe=cfg.architecture)
     assert len(FIELDS) == len(names)
+
+
+def test_a_coarse_periphery_changes_only_the_prediction_not_the_parameters(data):
+    """periphery_factor is a lever of the forward pass: the same parameters (so a run can be
+    branched to it), another peripheral image; a periphery that does not divide the view is
+    refused by name."""
+    full, coarse = _model(data, layout_weight=0.0), _model(data, layout_weight=0.0, periphery_factor=4)
+    assert full.state_dict().keys() == coarse.state_dict().keys()
+    coarse.load_state_dict(full.state_dict())
+    f, m, i = _batch(full, data)
+    torch.manual_seed(1)
+    a = full(f, m, i)
+    torch.manual_seed(1)
+    b = coarse(f, m, i)
+    assert torch.isfinite(b.loss) and not torch.allclose(a.vision, b.vision)
+    with pytest.raises(ConfigError, match="periphery_factor must divide view_size"):
+        VPCConfig.from_preset("tiny", periphery_factor=3)

@@ -92,3 +92,20 @@ def test_without_memory_the_prediction_is_the_write_image():
     out = vpm(torch.rand(B, 3, V, V), torch.rand(B, 3, V, V), g_w, ALPHA)
     assert out.background is None and out.read is None and out.foreground is None
     assert torch.equal(out.frame, out.write)
+
+
+@pytest.mark.parametrize("memory", [True, False])
+def test_a_coarse_periphery_passes_no_detail_finer_than_its_resolution(memory):
+    """With periphery_factor 2, a pattern that averages to zero over 2x2 view pixels does not
+    reach the prediction (it does with the full-resolution periphery), while the central image
+    written into the window is kept at full detail."""
+    gates = dict(g_f=torch.rand(B, 1, V, V), g_b=torch.rand(B, 1, V, V), bg=torch.rand(B, 3, H, H)) if memory else {}
+    pv, cv, g_w = torch.rand(B, 3, V, V), torch.rand(B, 3, V, V), torch.rand(B, 1, V, V)
+    checker = 0.3 * (torch.arange(V)[:, None] + torch.arange(V)[None, :]).remainder(2).mul(2).sub(1).float()
+    coarse = VisualPredictionModule(H, background_memory=memory, periphery_factor=2)
+    fine = VisualPredictionModule(H, background_memory=memory)
+    a, b = coarse(pv, cv, g_w, ALPHA, **gates), coarse(pv + checker, cv, g_w, ALPHA, **gates)
+    assert torch.allclose(a.frame, b.frame, atol=1e-6) and torch.allclose(a.peripheral, b.peripheral, atol=1e-6)
+    assert not torch.allclose(fine(pv, cv, g_w, ALPHA, **gates).frame, fine(pv + checker, cv, g_w, ALPHA, **gates).frame)
+    c = coarse(pv, cv + checker, g_w, ALPHA, **gates)  # the glimpse's detail still shows
+    assert not torch.allclose(a.frame, c.frame)

@@ -121,6 +121,7 @@ RANGES: dict[str, Range] = {
     "lr_encoder": Range(0, hint="0: the network's lr"),
     "image_size": Range(8),
     "view_size": Range(8),
+    "periphery_factor": Range(1, hint="the peripheral image is averaged over f x f view pixels; 1: the paper's"),
     "n_refs": Range(2, hint="reference points per joint: the sparse motor encoding needs two at least"),
     "min_zoom": Range(0, 1, open_lo=True, hint="the smallest attention window, a fraction of the image"),
     "sigma_floor": _NON_NEGATIVE,
@@ -183,6 +184,11 @@ class Architecture:
     Fixed geometry:
         image_size: side of the input/predicted frames (64 in the paper and the datasets).
         view_size: side of the peripheral (dorsal) and central (ventral) views (half: 32).
+        periphery_factor: f, the peripheral image ``pv`` that reaches the prediction is averaged
+            over f x f view pixels before it is upsampled (1: the paper's, the view's
+            resolution). Less detail in the periphery than in the window (read at ``view_size``)
+            leaves the glimpse something to add, which gives its placement a gradient (the
+            paper's central vision is the high-resolution part; docs/attention.md).
         n_joints, n_refs: motor dimensions (7 arm joints + gripper) and reference points per joint (K=10).
         min_zoom: smallest attention scale s; the window's side is ``s * image_size``.
 
@@ -231,6 +237,7 @@ class Architecture:
     # geometry
     image_size: int = 64
     view_size: int = 32
+    periphery_factor: int = 1
     n_joints: int = 8
     n_refs: int = 10
     min_zoom: float = 0.25
@@ -381,6 +388,8 @@ class VPCConfig:
                 problems.append(f"{name} needs {n} layers, not {len(getattr(self, name))}")
         if not {"view_size", "image_size"} & bad and (self.view_size % 8 != 0 or self.image_size % self.view_size != 0):
             problems.append("view_size must be a multiple of 8 that divides image_size")
+        if not {"view_size", "periphery_factor"} & bad and self.view_size % self.periphery_factor != 0:
+            problems.append(f"periphery_factor must divide view_size ({self.view_size}), not {self.periphery_factor}")
         if not {"sigma_floor", "posterior_sigma_init"} & bad and not self.sigma_floor < self.posterior_sigma_init:
             problems.append("need sigma_floor < posterior_sigma_init")
         if self.motor_range and len(self.motor_range) != self.n_joints:

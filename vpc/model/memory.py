@@ -9,7 +9,10 @@ the STN write at the next step's attention alpha_{t+1}:
     bg_{t+1} = (1 - up(g_b)) * bg_t + up(g_b) * w_{t+1}              (16)  memory update
 
 Without background memory (the ablation) the prediction is the write image, v_{t+1} = w_{t+1},
-and there is neither a read memory nor a memory state. Neither class has parameters: the
+and there is neither a read memory nor a memory state. With a coarser periphery
+(the config's ``periphery_factor`` f > 1) ``up(pv)`` is
+``up(down_f(pv))``: the peripheral image carries no detail finer than f view pixels, which the
+central image written into the window can add. Neither class has parameters: the
 images and gates come from the streams' heads.
 """
 
@@ -20,7 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from .resample import upsample
+from .resample import downsample, upsample
 from .stn import stn_write
 
 
@@ -54,9 +57,10 @@ class VisualPrediction:
 class VisualPredictionModule(nn.Module):
     """Combine peripheral and central predictions with the background memory (eqs. 13-16)."""
 
-    def __init__(self, image_size: int, background_memory: bool = True) -> None:
+    def __init__(self, image_size: int, background_memory: bool = True, periphery_factor: int = 1) -> None:
         super().__init__()
         self.image_size = image_size
+        self.periphery_factor = periphery_factor
         self.memory = BackgroundMemory() if background_memory else None
 
     def up(self, x: Tensor) -> Tensor:
@@ -78,13 +82,17 @@ class VisualPredictionModule(nn.Module):
         f_w_cv, write_mask = central.split([3, 1], 1)
         # Image-resolution maps are the cost of planning on a CPU (memory-bound): each equation
         # is one fused pass (lerp / addcmul) instead of 3-4 elementwise ops.
+        coarse = self.periphery_factor > 1
         if self.memory is None:
-            peripheral = self.up(pv)
+            peripheral = self.up(downsample(pv, self.periphery_factor) if coarse else pv)
             w = torch.lerp(peripheral, f_w_cv.to(peripheral.dtype), write_mask.to(peripheral.dtype))
             return VisualPrediction(w, w, peripheral, write_mask, None, None, None)
         assert g_f is not None and g_b is not None and bg is not None
-        up = self.up(torch.cat([pv, g_f, g_b], 1))
-        peripheral, fg, gb = up.split([3, 1, 1], 1)
+        if coarse:
+            peripheral = self.up(downsample(pv, self.periphery_factor))
+            fg, gb = self.up(torch.cat([g_f, g_b], 1)).split([1, 1], 1)
+        else:
+            peripheral, fg, gb = self.up(torch.cat([pv, g_f, g_b], 1)).split([3, 1, 1], 1)
         w = torch.lerp(peripheral, f_w_cv.to(peripheral.dtype), write_mask.to(peripheral.dtype))
         r = self.memory.read(bg, fg.to(bg.dtype))
         v = torch.addcmul(r, fg.to(r.dtype), w.to(r.dtype))  # r + up(g_f) * w

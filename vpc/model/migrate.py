@@ -17,6 +17,8 @@ The versions:
    configured rate.
 2. Every config field is stored, ``role_cues`` is gone (the role encoder reads the roles from
    the goal frame, what ``role_cues="goal"`` did), and every parameter group has ``base_lr``.
+3. The config has ``periphery_factor`` (absent before: the peripheral image at the view's
+   resolution, ``periphery_factor = 1``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -31,7 +33,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -86,9 +88,20 @@ def _v1_to_v2_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
     return ck
 
 
+def _v2_to_v3_config(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """The peripheral image at the view's resolution, as every run before the field had it."""
+    return {"periphery_factor": 1, **d}
+
+
+def _v2_to_v3_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
+    return {**ck, "config": _v2_to_v3_config(ck["config"], source)}
+
+
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
-_CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {1: _v1_to_v2_config}
-_CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {1: _v1_to_v2_checkpoint}
+_CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
+    1: _v1_to_v2_config, 2: _v2_to_v3_config}
+_CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
+    1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint}
 
 
 def _check_version(version: Any, source: str) -> int:

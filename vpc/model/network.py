@@ -165,7 +165,8 @@ class VPCNetwork(nn.Module):
         m1 = 2 * config.motor_units[0]
         self.attention_head = AttentionHead(m1, config.head_hidden, config.min_zoom)
         self.motor_head = MotorHead(m1, config.head_hidden, config.n_joints, config.n_refs)
-        self.prediction = VisualPredictionModule(config.image_size, config.background_memory)
+        self.prediction = VisualPredictionModule(config.image_size, config.background_memory,
+                                                 config.periphery_factor)
         self.initial_state = InitialState(
             config.s0_dim,
             self.dorsal.state_numel() + self.ventral.state_numel() + [config.integration_units],
