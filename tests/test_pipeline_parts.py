@@ -7,7 +7,7 @@ from executor.attention import attention_vs_tcp, tcp_pixels
 from executor.env import Env
 from executor.expert import Expert, stored_trajectory
 from executor.grounding import localise_blocks
-from executor.contact import ground_plan
+from executor.contact import ground_contacts
 from executor.evaluate import goal_identification
 from executor.pipeline import PipelineError, check_goal_image, load_model, make_trajectory, observe
 from executor.track import track
@@ -38,7 +38,7 @@ def test_goal_identification_of_the_expert(demo):
     assert not wrong["picks_right"]
 
 
-def test_grounding_snaps_a_shifted_plan_back(demo):
+def test_contact_grounding_snaps_a_shifted_plan_back(demo):
     scene, _, plan, ep = demo
     # the whole motion after the observed prefix is 4 cm off in x and 3 cm in y
     from kinematics.ik import TcpIK, se3
@@ -51,15 +51,18 @@ def test_grounding_snaps_a_shifted_plan_back(demo):
         q[i, :7] = ik.solve(se3(T[:3, 3] + [0.04, 0.03, 0.0], T[:3, :3]), q0=q[i], posture=q[i])[0][:7]
     shifted = plan.with_q(q)
     blocks = localise_blocks(ep["images"][0])
-    grounded = ground_plan(shifted, blocks)
+    grounded, info = ground_contacts(shifted, blocks)
+    assert info.applied and not info.wrong_plan, info.summary()
     grasps = [k.index for k in plan.keyframes() if k.kind == "grasp"]
     err_shift = [np.linalg.norm(tcp_positions(shifted.q[[i]])[0, :2] - scene.blocks[j, :2])
                  for i, j in zip(grasps, [0, 1])]
-    err_ground = [np.linalg.norm(tcp_positions(grounded.q[[i]])[0, :2] - scene.blocks[j, :2])
-                  for i, j in zip(grasps, [0, 1])]
+    # the grounded motion is on new knots: read it at the plan's grasp times (kept)
+    times = [c.time for c in info.contacts if c.kind == "grasp"]
+    err_ground = [np.linalg.norm(tcp_positions(grounded.at([t]))[0, :2] - scene.blocks[j, :2])
+                  for t, j in zip(times, [0, 1])]
     assert min(err_shift) > 0.03 and max(err_ground) < 0.01, (err_shift, err_ground)
     # and the grounded plan, made feasible, really stacks
-    traj, report = make_trajectory(grounded, scene)
+    traj, report = make_trajectory(grounded, scene, grasp_windows=info.grasp_windows())
     env = Env()
     env.reset(scene, q=traj.q[0])
     r = track(env, traj)
