@@ -3,7 +3,7 @@
 ``bench/plan_precision.py``, ``bench/inference_gain.py`` and ``bench/planning_loss.py`` take the
 same arguments (a run directory, ``--data``, ``--episodes``, ``--threads``, ``--json``) and
 start the same way: torch threads set, the run's network loaded in eval mode, the episodes
-chosen round-robin over the goal combos (:class:`executor.probe.ProbeSet`).
+chosen round-robin over the goal combos (:class:`executor.evaluation.probe.ProbeSet`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def model_and_episodes(a: argparse.Namespace) -> tuple[Any, Any]:
     import torch
 
     import vpc
-    from executor.probe import ProbeSet
+    from executor.evaluation.probe import ProbeSet
 
     torch.set_num_threads(a.threads)
     model = vpc.load(a.run).model.eval()

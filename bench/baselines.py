@@ -10,8 +10,8 @@ perceived scene, grounding, kinematics, closed-loop execution, verification):
 - ``nearest``: the joints of the training episode whose last frame is nearest to the test
   episode's goal image in pixels (sum of squared differences);
 - ``scripted``: the reference that knows the task's rules: the blocks localised in the first
-  camera frame (:func:`executor.grounding.perceive_scene`) and the goal order read off the goal
-  image (:func:`executor.grounding.read_tower`), both by the project's colour perception, then
+  camera frame (:func:`executor.perception.localise.perceive_scene`) and the goal order read off the goal
+  image (:func:`executor.perception.localise.read_tower`), both by the project's colour perception, then
   the scripted expert run in a simulation of that belief (not of the true scene); its joints at
   the stored steps are the plan.
 
@@ -45,8 +45,8 @@ def baseline_joints(name: str, train, goal_image, first_frame, belief_env=None):
     import numpy as np
 
     if name == "scripted":
-        from executor.expert import Expert, stored_ticks
-        from executor.grounding import perceive_scene, read_tower
+        from executor.sim.expert import Expert, stored_ticks
+        from executor.perception.localise import perceive_scene, read_tower
 
         goal = read_tower(goal_image)
         if goal is None:
@@ -75,8 +75,8 @@ def main() -> int:
     from tqdm.auto import tqdm
 
     import vpc
-    from executor.env import Env
-    from executor.pipeline import observe, plan_then_execute
+    from executor.sim.env import Env
+    from executor.execution.pipeline import ExecuteOptions, observe, plan_then_execute
     from robots.scene import Scene
     from vpc.evaluation.evaluate import UNSEEN_COMBOS, select_episodes
 
@@ -106,8 +106,8 @@ def main() -> int:
                 continue
             plan = SimpleNamespace(joints=np.asarray(joints, np.float32), attention_px=np.full((T, 2), 31.5),
                                    attention=np.tile([1.0, 0.0, 0.0], (T, 1)), loss_history=[0.0])
-            res = plan_then_execute(scene, goal=test.goals[i], model=(None, cfg), plan=plan, ground=True,
-                                    env=env, kinematics_budget=math.inf)
+            res = plan_then_execute(scene, goal=test.goals[i], model=(None, cfg), plan=plan, env=env,
+                                    options=ExecuteOptions(ground=True, kinematics_budget=math.inf))
             gi = res.goal_identification or {}
             rows.append({"episode": int(i), "goal": test.goals[i], "seen": test.goals[i] not in UNSEEN_COMBOS,
                          "success": bool(res.outcome.success), "reason": res.outcome.reason,

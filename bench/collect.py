@@ -19,8 +19,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tqdm import tqdm  # noqa: E402
 
-from executor.collect import collect, episode_seed_scene  # noqa: E402
-from executor.expert import Expert  # noqa: E402
+from executor.sim.collect import collect, episode_seed_scene  # noqa: E402
+from executor.sim.expert import Expert  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
 
 

@@ -13,7 +13,7 @@ over what ran. It is the *same plan* when the full search's best was found befor
 rule and patience: the epochs until the last stop (mean over episodes), the rollouts saved,
 plans identical, and the mean ratio of the stopped best loss to the full search's.
 The pick order and grasp error of the full search's plans and of the default protocol's come
-from :func:`executor.probe.plan_metrics`.
+from :func:`executor.evaluation.probe.plan_metrics`.
 
     MUJOCO_GL=egl .venv/bin/python bench/early_stopping.py runs/shipped --data data/val.h5 \\
         --episodes 4 --threads 2 [--patience 5 10 15] [--json runs/early_stopping.json]
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     import vpc
-    from executor.probe import ProbeSet, plan_metrics
+    from executor.evaluation.probe import ProbeSet, plan_metrics
     from vpc.planning import Protocol
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -1,5 +1,5 @@
 """Sanity check of the executor: the expert's own trajectories, replayed through closed-loop
-``executor.track`` and ``executor.verify`` (issue 6: >= 98 % expected).
+``executor.sim.track`` and ``executor.sim.verify`` (issue 6: >= 98 % expected).
 
 For N test scenes (all six goal combos in turn) the scripted expert runs once to produce its
 commanded joint targets; a fresh environment then tracks them as a 50 Hz JointTrajectory
@@ -25,11 +25,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tqdm import tqdm  # noqa: E402
 
-from executor.collect import episode_seed_scene  # noqa: E402
-from executor.env import Env  # noqa: E402
-from executor.expert import Expert  # noqa: E402
-from executor.track import track  # noqa: E402
-from executor.verify import verify  # noqa: E402
+from executor.sim.collect import episode_seed_scene  # noqa: E402
+from executor.sim.env import Env  # noqa: E402
+from executor.sim.expert import Expert  # noqa: E402
+from executor.sim.track import track  # noqa: E402
+from executor.sim.verify import verify  # noqa: E402
 from kinematics.trajectory import JointTrajectory  # noqa: E402
 from robots.scene import ALL_COMBOS, CONTROL_DT  # noqa: E402
 

@@ -7,7 +7,7 @@ the observed ones). Per perturbation size L (cm) it is perturbed (:func:`kinemat
 grasp and release points shifted up to L cm in xy and L/2 cm in z, gripper keyframes moved
 up to floor(L/2) waypoints, smooth joint noise of 0.0025 L rad (L = 4: 4 cm, 2 cm, 2 steps,
 0.01 rad, the issue's largest). The same perturbed plan is then executed through
-:func:`executor.pipeline.execute_planned` without grounding (the raw plan, made feasible) and
+:func:`executor.execution.pipeline.execute_planned` without grounding (the raw plan, made feasible) and
 with it (contact poses from the blocks localised in the first camera image, closed-loop
 correction while it executes). Seeds: ``[--perturb-seed, scene, level]`` per plan, listed in
 the JSON. Also reports the time of grounding + make_feasible per plan (one thread).
@@ -34,10 +34,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from executor.collect import episode_seed_scene  # noqa: E402
-from executor.env import Env  # noqa: E402
-from executor.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
-from executor.pipeline import execute_planned, observe  # noqa: E402
+from executor.sim.collect import episode_seed_scene  # noqa: E402
+from executor.sim.env import Env  # noqa: E402
+from executor.sim.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
+from executor.execution.pipeline import ExecuteOptions, execute_planned, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
 
@@ -78,8 +78,8 @@ def main() -> int:
                     now = time.perf_counter()
                     laps[name], last[0] = now - last[0], now
 
-                ex = execute_planned(p, scene, goal, env, frames[0], ground=ground, prefix=TG,
-                                     lap=lap)
+                ex = execute_planned(p, scene, goal, env, frames[0], prefix=TG, lap=lap,
+                                     options=ExecuteOptions(ground=ground, render_every=0))
                 if ground:
                     row["ground_feasible_s"] = round(laps["ground"] + laps["feasible"], 3)
                 key = "grounded" if ground else "ungrounded"

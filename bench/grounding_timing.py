@@ -20,12 +20,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from executor.collect import episode_seed_scene  # noqa: E402
-from executor.contact import ground_contacts  # noqa: E402
-from executor.env import Env  # noqa: E402
-from executor.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
-from executor.grounding import perceive_scene  # noqa: E402
-from executor.pipeline import grasp_windows, make_trajectory, observe  # noqa: E402
+from executor.sim.collect import episode_seed_scene  # noqa: E402
+from executor.execution.contact import ground_contacts  # noqa: E402
+from executor.sim.env import Env  # noqa: E402
+from executor.sim.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
+from executor.perception.localise import perceive_scene  # noqa: E402
+from executor.execution.pipeline import grasp_windows, make_trajectory, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
 from robots.scene import ALL_COMBOS  # noqa: E402
 
@@ -51,7 +51,7 @@ def main() -> int:
             t0 = time.perf_counter()
             g, info = ground_contacts(plan, perceived.blocks)
             t1 = time.perf_counter()
-            # as executor.pipeline.execute_planned calls it: the grasps' finger contacts exempt
+            # as executor.execution.pipeline.execute_planned calls it: the grasps' finger contacts exempt
             make_trajectory(g, perceived, grasp_windows=grasp_windows(g, perceived, info))
             t2 = time.perf_counter()
             if first is None:

@@ -3,7 +3,7 @@
 Plans the same episodes with the amortised encoder's intention alone (0 epochs) and with error
 regression from it, under each given planning-loss colour weight, with the same checkpoint and
 seed, in one run. Per protocol: the pick-and-place order (seen / unseen combos), the grasp and
-release xy errors (:func:`executor.probe.plan_metrics`), the share of plans with
+release xy errors (:func:`executor.evaluation.probe.plan_metrics`), the share of plans with
 L_p(plan) <= L_p(start) (the sound search: always), the share where the best *sample* alone was
 worse than the start (what a search that returned its best sample, as before, would have
 returned), the share that kept the start, and the planning seconds per episode (in the batch,
@@ -36,7 +36,7 @@ def main() -> int:
     import numpy as np
 
     import vpc
-    from executor.probe import plan_metrics, summarise
+    from executor.evaluation.probe import plan_metrics, summarise
     from vpc.evaluation.evaluate import UNSEEN_COMBOS
 
     model, ps = _episodes.model_and_episodes(a)

@@ -2,7 +2,7 @@
 
 For each run: the closed-loop rollouts of K episodes of ``--data`` from where planning starts
 (the encoder's intention of an amortised model, the prior mean of free posteriors; the observed
-5-frame prefix as input), scored by :func:`executor.probe.colour_kept`: the mean over the
+5-frame prefix as input), scored by :func:`executor.evaluation.probe.colour_kept`: the mean over the
 closed-loop frames and the visible colours of min(1, predicted pixels of that colour within
 2 px of the true ones / true pixels). 1 keeps every block's colour where the block is, 0 keeps
 none (grey or dark blobs, or a colour left where a moved block stood).
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     import vpc
-    from executor.probe import ProbeSet, _own_intentions, _rollout_joints
+    from executor.evaluation.probe import ProbeSet, _own_intentions, _rollout_joints
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)

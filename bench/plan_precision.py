@@ -30,7 +30,7 @@ def main() -> int:
     import numpy as np
 
     import vpc
-    from executor.probe import PROBE_PROTOCOL, plan_metrics, summarise
+    from executor.evaluation.probe import PROBE_PROTOCOL, plan_metrics, summarise
     from vpc.hardware import cpu_has_native_bf16
 
     model, ps = _episodes.model_and_episodes(a)

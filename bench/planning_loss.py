@@ -4,7 +4,7 @@ For K validation episodes, many intentions s0 are rolled out after the episode's
 and scored twice: by every term of the planning loss (:func:`vpc.planning.problem.loss_terms`:
 prefix vision and its block part, prefix motor, goal vision and its block part, the KL) plus
 candidate terms that are not in L_p today, and by the plan's task error
-(:func:`executor.probe.plan_metrics`: the grasp and release xy error to the blocks in cm, the
+(:func:`executor.evaluation.probe.plan_metrics`: the grasp and release xy error to the blocks in cm, the
 pick-and-place order). The intentions of one episode:
 
 - ``encoder``: the amortised encoder's mean (for a free model, the prior's mean);
@@ -118,7 +118,7 @@ def measure(model, ps, a) -> list[dict]:
     from tqdm.auto import tqdm
 
     import vpc
-    from executor.probe import plan_metrics
+    from executor.evaluation.probe import plan_metrics
     from vpc.model.intention import Gaussian
     from vpc.planning.problem import generate, loss_terms, prepare, total
 
@@ -203,7 +203,7 @@ def imagined_tower(frame) -> str | None:
     project's colour masks, which the planner never sees). None unless all three are seen."""
     import numpy as np
 
-    from executor.grounding import colour_masks
+    from executor.perception.localise import colour_masks
     from robots.scene import BLOCK_NAMES
 
     rows = []

@@ -18,7 +18,7 @@ the decoded joints against the demonstration (DTW and RMSE, :mod:`vpc.evaluation
 
 With ``executor`` importable, the pick order of each plan is also read off its joints (the
 executor's forward kinematics and gripper keyframes against the episode's initial blocks,
-:func:`executor.evaluate.goal_identification`); the demonstrations' own pick order is the check.
+:func:`executor.execution.reading.goal_identification`); the demonstrations' own pick order is the check.
 
 Work is split into (run, chunk of episodes) tasks over ``--jobs`` processes with one thread
 each; the JSON is rewritten (atomically) after every task.
@@ -61,8 +61,8 @@ def _pick_order_fn():
     """``f(joints (T, 8), blocks0 (3, >=3), goal) -> bool`` or None when executor is unavailable."""
     try:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        from executor.evaluate import goal_identification
-        from executor.expert import stored_trajectory
+        from executor.execution.reading import goal_identification
+        from executor.sim.expert import stored_trajectory
     except Exception as e:  # noqa: BLE001
         print(f"pick order: unavailable ({type(e).__name__}: {e})", file=sys.stderr)
         return None

@@ -32,8 +32,8 @@ def main() -> int:
 
     import h5py
 
-    from executor.env import Env
-    from executor.pipeline import load_model, plan_then_execute
+    from executor.sim.env import Env
+    from executor.execution.pipeline import ExecuteOptions, load_model, plan_then_execute
     from robots.scene import Scene
 
     smooth_module = importlib.import_module("kinematics.smooth")  # the module, not the function
@@ -55,7 +55,8 @@ def main() -> int:
             print(f"episode {ep} ({g.attrs['goal']}):", flush=True)
             t0 = time.perf_counter()
             res = plan_then_execute(Scene(cells=g.attrs["cells"][()], split=split), goal=str(g.attrs["goal"]),
-                                    model=model, ground=False, seed=0, env=env, kinematics_budget=math.inf)
+                                    model=model, env=env,
+                                    options=ExecuteOptions(ground=False, seed=0, kinematics_budget=math.inf))
             print(f"  {time.perf_counter() - t0:.1f} s, feasible {res.report.ok}: {res.outcome.reason[:120]}")
             for note in res.report.notes:
                 print(f"  {note[:150]}")

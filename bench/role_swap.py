@@ -34,7 +34,7 @@ PX = 32.0  # the points' grid spans [-1, 1] over 64 px
 def swap_errors(model, ps) -> np.ndarray:
     """(K, 3) px between each role's place read from (j's prefix, i's goal) and from j's own frames."""
     import vpc
-    from executor.probe import _swap_partner
+    from executor.evaluation.probe import _swap_partner
 
     enc = model.intention.encoder
     Tg = model.config.prefix_len
@@ -80,7 +80,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     import vpc
-    from executor.probe import ProbeSet
+    from executor.evaluation.probe import ProbeSet
     from vpc.config import VPCConfig
     from vpc.training.loop import config_for_data, layout_targets, pretrain_layout
 

@@ -8,9 +8,9 @@ scene), not the simulator's poses; the true scene only sets up the simulation.
 
 import numpy as np
 
-from executor.env import Env
-from executor.grounding import perceive_scene
-from executor.track import track
+from executor.sim.env import Env
+from executor.perception.localise import perceive_scene
+from executor.sim.track import track
 from kinematics import JointTrajectory, check, make_feasible
 from kinematics.ik import TcpIK, se3
 from robots import panda

@@ -12,7 +12,7 @@ the first frame; the sampled scene sets up the simulation and verifies the outco
 import argparse
 
 import vpc
-from executor import Scene, plan_then_execute
+from executor import ExecuteOptions, Scene, plan_then_execute, save_replay, save_result_figures
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--run", default=None, help="trained run (default: the shipped checkpoint)")
@@ -24,14 +24,14 @@ ap.add_argument("--no-ground", action="store_true", help="execute the raw plan (
 args = ap.parse_args()
 
 scene = Scene.sample(split="test", seed=args.seed)  # blocks on the 8x8 test grid (the truth)
-result = plan_then_execute(scene, goal=args.goal, model=args.run, ground=not args.no_ground,
-                           protocol=vpc.Protocol(epochs=2, samples=2, restarts=1) if args.fast else None,
-                           execute_infeasible=args.fast)
+options = ExecuteOptions(ground=not args.no_ground, execute_infeasible=args.fast)
+result = plan_then_execute(scene, goal=args.goal, model=args.run, options=options,
+                           protocol=vpc.Protocol(epochs=2, samples=2, restarts=1) if args.fast else None)
 print("success:", result.outcome.success, "-", result.outcome.reason)
 print(result.report.summary(max_items=1))          # the kinematics verdict
 print("plan picks", result.goal_identification)     # which blocks the plan grasps / places on
 print("perceived blocks", result.localised_blocks.round(3).tolist())  # what the robot knew
 if result.grounding is not None:
     print(result.grounding.summary())               # contact poses, or: a wrong plan, left alone
-result.save_figures(f"{args.out}/figures")          # mental simulation strip, attention, motor
-result.save_html(f"{args.out}/replay.html")         # meshcat replay (robot + plan ghost)
+save_result_figures(result, f"{args.out}/figures")  # mental simulation strip, attention, motor
+save_replay(result, f"{args.out}/replay.html")      # meshcat replay (robot + plan ghost)

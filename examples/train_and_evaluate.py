@@ -7,8 +7,8 @@ import argparse
 from pathlib import Path
 
 import vpc
-from executor.collect import collect
-from executor.evaluate import execute_episodes, executed_table
+from executor.sim.collect import collect
+from executor.evaluation.evaluate import execute_episodes, executed_table
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--train", type=int, default=20, help="training episodes")

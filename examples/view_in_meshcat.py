@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 
-from executor.expert import Expert
-from executor.viewer import Viewer
+from executor.sim.expert import Expert
+from executor.app.viewer import Viewer
 from robots.scene import CONTROL_DT, Scene
 
 out = sys.argv[1] if len(sys.argv) > 1 else "out/expert_replay.html"

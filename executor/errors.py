@@ -3,7 +3,7 @@
 The pattern of every package of the project (``robots.errors``, ``kinematics.errors``,
 ``vpc.errors``): one root per package, a :class:`ValueError` (each is provoked by an input the
 caller can fix), and its subclasses; each message names the fix. The ``vpc-stack`` command
-line (:mod:`executor.cli`) prints any root's message as one line, exit code 2.
+line (:mod:`executor.app.cli`) prints any root's message as one line, exit code 2.
 """
 
 from __future__ import annotations

@@ -193,7 +193,7 @@ class SceneModel(Protocol):
     stand and the table's height. Anything with these two attributes is a scene model.
 
     On the robot's side of the pipeline this is :class:`PerceivedScene`, the blocks localised
-    in the first camera image (:func:`executor.grounding.perceive_scene`); a :class:`Scene`
+    in the first camera image (:func:`executor.perception.localise.perceive_scene`); a :class:`Scene`
     (the simulator's truth) also fits, for tests and tools that know the layout exactly, but
     the executor passes it only to the simulation and the verification.
 
@@ -230,7 +230,7 @@ class PerceivedScene:
         b = np.array(self.blocks, dtype=float)
         if b.shape != (3, 3) or not np.isfinite(b).all():
             raise SceneError(f"a perceived scene needs (3, 3) finite R, G, B centres in metres, got shape "
-                             f"{b.shape}; pass executor.grounding.localise_blocks(image)")
+                             f"{b.shape}; pass executor.perception.localise.localise_blocks(image)")
         b.setflags(write=False)
         object.__setattr__(self, "blocks", b)
         object.__setattr__(self, "table_top", float(self.table_top))

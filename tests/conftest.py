@@ -20,7 +20,7 @@ def one_torch_thread():
 def tiny_run(tmp_path_factory):
     """A tiny VPC model trained for one epoch on two collected episodes (a run directory)."""
     import vpc
-    from executor.collect import collect
+    from executor.sim.collect import collect
 
     d = tmp_path_factory.mktemp("tiny_run")
     data = d / "train.h5"

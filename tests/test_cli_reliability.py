@@ -8,7 +8,7 @@ import re
 import pytest
 
 import vpc
-from executor.cli import build_parser, main
+from executor.app.cli import build_parser, main
 from vpc.synthetic import write_synthetic_dataset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -32,9 +32,9 @@ def error_line(capsys):
 
 @pytest.mark.parametrize("command", ["run", "demo"])
 def test_run_refuses_a_file_as_out_before_planning(tmp_path, monkeypatch, capsys, command):
-    import executor.pipeline
+    import executor.execution.pipeline
 
-    monkeypatch.setattr(executor.pipeline, "plan_then_execute",
+    monkeypatch.setattr(executor.execution.pipeline, "plan_then_execute",
                         lambda *a, **kw: pytest.fail("planned before checking --out"))
     f = tmp_path / "f"
     f.write_text("x\n")

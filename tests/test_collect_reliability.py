@@ -9,14 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from executor.collect import CollectError, collect
+from executor.sim.collect import CollectError, collect
 from vpc.data import read_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def vs(*args):
-    return [sys.executable, "-m", "executor.cli", *map(str, args)]
+    return [sys.executable, "-m", "executor.app.cli", *map(str, args)]
 
 
 def env():
@@ -79,7 +79,7 @@ def test_resume_with_fewer_episodes_is_refused_and_keeps_them(three, tmp_path):
 
 
 def test_a_refused_resume_leaves_nothing_that_blocks_the_right_one(three, tmp_path, monkeypatch):
-    import executor.collect as C
+    import executor.sim.collect as C
 
     out = tmp_path / "X.h5"
     shutil.copy(three, out)
@@ -123,7 +123,7 @@ def test_resume_of_a_corrupt_episode_names_it_and_writes_nothing(three, tmp_path
 
 
 def test_a_directory_as_out_is_refused_before_any_work(tmp_path, monkeypatch):
-    import executor.collect as C
+    import executor.sim.collect as C
 
     adir = tmp_path / "adir"
     adir.mkdir()

@@ -7,15 +7,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from executor.contact import WRONG_PLAN_DISTANCE, find_contacts, ground_contacts, snap_yaw
-from executor.env import Env
-from executor.evaluate import goal_identification
-from executor.expert import Expert, stored_ticks, stored_trajectory
-from executor.grounding import localise_blocks, perceive_scene
-from executor.closed_loop import LoopLog, correction_events
-from executor.pipeline import execute_planned, make_trajectory, observe, plan_then_execute
-from executor.track import track
-from executor.verify import verify
+from executor.execution.contact import WRONG_PLAN_DISTANCE, find_contacts, ground_contacts, snap_yaw
+from executor.sim.env import Env
+from executor.execution.reading import goal_identification
+from executor.sim.expert import Expert, stored_ticks, stored_trajectory
+from executor.perception.localise import localise_blocks, perceive_scene
+from executor.execution.closed_loop import LoopLog, correction_events
+from executor.execution.pipeline import ExecuteOptions, execute_planned, make_trajectory, observe, plan_then_execute
+from executor.sim.track import track
+from executor.sim.verify import verify
 from kinematics.perturb import move_keyframes, perturb_plan, shift_contacts
 from robots.scene import Scene
 
@@ -41,8 +41,8 @@ def test_perturbed_plan_is_grounded_and_stacks(setup):
     rng = np.random.default_rng([0, 21, 4])
     bad, drawn = perturb_plan(plan, rng, xy=0.04, z=0.02, steps=2, noise=0.01)
     assert len(bad.keyframes()) == 4 and np.abs(bad.q - plan.q).max() > 0.01
-    raw = execute_planned(bad, scene, GOAL, env, frames[0], ground=False)
-    ex = execute_planned(bad, scene, GOAL, env, frames[0], ground=True)
+    raw = execute_planned(bad, scene, GOAL, env, frames[0], options=ExecuteOptions(ground=False, render_every=0))
+    ex = execute_planned(bad, scene, GOAL, env, frames[0], options=ExecuteOptions(ground=True, render_every=0))
     g = ex.grounding
     assert g.applied and not g.wrong_plan, g.summary()
     # the plan's decisions stand: the same picks and places as the raw plan's
@@ -63,14 +63,15 @@ def test_a_raw_plan_is_made_feasible_under_the_grounded_plans_rules(setup):
     contacts repaired (grasp_windows from its own keyframes against the perceived blocks, the
     very windows grounding gives the same plan); the expert's own plan, executed raw, is
     feasible, executed and stacks."""
-    from executor.pipeline import grasp_windows
+    from executor.execution.pipeline import grasp_windows
 
     scene, env, frames, plan = setup
     perceived = perceive_scene(frames[0])
     windows = grasp_windows(plan, perceived, None)
     assert [w[0] for w in windows] == ["block_B", "block_R"]  # GBR: B picked first, then R
     assert windows == ground_contacts(plan, perceived.blocks)[1].grasp_windows()  # the grounded rule's
-    raw = execute_planned(plan, scene, GOAL, env, frames[0], ground=False, kinematics_budget=math.inf)
+    raw = execute_planned(plan, scene, GOAL, env, frames[0],
+                          options=ExecuteOptions(ground=False, render_every=0, kinematics_budget=math.inf))
     assert raw.report.ok and raw.executed, raw.report.summary()
     assert raw.outcome.success, raw.outcome.reason
 
@@ -89,7 +90,8 @@ def test_a_wrong_plan_is_reported_and_not_fixed(setup):
                           observe_prefix=True)
     p = SimpleNamespace(joints=far.q, attention=np.tile([0.5, 0.0, 0.0], (50, 1)),
                         attention_px=np.full((50, 2), 31.5), loss_history=[0.0])
-    res = plan_then_execute(scene, goal=GOAL, model=(None, cfg), plan=p, render_every=0, env=env)
+    res = plan_then_execute(scene, goal=GOAL, model=(None, cfg), plan=p, env=env,
+                           options=ExecuteOptions(render_every=0))
     j = res.to_json()
     assert j["grounding"]["wrong_plan"] and not j["grounding"]["applied"]
     assert "wrong plan" in res.outcome.reason and not res.outcome.success

@@ -10,8 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from executor.collect import CollectError, collect
-from executor.verify import verify
+from executor.sim.collect import CollectError, collect
+from executor.sim.verify import verify
 from robots.scene import BLOCK_SIZE, COMBOS, Scene
 
 H = BLOCK_SIZE
@@ -77,14 +77,14 @@ def test_verify_bad_input():
 
 @pytest.fixture(scope="module")
 def expert():
-    from executor.expert import Expert
+    from executor.sim.expert import Expert
 
     return Expert()
 
 
 @pytest.mark.parametrize("goal", COMBOS["test"])
 def test_expert_stacks_each_combo(expert, goal):
-    from executor.expert import stored_ticks
+    from executor.sim.expert import stored_ticks
 
     scene = Scene.sample("test", seed=100 + COMBOS["test"].index(goal))
     demo = expert.run(scene, goal)
@@ -150,7 +150,7 @@ def test_parallel_equals_serial(tmp_path, small_split):
 def test_resume_after_interruption(tmp_path, small_split, monkeypatch):
     out, _ = small_split
     target = tmp_path / "r.h5"
-    import executor.collect as C
+    import executor.sim.collect as C
 
     real = C._collect_one
     calls = []
@@ -181,7 +181,7 @@ def test_resume_after_interruption(tmp_path, small_split, monkeypatch):
 
 def run_cli(*args, cwd):
     env = dict(os.environ, MUJOCO_GL="egl")
-    return subprocess.run([sys.executable, "-m", "executor.cli", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "executor.app.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=120)
 
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from executor.env import Env
-from executor.expert import Expert
-from executor.goal import render_goal_image
-from executor.grounding import colour_masks
-from executor.verify import verify
+from executor.sim.env import Env
+from executor.sim.expert import Expert
+from executor.sim.goal import render_goal_image
+from executor.perception.localise import colour_masks
+from executor.sim.verify import verify
 from robots.scene import Scene
 
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from executor.env import Env
-from executor.grounding import LocalisationError, localise_blocks
+from executor.sim.env import Env
+from executor.perception.localise import LocalisationError, localise_blocks
 from robots.camera import Camera
 from robots.scene import Scene
 
@@ -22,7 +22,7 @@ def test_projection_matches_the_renderer():
     cam = Camera.scene(128)
     env.reset(Scene(cells=[[0, 0], [9, 9], [4, 5]], split="train"))
     img = env.render()
-    from executor.grounding import colour_masks
+    from executor.perception.localise import colour_masks
 
     for i, m in enumerate(colour_masks(img)):
         vs, us = np.nonzero(m)

@@ -16,10 +16,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import executor.pipeline as P
+import executor.execution.pipeline as P
 import vpc
-from executor.env import Env
-from executor.expert import Expert, stored_ticks
+from executor.sim.env import Env
+from executor.sim.expert import Expert, stored_ticks
 from robots.scene import Scene
 
 GOAL = "GBR"
@@ -43,7 +43,7 @@ class Guard:
                             for f in reversed(traceback.extract_stack()[-8:-2]))
         self.violations.append(f"{what} read in {where}")
         raise TruthRead(f"{what} read before execution, in {where}: the robot's stages may use only the "
-                        "camera, the joints and the perceived scene (executor.grounding.perceive_scene)")
+                        "camera, the joints and the perceived scene (executor.perception.localise.perceive_scene)")
 
 
 GUARD = Guard()
@@ -133,10 +133,10 @@ def test_nothing_before_execution_reads_the_true_poses(expert_joints, guarded, o
     env, model = Env(), P.load_model()
     truth = Scene(cells=CELLS, split="test")
 
-    def run(**kw):
+    def run(ground, **kw):
         guard.executing = False  # a new episode: nothing executed yet
-        return P.plan_then_execute(scene, goal=GOAL, model=model, env=env, execute_infeasible=True,
-                                   render_every=0, **kw)
+        options = P.ExecuteOptions(ground=ground, execute_infeasible=True, render_every=0)
+        return P.plan_then_execute(scene, goal=GOAL, model=model, env=env, options=options, **kw)
 
     # a VPC plan (shipped model, small protocol), grounded
     planned = run(protocol=FAST, ground=True)

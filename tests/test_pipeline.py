@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 import vpc
-from executor.collect import collect
-from executor.pipeline import PipelineError, plan_then_execute
+from executor.app.figures import save_result_figures
+from executor.app.viewer import save_replay
+from executor.execution.pipeline import ExecuteOptions, PipelineError, plan_then_execute
+from executor.sim.collect import collect
 from robots.scene import Scene
 
 FAST = vpc.Protocol(epochs=2, samples=2, restarts=1)
@@ -20,7 +22,7 @@ FAST = vpc.Protocol(epochs=2, samples=2, restarts=1)
 def test_plan_then_execute_end_to_end(tiny_run, tmp_path):
     scene = Scene.sample("test", seed=3)
     res = plan_then_execute(scene, goal="GBR", model=tiny_run, protocol=FAST,
-                            execute_infeasible=True)
+                            options=ExecuteOptions(execute_infeasible=True))
     assert res.plan.joints.shape == (50, 8) and res.planned.q.shape == (50, 8)
     assert np.allclose(res.planned.q[:5], res.planned.q[0], atol=1e-3)  # observed prefix
     assert res.trajectory is not None and res.report is not None and res.executed
@@ -31,14 +33,14 @@ def test_plan_then_execute_end_to_end(tiny_run, tmp_path):
     j = res.to_json()
     json.dumps(j)
     assert j["goal"] == "GBR" and j["kinematics"]["summary"]
-    figs = res.save_figures(tmp_path / "figs")
+    figs = save_result_figures(res, tmp_path / "figs")
     assert any(p.name == "simulation.png" for p in figs) and all(p.exists() for p in figs)
-    page = res.save_html(tmp_path / "replay.html")
+    page = save_replay(res, tmp_path / "replay.html")
     assert page.stat().st_size > 1_000_000
 
 
 def test_infeasible_plan_is_refused(tiny_run, monkeypatch):
-    import executor.pipeline as P
+    import executor.execution.pipeline as P
 
     real = vpc.plan
 
@@ -73,18 +75,18 @@ def test_bad_input(tiny_run):
 def test_run_cli(tiny_run, tmp_path):
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "executor.cli", "run", "--goal", "BRG", "--seed", "3",
+    cmd = [sys.executable, "-m", "executor.app.cli", "run", "--goal", "BRG", "--seed", "3",
            "--run", str(tiny_run), "--out", str(out), "--plan-epochs", "2", "--samples", "2",
            "--restarts", "1", "--quiet", "--execute-infeasible"]
     r = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads((out / "result.json").read_text())
     assert res["goal"] == "BRG" and (out / "replay.html").exists() and (out / "figures").is_dir()
-    bad = subprocess.run([sys.executable, "-m", "executor.cli", "run", "--goal", "RRB", "--out",
+    bad = subprocess.run([sys.executable, "-m", "executor.app.cli", "run", "--goal", "RRB", "--out",
                           str(tmp_path / "bad")], cwd=root, capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
-    missing = subprocess.run([sys.executable, "-m", "executor.cli", "run", "--goal", "RGB",
+    missing = subprocess.run([sys.executable, "-m", "executor.app.cli", "run", "--goal", "RGB",
                               "--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "m")],
                              cwd=root, capture_output=True, text=True)
     assert missing.returncode == 2 and "no checkpoint" in missing.stderr
@@ -95,7 +97,7 @@ def test_eval_execute_cli(tiny_run, tmp_path):
     data = tmp_path / "test.h5"
     collect("test", 1, 5, data, workers=1, progress=False)
     out = tmp_path / "eval.json"
-    cmd = [sys.executable, "-m", "executor.cli", "eval", "--run", str(tiny_run), "--data", str(data),
+    cmd = [sys.executable, "-m", "executor.app.cli", "eval", "--run", str(tiny_run), "--data", str(data),
            "--json", str(out), "--epochs", "2", "--samples", "2", "--restarts", "1",
            "--execute", "--ground", "both", "--no-progress", "--threads", "1"]
     r = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=900)

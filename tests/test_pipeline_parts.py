@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from executor.attention import attention_vs_tcp, tcp_pixels
-from executor.env import Env
-from executor.expert import Expert, stored_trajectory
-from executor.grounding import localise_blocks
-from executor.contact import ground_contacts
-from executor.evaluate import goal_identification
-from executor.pipeline import PipelineError, check_goal_image, load_model, make_trajectory, observe
-from executor.track import track
-from executor.verify import verify
+from executor.execution.reading import attention_vs_tcp, tcp_pixels
+from executor.sim.env import Env
+from executor.sim.expert import Expert, stored_trajectory
+from executor.perception.localise import localise_blocks
+from executor.execution.contact import ground_contacts
+from executor.execution.reading import goal_identification
+from executor.execution.pipeline import PipelineError, check_goal_image, load_model, make_trajectory, observe
+from executor.sim.track import track
+from executor.sim.verify import verify
 from robots.panda import tcp_positions
 from robots.scene import Scene
 

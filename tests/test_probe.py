@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import vpc
-from executor.cli import main
-from executor.probe import ProbeSet, colour_kept, motor_references, plan_metrics, summarise
+from executor.app.cli import main
+from executor.evaluation.probe import ProbeSet, colour_kept, motor_references, plan_metrics, summarise
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

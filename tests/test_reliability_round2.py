@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from executor.cli import main
+from executor.app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,7 +30,8 @@ def listing(d):
 
 
 class FakeResult:
-    """What ``_run_and_save`` needs of a :class:`executor.pipeline.Result`; every file it writes
+    """What ``_run_and_save`` needs of a :class:`executor.execution.pipeline.Result` (its figures and
+    replay page stand in for those the CLI draws of it); every file it writes
     holds ``tag``, so that a mixed set shows. ``kill_at`` raises KeyboardInterrupt (a kill) when
     that file is about to be written."""
 
@@ -64,9 +65,13 @@ class FakeResult:
 
 
 def fake_run(monkeypatch, out, result):
-    import executor.pipeline
+    import executor.app.cli
+    import executor.app.viewer
+    import executor.execution.pipeline
 
-    monkeypatch.setattr(executor.pipeline, "plan_then_execute", lambda *a, **kw: result)
+    monkeypatch.setattr(executor.execution.pipeline, "plan_then_execute", lambda *a, **kw: result)
+    monkeypatch.setattr(executor.app.cli, "save_result_figures", lambda res, d: res.save_figures(d))
+    monkeypatch.setattr(executor.app.viewer, "save_replay", lambda res, path: res.save_html(path))
     return main(["run", "--goal", "GBR", "--out", str(out), "--threads", "1", "--no-progress"])
 
 
@@ -149,7 +154,7 @@ def fsync_then_die(path, directory=False):
     if str(path).endswith(".tmp") and not directory:
         os.kill(os.getpid(), signal.SIGKILL)  # the temporary file is whole, the rename not done
 vpc.files._fsync_path = fsync_then_die
-from executor.cli import main
+from executor.app.cli import main
 main(sys.argv[1:])
 """
 
@@ -203,9 +208,9 @@ def test_a_stale_temporary_file_of_a_dead_pid_goes_with_the_next_atomic_write(tm
 ])
 def test_view_serve_of_a_bad_result_json_is_one_line(tmp_path, monkeypatch, capsys, content, says):
     """Item 11: a JSONDecodeError or KeyError traceback before; one line, and no server started."""
-    import executor.viewer
+    import executor.app.viewer
 
-    monkeypatch.setattr(executor.viewer, "Viewer", lambda *a, **kw: pytest.fail("started a server"))
+    monkeypatch.setattr(executor.app.viewer, "Viewer", lambda *a, **kw: pytest.fail("started a server"))
     (tmp_path / "replay.html").write_text("<html></html>")
     f = tmp_path / "result.json"
     f.write_bytes(content if isinstance(content, bytes) else content.encode())
@@ -219,7 +224,7 @@ def test_view_serve_of_a_bad_result_json_is_one_line(tmp_path, monkeypatch, caps
 
 def test_every_subcommand_that_works_for_a_while_takes_no_progress():
     """Item 19: the README promises --no-progress everywhere; probe refused it."""
-    from executor.cli import build_parser
+    from executor.app.cli import build_parser
 
     p = build_parser()
     subs = p._subparsers._group_actions[0].choices
@@ -235,8 +240,8 @@ def test_every_subcommand_that_works_for_a_while_takes_no_progress():
 
 def no_work(monkeypatch):
     """Make every subcommand's first real work fail the test."""
-    import executor.collect
-    import executor.pipeline
+    import executor.sim.collect
+    import executor.execution.pipeline
     import vpc
     import vpc.model.checkpoint
     import vpc.training.loop
@@ -244,11 +249,11 @@ def no_work(monkeypatch):
     def fail(what):
         return lambda *a, **kw: pytest.fail(f"{what} before checking the output")
 
-    monkeypatch.setattr(executor.collect, "_collect_one", fail("collected"))
+    monkeypatch.setattr(executor.sim.collect, "_collect_one", fail("collected"))
     monkeypatch.setattr(vpc.training.loop, "train", fail("trained"))
     monkeypatch.setattr(vpc.model.checkpoint, "load", fail("loaded the run"))
     monkeypatch.setattr(vpc.model.checkpoint, "read_checkpoint", fail("read the run"))
-    monkeypatch.setattr(executor.pipeline, "plan_then_execute", fail("planned"))
+    monkeypatch.setattr(executor.execution.pipeline, "plan_then_execute", fail("planned"))
     monkeypatch.setattr(vpc, "load", fail("loaded the run"))
 
 
@@ -338,8 +343,8 @@ def test_a_name_near_the_limit_gets_temporary_names_that_fit(trained, monkeypatc
 
 def test_collect_refuses_a_name_whose_parts_directory_would_be_over_the_limit(tmp_path, monkeypatch):
     """Item 9 (collect): OUT.parts must fit too."""
-    import executor.collect as C
-    from executor.collect import CollectError, collect
+    import executor.sim.collect as C
+    from executor.sim.collect import CollectError, collect
 
     monkeypatch.setattr(C, "_collect_one", lambda job: pytest.fail("collected before checking --out"))
     with pytest.raises(CollectError, match="at most 249 bytes"):
@@ -353,7 +358,7 @@ def test_collect_refuses_a_name_whose_parts_directory_would_be_over_the_limit(tm
 def test_a_negative_seed_is_refused_before_any_work_and_leaves_nothing(tmp_path, monkeypatch, capsys):
     """Item 10: collect raised numpy's ValueError and left OUT.parts/manifest.json, which
     refused the next plain collect; run raised it too."""
-    import executor.collect as C
+    import executor.sim.collect as C
 
     no_work(monkeypatch)
     out = tmp_path / "c.h5"
@@ -380,7 +385,7 @@ def with_file_size_limit(limit, *argv):
     def limited():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    return subprocess.run([sys.executable, "-m", "executor.cli", *map(str, argv), "--no-progress"], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "executor.app.cli", *map(str, argv), "--no-progress"], cwd=ROOT,
                           env=dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1"), preexec_fn=limited,
                           capture_output=True, text=True, timeout=300)
 
@@ -417,7 +422,7 @@ def test_a_collect_out_of_space_keeps_its_finished_episodes_for_resume(tmp_path,
     collected is kept in OUT.parts and --resume finishes the file without collecting it again."""
     import errno
 
-    import executor.collect as C
+    import executor.sim.collect as C
     from vpc.data import read_dataset
 
     out = tmp_path / "c.h5"
@@ -472,7 +477,7 @@ def test_api_misuse_is_one_clear_error(trained, monkeypatch):
     and Protocol(epochs=2.5) planned 2 epochs."""
     import numpy as np
 
-    import executor.pipeline as P
+    import executor.execution.pipeline as P
     import vpc
     from executor.errors import PipelineError
     from robots.scene import Scene
@@ -511,10 +516,10 @@ def test_goal_images_are_checked_against_the_tower_they_show(trained, monkeypatc
 
     import numpy as np
 
-    import executor.pipeline as P
-    from executor.env import Env
+    import executor.execution.pipeline as P
+    from executor.sim.env import Env
     from executor.errors import PipelineError
-    from executor.goal import render_goal_image
+    from executor.sim.goal import render_goal_image
     from robots.scene import ALL_COMBOS, Scene
 
     run, _ = trained
@@ -538,7 +543,7 @@ def test_goal_images_are_checked_against_the_tower_they_show(trained, monkeypatc
         for kw in ({"goal": "GBR"}, {}):
             with pytest.raises(Stop):
                 P.plan_then_execute(scene, goal_image=towers["GBR"], model=run, **kw)
-    from executor.grounding import read_tower
+    from executor.perception.localise import read_tower
 
     assert {g: read_tower(img) for g, img in towers.items()} == {g: g for g in ALL_COMBOS}
     assert read_tower(before) is None and read_tower(np.zeros((64, 64, 3), np.uint8)) is None

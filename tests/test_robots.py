@@ -95,7 +95,7 @@ def colour_pixels(img: np.ndarray) -> dict:
 
 
 def test_first_frame_shows_three_cubes_and_the_robot():
-    from executor.env import Env
+    from executor.sim.env import Env
 
     env = Env()
     for seed in range(5):

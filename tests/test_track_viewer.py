@@ -1,4 +1,4 @@
-"""executor.track (closed loop) and executor.viewer (meshcat HTML, headless Chromium)."""
+"""executor.sim.track (closed loop) and executor.app.viewer (meshcat HTML, headless Chromium)."""
 
 import shutil
 import subprocess
@@ -6,10 +6,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from executor.env import Env
-from executor.expert import Expert
-from executor.track import track
-from executor.verify import verify
+from executor.sim.env import Env
+from executor.sim.expert import Expert
+from executor.sim.track import track
+from executor.sim.verify import verify
 from kinematics.trajectory import JointTrajectory
 from robots import panda
 from robots.scene import CONTROL_DT, Scene
@@ -57,7 +57,7 @@ def test_track_stops_on_contact_force():
 
 @pytest.fixture(scope="module")
 def replay_html(tmp_path_factory, demo):
-    from executor.viewer import Viewer
+    from executor.app.viewer import Viewer
 
     v = Viewer()
     try:
@@ -120,14 +120,14 @@ def test_view_serve_binds_localhost_only_and_its_server_dies_with_the_parent(tmp
 
     import psutil
 
-    from executor.viewer import Viewer
+    from executor.app.viewer import Viewer
 
     d = tmp_path / "out"
     d.mkdir()
     (d / "replay.html").write_text("<html></html>")
     (d / "result.json").write_text(json.dumps({"scene": {"blocks": [[0.5, -0.1, 0.025], [0.5, 0.0, 0.025],
                                                                    [0.5, 0.1, 0.025]]}}))
-    cli = subprocess.Popen([sys.executable, "-m", "executor.cli", "view", str(d), "--serve"],
+    cli = subprocess.Popen([sys.executable, "-m", "executor.app.cli", "view", str(d), "--serve"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = []

@@ -425,10 +425,10 @@ def test_episode_selection_covers_every_combo():
 
 
 def test_vpc_stack_registers_plan_and_eval():
-    from executor.cli import build_parser
+    from executor.app.cli import build_parser
 
     choices = build_parser()._subparsers._group_actions[0].choices
     assert choices["plan"].get_default("func").__module__ == "vpc.cli"
     # executor wraps vpc's eval handler to add --execute (the simulator lives there)
-    assert choices["eval"].get_default("func").__module__ in ("vpc.cli", "executor.cli")
+    assert choices["eval"].get_default("func").__module__ in ("vpc.cli", "executor.app.cli")
     assert "--execute" in choices["eval"].format_help()

@@ -74,7 +74,7 @@ def test_a_damaged_dataset_is_one_error_naming_the_file(dataset, tmp_path):
     for _ in damaged_copies(dataset, mid):  # the CLI: exit 2, one line naming file and episode
         if _ == episode_level:
             break
-    r = subprocess.run([sys.executable, "-m", "executor.cli", "train", "--data", str(mid), "--preset", "tiny",
+    r = subprocess.run([sys.executable, "-m", "executor.app.cli", "train", "--data", str(mid), "--preset", "tiny",
                         "--epochs", "1", "--out", str(tmp_path / "run"), "--threads", "1"],
                        cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True,
                        timeout=120)
@@ -163,7 +163,7 @@ def test_a_garbage_checkpoint_is_one_line_naming_the_file_and_the_fix(tmp_path):
         msg = str(e.value)
         assert "\n" not in msg and str(tmp_path / name) in msg and "retrain" in msg, msg
         assert "weights_only" not in msg and "issue" not in msg, msg
-    r = subprocess.run([sys.executable, "-m", "executor.cli", "plan", "--run", str(tmp_path / "pickled.pt"),
+    r = subprocess.run([sys.executable, "-m", "executor.app.cli", "plan", "--run", str(tmp_path / "pickled.pt"),
                         "--data", "x.h5", "--episode", "0", "--out", str(tmp_path / "p.npz")],
                        cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True,
                        timeout=120)
@@ -301,7 +301,7 @@ def test_a_dataset_of_another_layout_version_is_refused(dataset, tmp_path):
     none = _edited(dataset, tmp_path / "none.h5", lambda f: f.attrs.__delitem__("version"))
     with pytest.raises(DatasetError, match="lacks root attribute.*version"):
         read_dataset(none)
-    from executor.collect import DATASET_VERSION
+    from executor.sim.collect import DATASET_VERSION
 
     assert DATASET_VERSION in vpc.data.DATASET_VERSIONS  # what the collector writes is read
 

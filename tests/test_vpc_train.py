@@ -265,7 +265,7 @@ def test_load_returns_the_trained_model_and_refuses_mismatches(dataset, tmp_path
 
 
 def test_train_command_prints_one_error_line(dataset, tmp_path, capsys):
-    from executor.cli import main
+    from executor.app.cli import main
 
     missing = write_synthetic_dataset(tmp_path / "m.h5", n_episodes=2, T=10, drop_attrs=("T",))
     assert main(["train", "--data", str(missing), "--epochs", "1", "--out", str(tmp_path / "r")]) == 2

@@ -1,5 +1,5 @@
 """The ``train``, ``plan`` and ``eval`` subcommands and the flags every subcommand spells alike;
-``executor.cli`` builds the one ``vpc-stack`` parser tree from them (vpc has no command line
+``executor.app.cli`` builds the one ``vpc-stack`` parser tree from them (vpc has no command line
 of its own: it may not import the simulation layers that the tree's other subcommands need).
 
     vpc-stack train --data train.h5 --preset cpu --epochs 100 --out runs/cpu

@@ -50,7 +50,7 @@ REQUIRED_ROOT_ATTRS = ("version", "T", "image_size", "joint_names", "joint_range
 FORMAT_FIELDS = ("T", "image_size", "joint_names", "joint_ranges")
 JOINTS_ATOL = 1e-6  # rad (m for the gripper): float noise between two collections, not a change
 #: The layout versions (root attribute ``version``) this reader knows: the collector's
-#: ``executor.collect.DATASET_VERSION``. A file of another version may store other fields under
+#: ``executor.sim.collect.DATASET_VERSION``. A file of another version may store other fields under
 #: the same names, so it is refused rather than read as this layout.
 DATASET_VERSIONS = (1,)
 #: How far (a fraction of each joint's range width) a stored joint value may lie outside the

@@ -119,7 +119,7 @@ def write_synthetic_dataset(
     """Write a synthetic dataset in the collector's layout (atomically).
 
     ``dt`` is the root attribute of that name: seconds between two stored steps of an episode
-    (the collector writes the robot's, ``executor.expert.stored_dt(T)``; nothing in vpc reads
+    (the collector writes the robot's, ``executor.sim.expert.stored_dt(T)``; nothing in vpc reads
     it, and vpc does not know the robot's control period). ``drop_attrs`` removes root
     attributes (to test the validation).
     """

@@ -7,7 +7,7 @@
 - :mod:`~vpc.evaluation.figures`: a plan's mental simulation (the paper's Figs. 3 and 4),
   its attention and its planning loss as PNGs.
 
-Executed success (the plan made feasible and run in simulation) is ``executor.evaluate``'s:
+Executed success (the plan made feasible and run in simulation) is ``executor.evaluation.evaluate``'s:
 vpc knows tensors and the dataset format only.
 """
 

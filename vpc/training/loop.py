@@ -342,7 +342,7 @@ def train(
         checkpoint_every: write the checkpoint every k epochs (and always after the last).
         threads: ``torch.set_num_threads`` (default: leave torch's choice; 1 per process under DDP on CPU);
             more than the cores (per process) is capped there, with a warning (:func:`vpc.hardware.thread_count`).
-        probe: ``probe(model, epoch) -> row`` (e.g. :func:`executor.probe.make_probe`: planning
+        probe: ``probe(model, epoch) -> row`` (e.g. :func:`executor.evaluation.probe.make_probe`: planning
             quality), called on rank 0 every ``probe_every`` epochs and after the last one, with
             the model in eval mode; its rows (plus ``epoch`` and ``probe_seconds``) go to
             ``RUN_DIR/probe.jsonl``, written with the checkpoint.

@@ -16,8 +16,8 @@ import numpy as np
 from robots.scene import CONTROL_DT
 
 if TYPE_CHECKING:
-    from executor.pipeline import Result
-    from executor.track import Rollout
+    from executor.execution.pipeline import Result
+    from executor.sim.track import Rollout
 
 STRIP_FRAMES = 8
 

@@ -1,10 +1,10 @@
 """Executed evaluation: plan_then_execute on every selected test episode's scene.
 
 For each run and episode: the scene (cells, split) and goal come from the dataset; the goal
-image is rendered from the goal order (:mod:`executor.goal`); the plan is grounded and made
+image is rendered from the goal order (:mod:`executor.sim.goal`); the plan is grounded and made
 feasible in the scene perceived in the first camera frame (as a real robot would: the
 dataset's cells only set up the simulation and the verification,
-:func:`executor.pipeline.plan_then_execute`), executed and verified. Rows hold executed
+:func:`executor.execution.pipeline.plan_then_execute`), executed and verified. Rows hold executed
 success, the reason, goal identification (which blocks the decoded plan grasps and where it
 places them, :func:`goal_identification`) and the attention-vs-TCP distances; aggregates
 are split by seen (training) and unseen goal combos.
@@ -14,49 +14,15 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING
-
+import h5py
 import numpy as np
 
-from executor.contact import nearest_block
-from executor.env import Env
-from kinematics.trajectory import JointTrajectory
-from robots.panda import tcp_positions
-from robots.scene import BLOCK_NAMES, BLOCK_SIZE, COMBOS, Scene
-
-if TYPE_CHECKING:
-    from vpc import Protocol
+from executor.execution.pipeline import ExecuteOptions, load_model, plan_then_execute
+from executor.sim.env import Env
+from robots.scene import COMBOS, Scene
+from vpc import Protocol
 
 SEEN = set(COMBOS["train"])
-
-
-def goal_identification(traj: JointTrajectory, blocks: np.ndarray, goal: str) -> dict:
-    """Which blocks the plan grasps (first, second) and places them on, from its TCP at the
-    gripper keyframes against the initial block positions (3, 3) (the pipeline passes the
-    blocks perceived in the first camera frame; offline evaluations may pass a dataset's).
-
-    A grasp takes the block nearest to the TCP in xy; the release after it places that block
-    on the nearest other one, which from then on carries it one cube higher (so a second place
-    onto the stack goes to its top). ``picks_right``: the picks are the goal's second and third
-    blocks; ``order_right``: also the places are its first and second."""
-    kfs = traj.keyframes()
-    grasps = [k for k in kfs if k.kind == "grasp"]
-    releases = [k for k in kfs if k.kind == "release"]
-    tcp = tcp_positions(traj.q)
-    picks, places = [], []
-    pos = np.asarray(blocks, float)[:, :3].copy()
-    for g in grasps[:2]:
-        i = nearest_block(tcp[g.index, :2], pos)
-        picks.append(BLOCK_NAMES[i])
-        rel = [r for r in releases if r.index > g.index]
-        if rel:
-            j = nearest_block(tcp[rel[0].index, :2], pos, exclude=[i])
-            places.append(BLOCK_NAMES[j])
-            pos[i] = pos[j] + [0, 0, BLOCK_SIZE]
-    want_picks, want_places = [goal[1], goal[2]], [goal[0], goal[1]]
-    return {"grasps": len(grasps), "releases": len(releases), "picks": picks, "places": places,
-            "picks_right": picks == want_picks,
-            "order_right": picks == want_picks and places == want_places}
 
 
 def _aggregate(rows: list[dict]) -> dict:
@@ -81,10 +47,6 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
     the camera, the joints and the blocks perceived in the first frame; the dataset's cells
     set up the simulation and the verification. ``localisation_error_cm`` (the largest
     distance between a perceived and a true block centre) is computed afterwards, to verify."""
-    import h5py
-
-    from executor.pipeline import load_model, plan_then_execute  # the pipeline imports this module
-
     model = load_model(run)
     env = Env()
     rows: dict[bool, list[dict]] = {g: [] for g in grounds}
@@ -96,9 +58,9 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
         plan = None
         for g in grounds:
             t = time.perf_counter()
+            options = ExecuteOptions(ground=g, seed=seed, kinematics_budget=math.inf)
             res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,
-                                    ground=g, seed=seed, protocol=protocol, env=env, plan=plan,
-                                    kinematics_budget=math.inf)
+                                    options=options, protocol=protocol, env=env, plan=plan)
             plan = res.plan
             gi = res.goal_identification or {}
             rows[g].append({"episode": i, "goal": goal, "seen": goal in SEEN,

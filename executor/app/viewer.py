@@ -4,7 +4,7 @@ plan-then-execute result) and a live server.
 
 The meshcat wheel bundles its viewer JavaScript, so both the live server and the exported page
 work offline. ``static_html()`` inlines everything into one file. The server is
-:mod:`executor.meshcat_server`: bound to 127.0.0.1 unless ``host`` says otherwise, ended with
+:mod:`executor.app.meshcat_server`: bound to 127.0.0.1 unless ``host`` says otherwise, ended with
 its parent, and with ``web=False`` (the standalone-page export of ``run`` and ``demo``) it opens
 no network port at all (the scene travels over a ZeroMQ IPC socket).
 """
@@ -18,15 +18,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from executor import meshcat_server
+from executor.app import meshcat_server
 from executor.errors import ExecutorError
-from executor.meshcat_server import LOCALHOST
+from executor.app.meshcat_server import LOCALHOST
 from robots import panda
 from robots.scene import (BLOCK_COLORS, BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, TABLE_CENTER,
                           TABLE_HALF_SIZE)
 
 if TYPE_CHECKING:
-    from executor.pipeline import Result
+    from executor.execution.pipeline import Result
 
 
 def _quat_pos_to_matrix(pose7: np.ndarray) -> np.ndarray:

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from executor.env import Env
-from executor.verify import Outcome, verify
+from executor.sim.env import Env
+from executor.sim.verify import Outcome, verify
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda

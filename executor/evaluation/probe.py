@@ -46,9 +46,9 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import binary_dilation
 
-from executor.evaluate import goal_identification
-from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
-from executor.grounding import colour_masks
+from executor.execution.reading import goal_identification
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
+from executor.perception.localise import colour_masks
 from kinematics import JointTrajectory
 from robots.panda import tcp_positions
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT
@@ -168,7 +168,7 @@ def colour_kept(pred: np.ndarray, true: np.ndarray, near: int = 2) -> float:
     r"""How much of each block's colour a predicted video keeps *in place*: the mean over frames
     t and the colours c in {R, G, B} visible in the true frame of
     :math:`\min(1, n(\hat M_{c,t} \wedge D(M_{c,t})) / n(M_{c,t}))`, with :math:`M_{c,t}` the
-    pixel mask of :func:`executor.grounding.colour_masks` (saturated red / green / blue) and
+    pixel mask of :func:`executor.perception.localise.colour_masks` (saturated red / green / blue) and
     :math:`D` its dilation by ``near`` pixels (Chebyshev). 1: every block keeps its coloured
     area where the block is; 0: no block colour there (grey or dark blobs, or the colour left
     behind where a moved block stood: a memory image that never lets go of the first frame

@@ -1,9 +1,9 @@
 """Closed-loop correction while a grounded plan executes (beyond open-loop tracking).
 
-Grounding (:mod:`executor.contact`) places the contacts from the first camera frame. During
+Grounding (:mod:`executor.execution.contact`) places the contacts from the first camera frame. During
 execution things drift: a block may have been nudged, and a carried cube slides along the
 finger pads while it is lifted (up to ~2 cm, in the expert's demonstrations too). So, as the
-trajectory is tracked (:func:`executor.track.track` with ``events``):
+trajectory is tracked (:func:`executor.sim.track.track` with ``events``):
 
 * **before each grasp descent** the target block is re-localised in the current camera frame
   (the table plane through its centre); if it moved (more than ``MIN_CORRECTION``, less than
@@ -20,7 +20,7 @@ trajectory is tracked (:func:`executor.track.track` with ``events``):
   just placed on its support, aligned and upright? The step that failed is reported.
 
 Localisation in the closed loop is analysis by synthesis
-(:class:`executor.grounding.HypothesisRenderer`): the scene model is rendered with the robot
+(:class:`executor.perception.hypothesis.HypothesisRenderer`): the scene model is rendered with the robot
 at its measured joints and the cube at hypothesised positions, and the one whose pixels match
 the camera frame (read at ``IMAGE_SIZE`` = 128 px) best wins; occlusion by the hand and the
 fingers is modelled, not guessed. A block seen with fewer than ``MIN_PIXELS`` pixels, or an
@@ -29,7 +29,7 @@ image that does not tell hypotheses apart, leaves the plan as it is (and the log
 A shift is applied by re-solving each control sample of the remaining segment for its TCP
 moved by the correction (mink IK, posture kept), blended in over ``BLEND_IN`` s and out over
 ``BLEND_OUT`` s after the segment. Images only: the simulator state is read solely to judge
-the partial stacks, as :func:`executor.verify.verify` judges the final one.
+the partial stacks, as :func:`executor.sim.verify.verify` judges the final one.
 """
 
 from __future__ import annotations
@@ -39,12 +39,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from executor.contact import (IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding,
+from executor.execution.contact import (IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding,
                               finger_yaw, in_hand_offset)
-from executor.env import Env
-from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
-from executor.grounding import HypothesisRenderer, colour_masks
-from executor.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, tilt_deg
+from executor.sim.env import Env
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
+from executor.perception.hypothesis import HypothesisRenderer
+from executor.perception.localise import colour_masks
+from executor.sim.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, tilt_deg
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
@@ -102,7 +103,7 @@ def _shift(traj: JointTrajectory, delta: np.ndarray, k0: int, k_full: int, k_end
 
 def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: np.ndarray,
                       log: LoopLog) -> dict:
-    """The ``events`` for :func:`executor.track.track` that close the loop (module doc).
+    """The ``events`` for :func:`executor.sim.track.track` that close the loop (module doc).
     ``first_frame``: the image grounding localised the blocks in."""
     ik = TcpIK()
     robot = panda.pinocchio_panda()

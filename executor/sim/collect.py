@@ -41,8 +41,8 @@ MAX_ATTEMPTS = 20
 def code_fingerprint() -> str:
     """Hash of the sources that determine the data (scene, env, expert, IK)."""
     h = hashlib.sha256()
-    root = Path(__file__).resolve().parents[1]
-    for rel in ("robots/scene.py", "robots/panda.py", "executor/env.py", "executor/expert.py",
+    root = Path(__file__).resolve().parents[2]
+    for rel in ("robots/scene.py", "robots/panda.py", "executor/sim/env.py", "executor/sim/expert.py",
                 "kinematics/ik.py"):
         h.update((root / rel).read_bytes())
     return h.hexdigest()[:16]
@@ -70,7 +70,7 @@ def _collect_one(job: tuple) -> dict:
     """Worker: one episode (with resampling on failure), written to its part file."""
     global _EXPERT
     split, seed, index, T, parts_dir = job
-    from executor.expert import Expert
+    from executor.sim.expert import Expert
 
     if _EXPERT is None:
         _EXPERT = Expert()
@@ -91,7 +91,7 @@ def _collect_one(job: tuple) -> dict:
 
 
 def root_attrs(split: str, seed: int, T: int) -> dict:
-    from executor.expert import stored_dt
+    from executor.sim.expert import stored_dt
 
     return {
         "version": DATASET_VERSION, "split": split, "seed": int(seed), "grid_n": GRID_N[split],

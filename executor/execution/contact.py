@@ -2,7 +2,7 @@
 
 The plan decides *what* happens (which block is picked, what it is placed on, when the
 gripper closes and opens); grounding decides only *where exactly* the hand is at those
-moments, from the blocks localised in the first camera image (:mod:`executor.grounding`,
+moments, from the blocks localised in the first camera image (:mod:`executor.perception.localise`,
 never simulator state) and the scene's known geometry:
 
 * **grasp** (a close keyframe): the block taken is the localised block nearest in xy to the
@@ -30,7 +30,7 @@ Grounding never changes which block is picked or what it is placed on. A plan wh
 point is more than ``WRONG_PLAN_DISTANCE`` from every block (from the cube it would take, or
 from the cube-sized place on top of the support it would release onto) is a *wrong* plan, not
 an imprecise one: it is returned unchanged, and :class:`Grounding` says which keyframe was how
-far off. Execution then closes the loop on the camera (:mod:`executor.closed_loop`).
+far off. Execution then closes the loop on the camera (:mod:`executor.execution.closed_loop`).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, min_jerk, grasp_rotation
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, min_jerk, grasp_rotation
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from executor.env import Env
+from executor.sim.env import Env
 from robots import panda
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, Scene, check_combo
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from executor.env import Env
+from executor.sim.env import Env
 from kinematics.trajectory import JointTrajectory
 from robots import panda
 from robots.scene import CONTROL_DT

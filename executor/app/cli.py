@@ -3,28 +3,40 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import sys
+import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (headless rendering)
 
-if TYPE_CHECKING:
-    import numpy as np
+import numpy as np  # noqa: E402
 
+from executor.app import viewer  # noqa: E402
+from executor.app.figures import save_result_figures  # noqa: E402
+from executor.app.meshcat_server import LOCALHOST  # noqa: E402
 from executor.errors import ExecutorError  # noqa: E402
+from executor.evaluation import evaluate, probe  # noqa: E402
+from executor.execution import pipeline  # noqa: E402
+from executor.sim import collect  # noqa: E402
+from kinematics.errors import KinematicsError  # noqa: E402
+from robots import panda  # noqa: E402
+from robots.errors import RobotsError  # noqa: E402
+from robots.scene import Scene  # noqa: E402
+import vpc  # noqa: E402
+from vpc.cli import (add_eval_parser, add_plan_parser, add_progress_flag, add_search_flags,  # noqa: E402
+                     add_subcommand, add_train_parser, check_out, protocol_from_args, setup_torch)
+from vpc.errors import VPCError, first_line  # noqa: E402
+from vpc.files import NAME_MAX, atomic_write_json, is_disk_full, probe_writable, replace_directory_set  # noqa: E402
 
 
 def error_roots() -> tuple[type[Exception], ...]:
     """The errors the command prints as one line (``vpc-stack CMD: error: ...``, exit code 2):
     the root error of each package, and the file-system errors about the paths given (an
     output that exists, an input that does not). Anything else is a bug and keeps its
-    traceback. (Imported when an error is raised: kinematics is slow to import.)"""
-    from kinematics.errors import KinematicsError
-    from robots.errors import RobotsError
-    from vpc.errors import VPCError
+    traceback."""
 
     return (RobotsError, KinematicsError, VPCError, ExecutorError, FileExistsError,
             FileNotFoundError, PermissionError)
@@ -35,10 +47,7 @@ def error_message(e: Exception, args: argparse.Namespace) -> str | None:
     an :func:`error_roots` error; for a name over the system's limit, or a full disk (or a hit
     file-size limit) that a library reported in its own words, a line naming the cause, what
     was kept and the fix."""
-    import errno
 
-    from vpc.errors import first_line
-    from vpc.files import NAME_MAX, is_disk_full
 
     if isinstance(e, OSError) and e.errno == errno.ENAMETOOLONG:
         name = max(Path(str(e.filename or "")).parts or [""], key=len)
@@ -67,9 +76,8 @@ def _cmd_collect(args) -> int:
     joints, block poses) into one HDF5 file; failed attempts are resampled. Interrupted runs
     continue with --resume; one collect per --out at a time.
     """
-    from executor.collect import collect
 
-    stats = collect(args.split, args.episodes, args.seed, args.out, T=args.T, workers=args.workers,
+    stats = collect.collect(args.split, args.episodes, args.seed, args.out, T=args.T, workers=args.workers,
                     resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
     reasons = stats.pop("failure_reasons")
     print(json.dumps(stats))
@@ -82,29 +90,26 @@ def save_result_set(res, out) -> None:
     """Write ``res``'s result.json, replay.html and figures/ into ``out`` as one set
     (:func:`vpc.files.replace_directory_set`): a kill leaves the old set or, during the final
     renames, a set without result.json; never new figures beside an old result.json."""
-    from vpc.files import replace_directory_set
 
     def write(d) -> None:
-        res.save_figures(d / "figures")
-        res.save_html(d / "replay.html")
+        save_result_figures(res, d / "figures")
+        viewer.save_replay(res, d / "replay.html")
         res.save_json(d / "result.json")
 
     replace_directory_set(out, write, last="result.json")
 
 
 def _run_and_save(scene, args, out) -> int:
-    from executor.pipeline import plan_then_execute
-    from vpc.cli import check_out, protocol_from_args, setup_torch
-    from vpc.files import probe_writable
-
     out = check_out(args.command, out, "--out", "dir")  # before the minutes of planning
     if out.exists():  # its new set is written beside it, then renamed in (save_result_set)
         probe_writable(out.parent, "--out", out)
     setup_torch(args)
-    res = plan_then_execute(scene, goal=args.goal, model=args.run, ground=args.ground,
-                            seed=args.seed, execute_infeasible=args.execute_infeasible,
-                            refine=not args.no_refine, smooth=not args.no_smooth,
-                            protocol=protocol_from_args(args), progress=not args.no_progress)
+    options = pipeline.ExecuteOptions(ground=args.ground, refine=not args.no_refine,
+                                      smooth=not args.no_smooth,
+                                      execute_infeasible=args.execute_infeasible, seed=args.seed,
+                                      progress=not args.no_progress)
+    res = pipeline.plan_then_execute(scene, goal=args.goal, model=args.run, options=options,
+                                     protocol=protocol_from_args(args))
     save_result_set(res, out)
     j = res.to_json()
     print(f"goal {res.goal}: {'SUCCESS' if res.outcome.success else 'FAILED'} - {res.outcome.reason}")
@@ -125,7 +130,6 @@ def _cmd_run(args) -> int:
     and refine the plan's kinematics, execute it in MuJoCo, and write result.json,
     replay.html and figures/ into --out.
     """
-    from robots.scene import Scene
 
     if args.seed < 0:
         raise ExecutorError(f"--seed must be an integer >= 0 (it seeds the scene and the planning), "
@@ -142,7 +146,6 @@ def _cmd_demo(args) -> int:
     The run subcommand on one fixed test scene (seed 3, goal GBR unless --goal) with the
     shipped checkpoint unless --run; writes into --out (default out/demo).
     """
-    from robots.scene import Scene
 
     args.goal = args.goal or DEMO_SCENE["goal"]
     scene = Scene.sample(DEMO_SCENE["split"], seed=DEMO_SCENE["seed"])
@@ -161,7 +164,6 @@ def result_blocks(path: Path) -> np.ndarray:
     try:
         res = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as e:
-        from vpc.errors import first_line
 
         raise ExecutorError(f"{path} is not a readable result ({first_line(e)}); {fix}") from None
     blocks = res.get("scene", {}).get("blocks") if isinstance(res, dict) and isinstance(
@@ -181,7 +183,6 @@ def _cmd_view(args) -> int:
     Point to the standalone replay page of a run/demo output directory, or with --serve show
     the scene in a live meshcat server.
     """
-    import time
 
     d = Path(args.result_dir)
     page = d / "replay.html"
@@ -195,13 +196,12 @@ def _cmd_view(args) -> int:
         return 0
     import numpy as np
 
-    from executor.viewer import Viewer
 
     blocks = np.zeros((3, 7))
     blocks[:, :3] = result_blocks(d / "result.json")
     blocks[:, 3] = 1
-    v = Viewer(host=args.host)
-    v.display(np.asarray(__import__("robots.panda", fromlist=["home"]).home()), blocks)
+    v = viewer.Viewer(host=args.host)
+    v.display(np.asarray(panda.home()), blocks)
     print(f"meshcat server at {v.url} (Ctrl-C to stop); the full replay is in {page}")
     try:
         while True:
@@ -216,20 +216,17 @@ def _eval_with_execute(vpc_eval):
         rc = vpc_eval(args)
         if rc or not args.execute:
             return rc
-        from vpc.cli import protocol_from_args
-        from vpc.files import atomic_write_json
 
-        from executor.evaluate import execute_episodes, executed_table
 
         doc = json.loads(open(args.json).read())
         grounds = {"off": [False], "on": [True], "both": [False, True]}[args.ground]
         say = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
         doc["executed"] = [res for run in args.run
-                           for res in execute_episodes(run, args.data, doc["episodes"], grounds=tuple(grounds),
+                           for res in evaluate.execute_episodes(run, args.data, doc["episodes"], grounds=tuple(grounds),
                                                        protocol=protocol_from_args(args), seed=args.seed,
                                                        progress=say)]
         atomic_write_json(args.json, doc)
-        print(executed_table(doc["executed"]))
+        print(evaluate.executed_table(doc["executed"]))
         return 0
 
     return handler
@@ -247,9 +244,8 @@ def _train_with_probe(vpc_train):
             raise ExecutorError(f"--probe-episodes must be >= 1, not {args.probe_episodes} (the training and "
                                 "validation episodes each probe plans)")
         if args.probe_every:
-            from executor.probe import make_probe
 
-            args.probe = make_probe(args.data, args.probe_data, episodes=args.probe_episodes)
+            args.probe = probe.make_probe(args.data, args.probe_data, episodes=args.probe_episodes)
         return vpc_train(args)
 
     return handler
@@ -262,9 +258,6 @@ def _cmd_probe(args) -> int:
     run a cheap error regression on validation episodes; print (and with --json write) one
     row.
     """
-    import vpc
-    from executor.probe import make_probe
-    from vpc.cli import check_out, protocol_from_args, setup_torch
     from vpc.files import atomic_write_json
 
     if args.json:
@@ -273,7 +266,7 @@ def _cmd_probe(args) -> int:
     run = vpc.load(args.run)
     model = run.model
     model.eval()
-    row = make_probe(args.train, args.val, episodes=args.episodes, protocol=protocol_from_args(args),
+    row = probe.make_probe(args.train, args.val, episodes=args.episodes, protocol=protocol_from_args(args),
                      seed=args.seed)(model, 0)
     row = {"run": str(args.run), "epoch": run.epoch, **row}
     if args.json:
@@ -283,8 +276,6 @@ def _cmd_probe(args) -> int:
 
 
 def _add_run_args(s, need_goal: bool) -> None:
-    from vpc.cli import add_progress_flag, add_search_flags
-
     s.add_argument("--goal", required=need_goal, default=None,
                    help="goal order, base first: RGB RBG GRB GBR BRG BGR")
     s.add_argument("--run", default=None, help="run directory (default: the shipped checkpoint)")
@@ -302,8 +293,6 @@ def _add_run_args(s, need_goal: bool) -> None:
 
 
 def _add_collect_parser(sub) -> None:
-    from vpc.cli import add_progress_flag, add_subcommand
-
     c = add_subcommand(sub, "collect", _cmd_collect)
     c.add_argument("--split", required=True, help="train (10x10 grid, 4 combos) or test (8x8, 6)")
     c.add_argument("--episodes", type=int, required=True, help="number of successful episodes (the total)")
@@ -319,7 +308,6 @@ def _add_collect_parser(sub) -> None:
 
 def _add_train_parser(sub) -> None:
     """vpc's train, with the planning-quality probe (it needs the FK: it lives here)."""
-    from vpc.cli import add_train_parser
 
     t = add_train_parser(sub)
     t.add_argument("--probe-every", type=int, default=0, metavar="N",
@@ -332,7 +320,6 @@ def _add_train_parser(sub) -> None:
 
 def _add_eval_parser(sub) -> None:
     """vpc's eval, with --execute (it needs the simulator: it lives here)."""
-    from vpc.cli import add_eval_parser
 
     e = add_eval_parser(sub)
     e.add_argument("--execute", action="store_true",
@@ -345,8 +332,6 @@ def _add_eval_parser(sub) -> None:
 
 
 def _add_run_parser(sub) -> None:
-    from vpc.cli import add_subcommand
-
     r = add_subcommand(sub, "run", _cmd_run)
     _add_run_args(r, need_goal=True)
     r.add_argument("--split", default="test", help="scene grid: train or test (default test)")
@@ -355,32 +340,24 @@ def _add_run_parser(sub) -> None:
 
 
 def _add_demo_parser(sub) -> None:
-    from vpc.cli import add_subcommand
-
     d = add_subcommand(sub, "demo", _cmd_demo, seed=0)
     _add_run_args(d, need_goal=False)
     d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
 
 
 def _add_probe_parser(sub) -> None:
-    from executor.probe import PROBE_PROTOCOL
-    from vpc.cli import add_progress_flag, add_search_flags, add_subcommand
-
     pr = add_subcommand(sub, "probe", _cmd_probe)
     pr.add_argument("--run", required=True, help="run directory")
     pr.add_argument("--train", required=True, help="the run's training split (.h5)")
     pr.add_argument("--val", default=None, help="validation split (.h5)")
     pr.add_argument("--episodes", type=int, default=20, help="episodes per split (default 20)")
-    add_search_flags(pr, PROBE_PROTOCOL)  # the cheap error regression
+    add_search_flags(pr, probe.PROBE_PROTOCOL)  # the cheap error regression
     pr.add_argument("--seed", type=int, default=0, help="seeds the error regression's samples (default 0)")
     pr.add_argument("--json", default=None, help="also write the row to this file")
     add_progress_flag(pr)  # every subcommand takes it (the probe prints no progress)
 
 
 def _add_view_parser(sub) -> None:
-    from vpc.cli import add_subcommand
-
-    from executor.meshcat_server import LOCALHOST
 
     v = add_subcommand(sub, "view", _cmd_view)
     v.add_argument("result_dir", help="directory written by vpc-stack run or demo")
@@ -392,7 +369,6 @@ def _add_view_parser(sub) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The whole ``vpc-stack`` parser tree (vpc's train, plan and eval parsers included)."""
-    from vpc.cli import add_plan_parser
 
     p = OneLineParser(prog="vpc-stack", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)

@@ -11,9 +11,9 @@ parent killed by SIGKILL or SIGTERM. This module runs meshcat's own bridge (``ZM
 - its life tied to the parent's: Linux's ``PR_SET_PDEATHSIG`` delivers SIGTERM when the parent
   dies, and a watchdog thread exits when the parent pid changes (the fallback elsewhere).
 
-:func:`start` launches it and returns once it listens; :class:`executor.viewer.Viewer` uses it.
+:func:`start` launches it and returns once it listens; :class:`executor.app.viewer.Viewer` uses it.
 
-    python -m executor.meshcat_server [--host 127.0.0.1] [--no-web] [--zmq-url URL]
+    python -m executor.app.meshcat_server [--host 127.0.0.1] [--no-web] [--zmq-url URL]
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def start(host: str = LOCALHOST, web: bool = True, zmq_url: str | None = None) -
         zmq_url: the ZeroMQ endpoint (e.g. ``ipc:///tmp/x/meshcat.ipc``); None: a free TCP port
             on ``host``.
     """
-    args = [sys.executable, "-u", "-m", "executor.meshcat_server", "--host", host]
+    args = [sys.executable, "-u", "-m", "executor.app.meshcat_server", "--host", host]
     if not web:
         args.append("--no-web")
     if zmq_url is not None:
