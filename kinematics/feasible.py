@@ -21,7 +21,7 @@ import numpy as np
 
 from kinematics.carry import BlockTrack, track_blocks
 from kinematics.check import Report, check
-from kinematics.collision_model import build_collision_world
+from kinematics.collision_model import CollisionWorld, build_collision_world
 from kinematics.refine import MIN_DISTANCE, clearance_exact_below, refine
 from kinematics.smooth import LinearCut, SmoothInfo, smooth
 from kinematics.trajectory import JointTrajectory
@@ -106,7 +106,7 @@ def _input_keyframe_pins(traj: JointTrajectory, r_in: Report, up: JointTrajector
 _WORLDS = threading.local()
 
 
-def _world():
+def _world() -> CollisionWorld:
     """This thread's collision world, built once (a world is mutable, so one per thread; every
     user sets the block poses it needs before a query)."""
     if not hasattr(_WORLDS, "world"):
@@ -198,7 +198,28 @@ def make_feasible(traj: JointTrajectory, scene: SceneModel, dt: float = CONTROL_
     t_start = time.perf_counter()
     refine_kw, smooth_kw = dict(refine_kw or {}), dict(smooth_kw or {})
     world = _world()
-    notes = []
+    notes: list[str] = []
+    up, r_in, refined = _check_resample_refine(traj, scene, dt, world, grasp_windows, refine_kw, notes)
+    arm_pins = _input_keyframe_pins(traj, r_in, up, refined)
+    out, report = _smoothing_rounds(refined, up, scene, dt, world, arm_pins, grasp_windows, notes,
+                                    max_rounds=max_rounds, repair_margin=repair_margin,
+                                    cut_margin=cut_margin, cut_neighbours=cut_neighbours,
+                                    time_budget=time_budget, smooth_kw=smooth_kw)
+    report = _with_margin(report, 0.0)
+    shifts = keyframe_shifts(up, out)
+    if shifts:
+        worst = max(shifts, key=lambda s: s.displacement)
+        notes.append(f"keyframe TCP displacement: max {1000 * worst.displacement:.2f} mm "
+                     f"({worst.kind} at sample {worst.index_in}) over {len(shifts)} keyframes")
+    notes.append(f"make_feasible took {time.perf_counter() - t_start:.3f} s")
+    return out, report.with_notes(*notes)
+
+
+def _check_resample_refine(traj: JointTrajectory, scene: SceneModel, dt: float, world: CollisionWorld,
+                           grasp_windows: list[tuple[str, float, float]] | None, refine_kw: dict,
+                           notes: list[str]) -> tuple[JointTrajectory, Report, JointTrajectory]:
+    """The first steps of :func:`make_feasible`: check the input, resample it to ``dt`` and
+    refine its infeasible configurations -> (resampled, the input's report, refined)."""
     # the verdicts need no clearances (exact_below=0: only what collides is queried exactly);
     # refine reads them only where there is something to repair
     r_in = _exempt(check(traj, scene, world=world, exact_below=0.0), grasp_windows)
@@ -213,7 +234,18 @@ def make_feasible(traj: JointTrajectory, scene: SceneModel, dt: float = CONTROL_
     refined = refine(up, scene, r_up, world=world, **refine_kw)
     notes.append(f"resampled to {len(up)} samples at dt={dt:g} s; refined {len(bad)} "
                  f"infeasible configurations")
-    arm_pins = _input_keyframe_pins(traj, r_in, up, refined)
+    return up, r_in, refined
+
+
+def _smoothing_rounds(refined: JointTrajectory, up: JointTrajectory, scene: SceneModel, dt: float,
+                      world: CollisionWorld, arm_pins: list[tuple[float, np.ndarray]],
+                      grasp_windows: list[tuple[str, float, float]] | None,
+                      notes: list[str], *, max_rounds: int, repair_margin: float, cut_margin: float,
+                      cut_neighbours: int, time_budget: float,
+                      smooth_kw: dict) -> tuple[JointTrajectory, Report]:
+    """Smooth ``refined``, check, and smooth again with the near misses' linearised collision
+    cuts, within ``max_rounds`` solves and ``time_budget`` s (see :func:`make_feasible`)
+    -> (the last round that solved, or ``refined`` if none did; its report)."""
     cuts: dict[tuple[int, int], LinearCut] = {}
     out, report, info = refined, None, None
     track = None
@@ -255,14 +287,7 @@ def make_feasible(traj: JointTrajectory, scene: SceneModel, dt: float = CONTROL_
         if not new:
             break
         cuts.update(new)
-    report = _with_margin(report, 0.0)
-    shifts = keyframe_shifts(up, out)
-    if shifts:
-        worst = max(shifts, key=lambda s: s.displacement)
-        notes.append(f"keyframe TCP displacement: max {1000 * worst.displacement:.2f} mm "
-                     f"({worst.kind} at sample {worst.index_in}) over {len(shifts)} keyframes")
-    notes.append(f"make_feasible took {time.perf_counter() - t_start:.3f} s")
-    return out, report.with_notes(*notes)
+    return out, report
 
 
 __all__ = ["make_feasible", "keyframe_shifts", "KeyframeShift", "SmoothInfo"]

@@ -129,50 +129,14 @@ def refine(traj: JointTrajectory, scene: SceneModel, report: Report | None = Non
     bad = report.infeasible_poses()
     if not bad:
         return traj
-    q9 = panda.to_finger_q(traj.q)
-    tcp = panda.pinocchio_panda().tcp_poses(traj.q)
-    track = track_blocks(traj, np.asarray(scene.blocks, float), tcp)
-    segment_of = np.empty(len(traj), dtype=int)
-    for s, seg in enumerate(track.segments):
-        segment_of[seg.start:seg.stop] = s
-    iw = ik_world()
-    self_pairs = [(p.first, p.second) for k, p in enumerate(world.geom_model.collisionPairs)
-                  if world.pair_obstacle[k] == SELF]
-    ik = CollisionIK(iw, self_pairs, min_distance=min_distance, detection_distance=detection_distance,
-             posture_cost=posture_cost, orientation_cost=orientation_cost, gain=gain)
-    out = q9.copy()
-    t = traj.times
-
-    def exact_clearance(q: np.ndarray) -> float:
-        ds, _, de, _ = world.min_distances(q)
-        return min(ds, de)
-
     n = len(traj)
-    current_segment = -1
     clearance = np.minimum(report.min_self_distance, report.min_env_distance)
-    step = float(np.median(np.diff(t)))
+    step = float(np.median(np.diff(traj.times)))
     # feasible keyframes are never touched (a grasp pose has the fingers closer to the block
     # than min_distance: the collision limit would not let the IK get there)
     keep = {k.index for k in traj.keyframes()} - set(bad)
     runs = _grow(_runs(bad), clearance, min_distance, int(round(grow / step)), keep)
     bad_set = {i for a, b in runs for i in range(a, b + 1)}
-    changed: list[int] = []
-
-    def repair(i: int, prev: int, strong_posture: bool) -> None:
-        nonlocal current_segment
-        s = segment_of[i]
-        if s != current_segment:
-            seg = track.segments[s]
-            iw.set_block_poses(seg.block_poses)
-            world.set_block_poses(seg.block_poses)
-            world.set_exempt_block(seg.carried)
-            current_segment = s
-        out[i] = ik.advance(out[prev], q9[i], tcp[i], track.segments[s].carried,
-                          abs(t[i] - t[prev]) or 1e-2, substeps, exact_clearance, floor[i],
-                          strong_posture)
-        changed.append(i)
-
-    max_catchup = int(round(catchup / step))
     # clearance to keep per waypoint: min_distance in the runs; while catching up, as close as
     # the (feasible) input less 1 mm where it is closer (a hand about to grasp has its fingers
     # ~6 mm from the block), but at least 2 mm
@@ -180,22 +144,75 @@ def refine(traj: JointTrajectory, scene: SceneModel, report: Report | None = Non
     outside = np.ones(n, dtype=bool)
     outside[sorted(bad_set)] = False  # the runs (with their lead-ins) keep min_distance
     floor[outside] = np.clip(clearance[outside] - 1e-3, 2e-3, min_distance)
+    fix = _Repair(traj, scene, world, floor, substeps,
+                  CollisionIK(ik_world(), _self_pairs(world), min_distance=min_distance,
+                              detection_distance=detection_distance, posture_cost=posture_cost,
+                              orientation_cost=orientation_cost, gain=gain))
+    max_catchup = int(round(catchup / step))
     for a, b in runs:
         if a == 0 and b < n - 1:  # a run at the very start: repair backwards from b + 1
             for i in range(b, -1, -1):
-                repair(i, i + 1, False)
+                fix.repair(i, i + 1, False)
             continue
         for i in range(a, b + 1):
-            repair(i, max(i - 1, 0), False)
+            fix.repair(i, max(i - 1, 0), False)
         # catch up: follow the input (strong posture) until the repaired configuration has
         # rejoined it, so that no jump is left where the run ends
         i = b + 1
         while (i < n and i - b <= max_catchup and i not in bad_set and i not in keep
-               and np.max(np.abs(out[i - 1, :7] - q9[i - 1, :7])) > rejoin_tol):
-            repair(i, i - 1, True)
+               and np.max(np.abs(fix.out[i - 1, :7] - fix.q9[i - 1, :7])) > rejoin_tol):
+            fix.repair(i, i - 1, True)
             i += 1
-    q8 = panda.from_finger_q(out)
-    lo, hi = panda.joint_ranges().T
-    changed_idx = np.array(sorted(set(changed)), dtype=int)
-    q8[changed_idx, 7] = np.clip(q8[changed_idx, 7], lo[7], hi[7])
-    return traj.with_q(q8)
+    return fix.result()
+
+
+def _self_pairs(world: CollisionWorld) -> list[tuple[int, int]]:
+    """The robot's own geom pairs (self-collision) of ``world``'s collision model."""
+    return [(p.first, p.second) for k, p in enumerate(world.geom_model.collisionPairs)
+            if world.pair_obstacle[k] == SELF]
+
+
+class _Repair:
+    """:func:`refine`'s repair of one trajectory, waypoint by waypoint: each one re-solved by the
+    collision-aware IK from a neighbour already repaired, with the blocks posed as the carry
+    track (:func:`kinematics.carry.track_blocks`) has them at that waypoint."""
+
+    def __init__(self, traj: JointTrajectory, scene: SceneModel, world: CollisionWorld,
+                 floor: np.ndarray, substeps: int, ik: CollisionIK):
+        self.traj, self.world, self.floor, self.substeps, self.ik = traj, world, floor, substeps, ik
+        self.q9 = panda.to_finger_q(traj.q)
+        self.tcp = panda.pinocchio_panda().tcp_poses(traj.q)
+        self.track = track_blocks(traj, np.asarray(scene.blocks, float), self.tcp)
+        self.segment_of = np.empty(len(traj), dtype=int)
+        for s, seg in enumerate(self.track.segments):
+            self.segment_of[seg.start:seg.stop] = s
+        self.out = self.q9.copy()
+        self.changed: list[int] = []
+        self._segment = -1
+
+    def exact_clearance(self, q: np.ndarray) -> float:
+        ds, _, de, _ = self.world.min_distances(q)
+        return min(ds, de)
+
+    def repair(self, i: int, prev: int, strong_posture: bool) -> None:
+        """Re-solve waypoint ``i`` from the (repaired) waypoint ``prev``."""
+        s = self.segment_of[i]
+        if s != self._segment:
+            seg = self.track.segments[s]
+            self.ik.world.set_block_poses(seg.block_poses)
+            self.world.set_block_poses(seg.block_poses)
+            self.world.set_exempt_block(seg.carried)
+            self._segment = s
+        t = self.traj.times
+        self.out[i] = self.ik.advance(self.out[prev], self.q9[i], self.tcp[i], self.track.segments[s].carried,
+                                      abs(t[i] - t[prev]) or 1e-2, self.substeps, self.exact_clearance,
+                                      self.floor[i], strong_posture)
+        self.changed.append(i)
+
+    def result(self) -> JointTrajectory:
+        """The trajectory with the repaired waypoints (their gripper channel clipped to its range)."""
+        q8 = panda.from_finger_q(self.out)
+        lo, hi = panda.joint_ranges().T
+        changed_idx = np.array(sorted(set(self.changed)), dtype=int)
+        q8[changed_idx, 7] = np.clip(q8[changed_idx, 7], lo[7], hi[7])
+        return self.traj.with_q(q8)

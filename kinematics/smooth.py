@@ -225,11 +225,7 @@ def smooth(traj: JointTrajectory, scene: SceneModel | None = None, dt: float = C
            ) -> tuple[JointTrajectory, SmoothInfo]:
     """Smooth ``traj`` on the ``dt`` grid (see the module docstring for the problem).
 
-    The TCP-height constraint is generated lazily: a round solves with the constraint at the
-    samples where an earlier round violated it (+-2 samples; none at first), evaluates the
-    bound at every sample numerically, and stops when nothing is violated (``max_rounds``
-    rounds at most). The result satisfies the constraint at every sample, at the cost of one
-    solve when it is inactive, which is the common case.
+    The TCP-height constraint is generated lazily (:func:`_solve_rounds`).
 
     Args:
         traj: (refined) trajectory; resampled to ``dt`` first when it is not on that grid.
@@ -270,35 +266,79 @@ def smooth(traj: JointTrajectory, scene: SceneModel | None = None, dt: float = C
         resampled input and ``info.success`` is False.
     """
     t_start = time.perf_counter()
+    _check_options(minimize, dt, knot_dt, solver)
+    ref = traj if traj.is_uniform(dt) else traj.resample(dt)
+    before = sum_sq_acc(ref)
+    P, zlb = _problem(ref, scene, knot_dt=knot_dt, cutoff_hz=cutoff_hz, minimize=minimize,
+                      start_velocity=start_velocity, pin_keyframes=pin_keyframes,
+                      keyframe_window=keyframe_window, keyframe_weight=keyframe_weight,
+                      weights=weights, tcp_constraint=tcp_constraint,
+                      table_clearance=table_clearance, tcp_drop=tcp_drop, tcp_window=tcp_window,
+                      arm_pins=arm_pins, threshold=threshold, hysteresis=hysteresis)
+    Cv, status, iters = _solve_rounds(P, zlb, list(cuts or []), solver=solver, max_iter=max_iter,
+                                      max_rounds=max_rounds, tcp_constraint=tcp_constraint,
+                                      deadline=t_start + float(max_wall_time))
+    elapsed = time.perf_counter() - t_start
+    if Cv is None:
+        return ref, SmoothInfo(False, status, iters, elapsed, before, before, P.K)
+    out = ref.with_q(np.clip(P.samples(Cv), P.lo, P.hi))
+    return out, SmoothInfo(True, status, iters, elapsed, before, sum_sq_acc(out), P.K)
+
+
+def _check_options(minimize: str, dt: float, knot_dt: float, solver: str) -> None:
+    """Refuse :func:`smooth`'s option values it has no meaning for (:class:`OptionError`)."""
     if minimize not in ("acceleration", "jerk"):
         raise OptionError(f"minimize must be 'acceleration' or 'jerk', got {minimize!r}")
     if not (np.isfinite(dt) and dt > 0 and np.isfinite(knot_dt) and knot_dt > 0):
         raise OptionError(f"dt and knot_dt must be positive seconds, got {dt!r}, {knot_dt!r}")
-    ref = traj if traj.is_uniform(dt) else traj.resample(dt)
+    if solver not in ("qp", "ipopt"):
+        raise OptionError(f"solver must be 'qp' or 'ipopt', got {solver!r}")
+
+
+def _problem(ref: JointTrajectory, scene: SceneModel | None, *, knot_dt: float, cutoff_hz: float,
+             minimize: str, start_velocity: np.ndarray | None, pin_keyframes: bool,
+             keyframe_window: float, keyframe_weight: float, weights: np.ndarray | None,
+             tcp_constraint: bool, table_clearance: float, tcp_drop: float, tcp_window: float,
+             arm_pins: list[tuple[float, np.ndarray]] | None, threshold: float,
+             hysteresis: float) -> tuple[SplineProblem, np.ndarray]:
+    """:func:`smooth`'s problem on the uniform grid of ``ref``: the spline problem (tracking
+    weights raised near the keyframes, the keyframes and ``arm_pins`` pinned) and the TCP
+    height's lower bound per sample (``-inf`` without the constraint)."""
     N = len(ref)
     t = ref.times
-    before = sum_sq_acc(ref)
     v0 = np.zeros(8) if start_velocity is None else np.asarray(start_velocity, float).reshape(8)
     w = np.ones(N) if weights is None else np.asarray(weights, float).reshape(N).copy()
     keyframes = ref.keyframes(threshold, hysteresis) if pin_keyframes else []
     for kf in keyframes:
         w[np.abs(t - kf.time) <= keyframe_window] *= keyframe_weight
-    if solver not in ("qp", "ipopt"):
-        raise OptionError(f"solver must be 'qp' or 'ipopt', got {solver!r}")
     P = SplineProblem(ref, knot_dt, cutoff_hz, 2 if minimize == "acceleration" else 3, v0,
                       [kf.index for kf in keyframes], w, list(arm_pins or []))
-    K = P.K
     if tcp_constraint:
         top = TABLE_TOP if scene is None else float(scene.table_top)
         zlb = _tcp_lower_bounds(ref, top, table_clearance, tcp_drop, tcp_window)
     else:
         zlb = np.full(N, -np.inf)
+    return P, zlb
+
+
+def _solve_rounds(P: SplineProblem, zlb: np.ndarray, cuts: list[LinearCut], *, solver: str,
+                  max_iter: int, max_rounds: int, tcp_constraint: bool,
+                  deadline: float) -> tuple[np.ndarray | None, str, int]:
+    """Solve ``P`` -> (spline coefficients or None, solver status, IPOPT iterations).
+
+    The TCP-height constraint is generated lazily: a round solves with the constraint at the
+    samples where an earlier round violated it (+-2 samples; none at first), evaluates the
+    bound at every sample numerically, and stops when nothing is violated (``max_rounds``
+    rounds at most). The result satisfies the constraint at every sample, at the cost of one
+    solve when it is inactive, which is the common case. Each round is the QP (``solver="qp"``,
+    the TCP height linearised) or, where that did not solve it, IPOPT until ``deadline``
+    (:func:`time.perf_counter` s).
+    """
+    N = len(zlb)
     c_init = P.initial_guess()
     fk_samples = np.zeros(0, dtype=int)
     ipopt = {"max_iter": int(max_iter)}
     status, iters, Cv = "not run", 0, None
-    cuts = list(cuts or [])
-    deadline = t_start + float(max_wall_time)
     for _ in range(max(1, max_rounds)):
         Cv = None
         if solver == "qp":
@@ -335,9 +375,4 @@ def smooth(traj: JointTrajectory, scene: SceneModel | None = None, dt: float = C
     else:
         status = f"TCP height still violated after {max_rounds} rounds"
         Cv = None
-    elapsed = time.perf_counter() - t_start
-    if Cv is None:
-        return ref, SmoothInfo(False, status, iters, elapsed, before, before, K)
-    q = np.clip(P.samples(Cv), P.lo, P.hi)
-    out = ref.with_q(q)
-    return out, SmoothInfo(True, status, iters, elapsed, before, sum_sq_acc(out), K)
+    return Cv, status, iters

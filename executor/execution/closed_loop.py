@@ -35,12 +35,13 @@ the partial stacks, as :func:`executor.sim.verify.verify` judges the final one.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import mujoco
 import numpy as np
 
-from executor.execution.contact import (IN_HAND_OFFSET, RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Grounding,
-                              finger_yaw, in_hand_offset)
+from executor.execution.contact import (RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Contact, Grounding,
+                                        finger_yaw, in_hand_offset)
 from executor.sim.env import Env
 from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
 from executor.perception.hypothesis import HypothesisRenderer
@@ -103,162 +104,187 @@ def _shift(traj: JointTrajectory, delta: np.ndarray, k0: int, k_full: int, k_end
 
 def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: np.ndarray,
                       log: LoopLog) -> dict:
-    """The ``events`` for :func:`executor.sim.track.track` that close the loop (module doc).
-    ``first_frame``: the image grounding localised the blocks in."""
-    ik = TcpIK()
-    robot = panda.pinocchio_panda()
-    t0 = float(traj.times[0])
-    tick = lambda t: int(round((t - t0) / CONTROL_DT))  # noqa: E731
+    """The ``events`` for :func:`executor.sim.track.track` that close the loop (module doc):
+    control tick -> ``callback(env, trajectory, tick) -> trajectory``. Per grasp: a look before
+    the descent (the cube, and the support of the place after it). Per release: a look as the
+    lowering starts (the cube's slip in the hand), one just before letting go, and the check of
+    the partial stack after it. ``first_frame``: the image grounding localised the blocks in.
+    What each look measured and corrected goes to ``log``."""
+    loop = _Loop(grounding.contacts, float(traj.times[0]), log)
     events: dict = {}
-    contacts = grounding.contacts
-    cache: dict = {}
+    for n, c in enumerate(grounding.contacts):
+        if c.segment is None:
+            continue
+        if c.kind == "grasp":
+            events[loop.window(c)[0]] = partial(loop.on_descent, c=c, n=n)
+        else:
+            grasp = next(g for g in reversed(grounding.contacts[:n]) if g.kind == "grasp")
+            events[loop.window(c)[0]] = partial(loop.on_lower, c=c, grasp=grasp, n=n)
+            events[loop.tick(c.time - RELEASE_PRE_HOLD_S)] = partial(loop.on_arrival, c=c, grasp=grasp, n=n)
+            events[min(loop.window(c)[2], len(traj) - 1)] = partial(loop.after_release, c=c, grasp=grasp)
+    return events
 
-    def renderer() -> HypothesisRenderer:
-        if "hyp" not in cache:
-            cache["hyp"] = HypothesisRenderer(IMAGE_SIZE)
-        return cache["hyp"]
 
-    def frame(env: Env) -> np.ndarray:
+class _Loop:
+    """The closed loop's state while one trajectory executes: the contacts, the renderers (made
+    on first use), the supports' measured displacements, and the log."""
+
+    def __init__(self, contacts: list[Contact], t0: float, log: LoopLog):
+        self.contacts, self.t0, self.log = contacts, t0, log
+        self.ik = TcpIK()
+        self.robot = panda.pinocchio_panda()
+        self.support_shift: dict[int, np.ndarray] = {}  # release n -> its support's measured displacement
+        self._hyp: HypothesisRenderer | None = None
+        self._cam: mujoco.Renderer | None = None
+
+    def tick(self, t: float) -> int:
+        return int(round((t - self.t0) / CONTROL_DT))
+
+    def window(self, c: Contact) -> tuple[int, int, int, int]:
+        """Ticks of a correction around contact ``c``: start, full, end of its segment, out."""
+        k0, k_end = self.tick(c.segment[0]), self.tick(c.segment[1])
+        return k0, k0 + int(round(BLEND_IN / CONTROL_DT)), k_end, k_end + int(round(BLEND_OUT / CONTROL_DT))
+
+    def renderer(self) -> HypothesisRenderer:
+        if self._hyp is None:
+            self._hyp = HypothesisRenderer(IMAGE_SIZE)
+        return self._hyp
+
+    def frame(self, env: Env) -> np.ndarray:
         """The current camera frame at ``IMAGE_SIZE`` (the model's frames are 64 x 64)."""
-        if "cam" not in cache:
-            cache["cam"] = mujoco.Renderer(env.model, IMAGE_SIZE, IMAGE_SIZE)
-        r = cache["cam"]
-        r.update_scene(env.data, camera=env.camera)
-        return r.render().copy()
+        if self._cam is None:
+            self._cam = mujoco.Renderer(env.model, IMAGE_SIZE, IMAGE_SIZE)
+        self._cam.update_scene(env.data, camera=env.camera)
+        return self._cam.render().copy()
 
-    support_shift: dict[int, np.ndarray] = {}  # release n -> its support's measured displacement
-
-    def _find(env, img, block, expected, axes, yaw, entry, min_px=None, span=MAX_CORRECTION):
+    def find(self, env: Env, img: np.ndarray, block: int, expected: np.ndarray, axes: np.ndarray,
+             yaw: float, entry: dict, min_px: int | None = None,
+             span: float | list[float] = MAX_CORRECTION) -> np.ndarray | None:
         """The block's centre by analysis by synthesis, or None (noted in ``entry``)."""
         seen_px = int(colour_masks(img)[block].sum())
         need = MIN_PIXELS if min_px is None else min_px
         if seen_px < need:
             entry["note"] = f"{BLOCK_NAMES[block]} hardly seen ({seen_px} px): kept"
-            log.corrections.append(entry)
+            self.log.corrections.append(entry)
             return None
-        centre, best, worst = renderer().search(img, block, env.joints(), expected, axes, yaw,
-                                                span=span)
+        centre, best, worst = self.renderer().search(img, block, env.joints(), expected, axes, yaw,
+                                                     span=span)
         entry["pixels"], entry["mismatch_px"] = seen_px, best
-        log.corrections.append(entry)
+        self.log.corrections.append(entry)
         if worst - best < MIN_CONTRAST:
             entry["note"] = "the image does not tell where it is: kept"
             return None
         return centre
 
-    def _relocalise_support(env, img, n):
-        # the support of the release after grasp n, seen while the hand is away from it
-        if n + 1 >= len(contacts) or contacts[n + 1].kind != "release":
+    def relocalise_support(self, env: Env, img: np.ndarray, n: int) -> None:
+        """The support of the release after grasp ``n``, seen while the hand is away from it."""
+        if n + 1 >= len(self.contacts) or self.contacts[n + 1].kind != "release":
             return
-        c, g = contacts[n + 1], contacts[n]
+        c, g = self.contacts[n + 1], self.contacts[n]
         centre = c.position + in_hand_offset(g.yaw, c.yaw) - [0, 0, BLOCK_SIZE + RELEASE_GAP]
         entry = {"step": "support", "block": BLOCK_NAMES[c.block]}
-        seen = _find(env, img, c.block, centre, XY, 0.0, entry)
+        seen = self.find(env, img, c.block, centre, XY, 0.0, entry)
         if seen is None:
             return
         d = np.zeros(3)
         d[:2] = seen[:2] - centre[:2]
         entry["moved_cm"] = round(100 * float(np.linalg.norm(d)), 2)
         if MIN_CORRECTION < np.linalg.norm(d) < MAX_CORRECTION:
-            support_shift[n + 1] = d
+            self.support_shift[n + 1] = d
             entry["corrected_cm"] = np.round(100 * d, 2).tolist()
 
-    def window(c):
-        k0, k_end = tick(c.segment[0]), tick(c.segment[1])
-        return k0, k0 + int(round(BLEND_IN / CONTROL_DT)), k_end, k_end + int(round(BLEND_OUT / CONTROL_DT))
+    def on_descent(self, env: Env, tr: JointTrajectory, k: int, *, c: Contact, n: int) -> JointTrajectory:
+        """Before grasp ``c``'s descent: re-localise the cube (and the next place's support) and
+        shift the descent onto it."""
+        img = self.frame(env)
+        self.relocalise_support(env, img, n)
+        expected = c.position + [0, 0, GRASP_BELOW_CENTRE]
+        entry = {"step": c.kind, "block": BLOCK_NAMES[c.block], "tick": k}
+        seen = self.find(env, img, c.block, expected, XY, 0.0, entry)
+        if seen is None:
+            return tr
+        d = np.zeros(3)
+        d[:2] = seen[:2] - expected[:2]
+        entry["moved_cm"] = round(100 * float(np.linalg.norm(d)), 2)
+        if MIN_CORRECTION < np.linalg.norm(d) < MAX_CORRECTION:
+            entry["corrected_cm"] = np.round(100 * d, 2).tolist()
+            return _shift(tr, d, *self.window(c), self.ik)
+        return tr
 
-    for n, c in enumerate(contacts):
-        if c.segment is None:
-            continue
-        if c.kind == "grasp":
-            def on_descent(env: Env, tr, k, c=c, n=n):
-                img = frame(env)
-                _relocalise_support(env, img, n)
-                expected = c.position + [0, 0, GRASP_BELOW_CENTRE]
-                entry = {"step": c.kind, "block": BLOCK_NAMES[c.block], "tick": k}
-                seen = _find(env, img, c.block, expected, XY, 0.0, entry)
-                if seen is None:
-                    return tr
-                d = np.zeros(3)
-                d[:2] = seen[:2] - expected[:2]
-                entry["moved_cm"] = round(100 * float(np.linalg.norm(d)), 2)
-                if MIN_CORRECTION < np.linalg.norm(d) < MAX_CORRECTION:
-                    entry["corrected_cm"] = np.round(100 * d, 2).tolist()
-                    return _shift(tr, d, *window(c), ik)
-                return tr
+    def on_lower(self, env: Env, tr: JointTrajectory, k: int, *, c: Contact, grasp: Contact,
+                 n: int) -> JointTrajectory:
+        """As release ``c``'s lowering starts: correct the cube's slip in the hand, then the
+        support's measured displacement."""
+        tr = self.correct_slip(env, tr, k, c, grasp)
+        d = self.support_shift.get(n)
+        return tr if d is None else _shift(tr, d, *self.window(c), self.ik)
 
-            events[window(c)[0]] = on_descent
-        else:
-            grasp = next(g for g in reversed(contacts[:n]) if g.kind == "grasp")
+    def _free_axis(self, env: Env) -> tuple[np.ndarray, np.ndarray]:
+        """The TCP pose and the fingers' free axis (horizontal, unit): the cube may slide along it."""
+        T = self.robot.tcp_pose(env.joints())
+        a = T[:3, 0].copy()
+        a[2] = 0
+        a /= np.linalg.norm(a)
+        return T, a
 
-            def on_lower(env: Env, tr, k, c=c, grasp=grasp, n=n):
-                tr = _lower(env, tr, k, c, grasp)
-                d = support_shift.get(n)
-                return tr if d is None else _shift(tr, d, *window(c), ik)
+    def correct_slip(self, env: Env, tr: JointTrajectory, k: int, c: Contact,
+                     grasp: Contact) -> JointTrajectory:
+        """The carried cube's measured offset in the hand against the expected one: the lowering
+        is shifted by the slip."""
+        T, a = self._free_axis(env)
+        entry = {"step": c.kind, "block": BLOCK_NAMES[grasp.block], "tick": k}
+        expected = in_hand_offset(grasp.yaw, c.yaw)
+        origin = T[:3, 3] + [0, 0, expected[2]]
+        # along the free axis, and in height (the cube's height in the hand varies by
+        # a few mm, and the camera looks down obliquely: the two are confounded)
+        seen = self.find(env, self.frame(env), grasp.block, origin, np.stack([a, [0, 0, 1.0]]),
+                         finger_yaw(T), entry, span=[MAX_CORRECTION, 0.01])
+        if seen is None:
+            entry["note"] = entry.get("note", "") + " (expected in-hand offset kept)"
+            return tr
+        measured = float((seen - T[:3, 3]) @ a)
+        slip = measured - float(expected @ a)
+        entry["in_hand_cm"] = round(100 * measured, 2)
+        d = -slip * a
+        if MIN_CORRECTION < abs(slip) < MAX_CORRECTION:
+            entry["corrected_cm"] = np.round(100 * d, 2).tolist()
+            return _shift(tr, d, *self.window(c), self.ik)
+        return tr
 
-            def _lower(env: Env, tr, k, c, grasp):
-                T = robot.tcp_pose(env.joints())
-                entry = {"step": c.kind, "block": BLOCK_NAMES[grasp.block], "tick": k}
-                a = T[:3, 0].copy()
-                a[2] = 0
-                a /= np.linalg.norm(a)
-                expected = in_hand_offset(grasp.yaw, c.yaw)
-                origin = T[:3, 3] + [0, 0, expected[2]]
-                # along the free axis, and in height (the cube's height in the hand varies by
-                # a few mm, and the camera looks down obliquely: the two are confounded)
-                seen = _find(env, frame(env), grasp.block, origin, np.stack([a, [0, 0, 1.0]]),
-                             finger_yaw(T), entry, span=[MAX_CORRECTION, 0.01])
-                if seen is None:
-                    entry["note"] = entry.get("note", "") + " (expected in-hand offset kept)"
-                    return tr
-                measured = float((seen - T[:3, 3]) @ a)
-                slip = measured - float(expected @ a)
-                entry["in_hand_cm"] = round(100 * measured, 2)
-                d = -slip * a
-                if MIN_CORRECTION < abs(slip) < MAX_CORRECTION:
-                    entry["corrected_cm"] = np.round(100 * d, 2).tolist()
-                    return _shift(tr, d, *window(c), ik)
-                return tr
+    def on_arrival(self, env: Env, tr: JointTrajectory, k: int, *, c: Contact, grasp: Contact,
+                   n: int) -> JointTrajectory:
+        """The last look before letting go, the cube just above its support: the rest of the
+        lowering is shifted by the cube's error along the free axis."""
+        T, a = self._free_axis(env)
+        entry = {"step": "before release", "block": BLOCK_NAMES[grasp.block], "tick": k}
+        expected = in_hand_offset(grasp.yaw, c.yaw)
+        seen = self.find(env, self.frame(env), grasp.block, T[:3, 3] + [0, 0, expected[2]],
+                         np.stack([a, [0, 0, 1.0]]), finger_yaw(T), entry, span=[0.015, 0.005])
+        if seen is None:
+            return tr
+        support = c.position + expected - [0, 0, BLOCK_SIZE + RELEASE_GAP]
+        support = support + self.support_shift.get(n, np.zeros(3))
+        e = float((support - seen) @ a)  # along the free axis; the fingers centre the rest
+        entry["off_cm"] = round(100 * e, 2)
+        if MIN_CORRECTION < abs(e) < MAX_CORRECTION:
+            entry["corrected_cm"] = np.round(100 * e * a, 2).tolist()
+            _, _, k_end, k_out = self.window(c)
+            k_full = k + max(int(round(0.6 * RELEASE_PRE_HOLD_S / CONTROL_DT)), 1)
+            return _shift(tr, e * a, k, k_full, k_end, k_out, self.ik)
+        return tr
 
-            def after_release(env: Env, tr, k, c=c, grasp=grasp):
-                b = env.blocks()
-                up, down = b[grasp.block], b[c.block]
-                dxy = float(np.linalg.norm(up[:2] - down[:2]))
-                dz = float(up[2] - down[2])
-                tilt = tilt_deg(up[3:])
-                ok = dxy <= XY_TOL and abs(dz - BLOCK_SIZE) <= Z_TOL and tilt <= TILT_TOL_DEG
-                log.steps.append({
-                    "step": len(log.steps) + 1, "placed": BLOCK_NAMES[grasp.block],
-                    "on": BLOCK_NAMES[c.block], "ok": bool(ok), "xy_off_cm": round(100 * dxy, 2),
-                    "height_cm": round(100 * dz, 2), "tilt_deg": round(tilt, 1)})
-                return tr
-
-            def on_arrival(env: Env, tr, k, c=c, grasp=grasp, n=n):
-                # the last look before letting go: the cube just above its support
-                T = robot.tcp_pose(env.joints())
-                entry = {"step": "before release", "block": BLOCK_NAMES[grasp.block], "tick": k}
-                a = T[:3, 0].copy()
-                a[2] = 0
-                a /= np.linalg.norm(a)
-                expected = in_hand_offset(grasp.yaw, c.yaw)
-                seen = _find(env, frame(env), grasp.block, T[:3, 3] + [0, 0, expected[2]],
-                             np.stack([a, [0, 0, 1.0]]), finger_yaw(T), entry, span=[0.015, 0.005])
-                if seen is None:
-                    return tr
-                support = c.position + expected - [0, 0, BLOCK_SIZE + RELEASE_GAP]
-                support = support + support_shift.get(n, np.zeros(3))
-                e = float((support - seen) @ a)  # along the free axis; the fingers centre the rest
-                entry["off_cm"] = round(100 * e, 2)
-                if MIN_CORRECTION < abs(e) < MAX_CORRECTION:
-                    entry["corrected_cm"] = np.round(100 * e * a, 2).tolist()
-                    _, _, k_end, k_out = window(c)
-                    k_full = k + max(int(round(0.6 * RELEASE_PRE_HOLD_S / CONTROL_DT)), 1)
-                    return _shift(tr, e * a, k, k_full, k_end, k_out, ik)
-                return tr
-
-            events[window(c)[0]] = on_lower
-            events[tick(c.time - RELEASE_PRE_HOLD_S)] = on_arrival
-            events[min(window(c)[2], len(traj) - 1)] = after_release
-    return events
-
-
-__all__ = ["LoopLog", "correction_events", "IN_HAND_OFFSET"]
+    def after_release(self, env: Env, tr: JointTrajectory, k: int, *, c: Contact,
+                      grasp: Contact) -> JointTrajectory:
+        """The partial stack after release ``c``, judged as :func:`executor.sim.verify.verify`
+        judges the final one (logged in ``log.steps``)."""
+        b = env.blocks()
+        up, down = b[grasp.block], b[c.block]
+        dxy = float(np.linalg.norm(up[:2] - down[:2]))
+        dz = float(up[2] - down[2])
+        tilt = tilt_deg(up[3:])
+        ok = dxy <= XY_TOL and abs(dz - BLOCK_SIZE) <= Z_TOL and tilt <= TILT_TOL_DEG
+        self.log.steps.append({
+            "step": len(self.log.steps) + 1, "placed": BLOCK_NAMES[grasp.block],
+            "on": BLOCK_NAMES[c.block], "ok": bool(ok), "xy_off_cm": round(100 * dxy, 2),
+            "height_cm": round(100 * dz, 2), "tilt_deg": round(tilt, 1)})
+        return tr

@@ -275,7 +275,14 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
 
     The first ``prefix`` waypoints (observed) and the last one (home) are kept as they are.
     A wrong plan (a keyframe more than ``WRONG_PLAN_DISTANCE`` from its contact pose) is
-    returned unchanged; so is one with no grasp.
+    returned unchanged; so is one with no grasp, or one whose re-synthesised segments would
+    not fit between its keyframes (``Grounding.notes`` says which).
+
+    Steps: the contacts (:func:`find_contacts`); a segment around each (:func:`_segments`);
+    the knots, the plan's waypoints outside the segments and the segments' own
+    (:func:`_knot_times`); the plan's TCP corrections at the segment boundaries
+    (:func:`_boundary_corrections`); every knot solved with IK (:func:`_solve_knots`); the
+    gripper channel (:func:`_gripper_channel`).
     """
     contacts = find_contacts(traj, blocks)
     info = Grounding(contacts)
@@ -284,17 +291,34 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     if not contacts:
         info.notes.append("the plan never closes the gripper")
         return traj, info
-    robot = panda.pinocchio_panda()
-    times, q = np.asarray(traj.times, float), np.asarray(traj.q, float)
+    times = np.asarray(traj.times, float)
     t_first = float(times[min(prefix, len(times)) - 1])
     t_last = float(times[-1])
     if contacts[0].time - t_first < GRASP_PRE_HOLD + MIN_SCALE * DESCEND or \
             t_last - contacts[-1].time < 0.5:
         info.notes.append("a keyframe is too close to the observed prefix or the end")
         return traj, info
-    scales = _durations(contacts, t_first, t_last)
+    segs = _segments(traj, contacts, t_first, t_last)
+    knot_t = _knot_times(times, segs)
+    boundaries = _boundary_corrections(traj, segs, t_first, t_last) if knot_t is not None else None
+    if boundaries is None:
+        info.notes.append("segments overlap (keyframes too close together)")
+        return traj, info
+    out = _solve_knots(traj, knot_t, segs, boundaries, t_first, t_last)
+    _gripper_channel(out, knot_t, contacts, t_first, t_last)
+    info.applied = True
+    return JointTrajectory(knot_t, out), info
+
+
+def _segments(traj: JointTrajectory, contacts: list[Contact], t_first: float,
+              t_last: float) -> list[_Segment]:
+    """The re-synthesised segment around each contact (its moves scaled to fit,
+    :func:`_durations`; its heights from the plan's own TCP before and after it, clipped);
+    each contact's ``segment`` is set to its window."""
+    robot = panda.pinocchio_panda()
+    times = np.asarray(traj.times, float)
     segs = []
-    for c, (fb, fa) in zip(contacts, scales):
+    for c, (fb, fa) in zip(contacts, _durations(contacts, t_first, t_last)):
         t_b, t_a = c.time - GRASP_PRE_HOLD - DESCEND * fb, None
         plan_z_before = robot.tcp_pose(traj.at(max(t_b, times[0])))[2, 3] - c.position[2]
         if c.kind == "grasp":
@@ -307,7 +331,12 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
             after = (RETREAT * fa, RELEASE_POST_HOLD, RETREAT_UP)
         segs.append(_Segment(c, before, after))
         c.segment = (float(segs[-1].start), float(segs[-1].end))
-    # knots: the plan's waypoints outside the segments, and the segments' own
+    return segs
+
+
+def _knot_times(times: np.ndarray, segs: list[_Segment]) -> np.ndarray | None:
+    """The sorted knot times: the plan's waypoints outside the segments and the segments' own
+    knots; None where two knots coincide (overlapping segments)."""
     inside = np.zeros(len(times), bool)
     for s in segs:
         inside |= (times >= s.start - 1e-9) & (times <= s.end + 1e-9)
@@ -316,10 +345,16 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     order = np.argsort(knot_t, kind="stable")
     knot_t = knot_t[order]
     if np.any(np.diff(knot_t) <= 1e-6):
-        info.notes.append("segments overlap (keyframes too close together)")
-        return traj, info
-    # corrections at the segment boundaries (target vs the plan's own TCP there), zero at the
-    # end of the observed prefix and at the last waypoint
+        return None
+    return knot_t
+
+
+def _boundary_corrections(traj: JointTrajectory, segs: list[_Segment], t_first: float, t_last: float
+                          ) -> tuple[np.ndarray, np.ndarray, list[Rotation]] | None:
+    """(times, position corrections (n, 3), rotation corrections) at the segment boundaries:
+    each segment's target against the plan's own TCP there, zero at the end of the observed
+    prefix and at the last waypoint. None where the boundaries are out of order (overlap)."""
+    robot = panda.pinocchio_panda()
     bt, bp, br = [t_first], [np.zeros(3)], [Rotation.identity()]
     for s in segs:
         for t, x in ((s.times[0], s.positions[0]), (s.times[-1], s.positions[-1])):
@@ -332,16 +367,26 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     br.append(Rotation.identity())
     bt = np.array(bt)
     if np.any(np.diff(bt) < 0):
-        info.notes.append("segments overlap (keyframes too close together)")
-        return traj, info
-    bp = np.array(bp)
+        return None
+    return bt, np.array(bp), br
+
+
+def _solve_knots(traj: JointTrajectory, knot_t: np.ndarray, segs: list[_Segment],
+                 boundaries: tuple[np.ndarray, np.ndarray, list[Rotation]], t_first: float,
+                 t_last: float) -> np.ndarray:
+    """(len(knot_t), 8) joints: the plan's own outside (t_first, t_last); a segment's knot at
+    its target; any other knot at the plan's TCP moved by the boundary corrections, blended
+    linearly (slerp for the rotation). Each solved by IK from the previous knot, posture toward
+    the plan's (its gripper channel is set after)."""
+    robot = panda.pinocchio_panda()
+    bt, bp, br = boundaries
     seg_of = {}
     for n, s in enumerate(segs):
         for m, t in enumerate(s.times):
             seg_of[round(float(t), 9)] = (n, m)
     ik = TcpIK()
     out = np.zeros((len(knot_t), 8))
-    prev = q[0]
+    prev = np.asarray(traj.q, float)[0]
     for j, t in enumerate(knot_t):
         q_plan = traj.at(t)
         if t <= t_first + 1e-9 or t >= t_last - 1e-9:
@@ -367,8 +412,14 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
                          posture=q_plan)
         out[j, :7] = qi[:7]
         prev = out[j].copy()
-    # the gripper channel ramps over GRIPPER_RAMP s through the midpoint at the plan's keyframe
-    # times (within the gripper's velocity / acceleration limits)
+    return out
+
+
+def _gripper_channel(out: np.ndarray, knot_t: np.ndarray, contacts: list[Contact], t_first: float,
+                     t_last: float) -> None:
+    """Set ``out``'s gripper channel in place: it ramps over ``GRIPPER_RAMP`` s through the
+    midpoint at the plan's keyframe times (within the gripper's velocity and acceleration
+    limits); outside (t_first, t_last) it stays the plan's."""
     events = sorted([(c.time, c.kind) for c in contacts])
     for j, t in enumerate(knot_t):
         if t <= t_first + 1e-9 or t >= t_last - 1e-9:
@@ -380,8 +431,6 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
             if t >= te - GRIPPER_RAMP / 2:
                 g = GRIPPER_OPEN + closed * (GRIPPER_CLOSED - GRIPPER_OPEN)
         out[j, 7] = g
-    info.applied = True
-    return JointTrajectory(knot_t, out), info
 
 
 __all__ = ["Contact", "Grounding", "WRONG_PLAN_DISTANCE", "IN_HAND_OFFSET",

@@ -127,94 +127,112 @@ class Expert:
         self.ik = TcpIK()
 
     def run(self, scene: Scene, goal: str, T: int = T_DEFAULT, render: bool = True) -> Demonstration:
+        """Stack ``scene``'s blocks in ``goal`` order (base first) -> the full-rate demonstration,
+        verified. ``render``: record the camera at the ``T`` stored ticks."""
         goal = check_combo(goal)
-        env, ik = self.env, self.ik
-        env.reset(scene)
-        ik.reset(panda.home())
-        render_at = set(stored_ticks(T).tolist()) if render else set()
-        log_j, log_t, log_b, images = [], [], [], {}
-        state = {"tick": 0, "grip": GRIPPER_OPEN}
-
-        def record(target):
-            t = state["tick"]
-            if t in render_at:
-                images[t] = env.render()
-            log_j.append(env.joints())
-            log_t.append(target.copy())
-            log_b.append(env.blocks())
-
-        def tick(target):
-            record(target)
-            env.step(target)
-            state["tick"] += 1
-
-        def hold(seconds, q=None):
-            for _ in range(int(round(seconds / CONTROL_DT))):
-                q_t = ik.q if q is None else q
-                q_t = q_t.copy()
-                q_t[7] = state["grip"]
-                tick(q_t)
-
-        def move(seconds, p1, R1):
-            T0 = ik.tcp()
-            p0, R0 = T0.translation(), T0.rotation().as_matrix()
-            slerp = Slerp([0, 1], Rotation.from_matrix([R0, R1]))
-            n = int(round(seconds / CONTROL_DT))
-            for k in range(1, n + 1):
-                s = min_jerk(k / n)
-                target = se3(p0 + s * (np.asarray(p1) - p0), slerp(s).as_matrix())
-                q = ik.step(target, CONTROL_DT / 2, iterations=2)  # two half-steps per tick
-                q[7] = state["grip"]
-                tick(q)
-
-        def gripper(seconds, opening):
-            state["grip"] = opening
-            hold(seconds)
-
-        hold(HOLD_START, panda.home())
-        top = scene.table_top
+        self.env.reset(scene)
+        self.ik.reset(panda.home())
+        script = _Script(self.env, self.ik, set(stored_ticks(T).tolist()) if render else set())
+        script.hold(HOLD_START, panda.home())
         order = [BLOCK_NAMES.index(c) for c in goal]
-        dur = dict(SEGMENTS)
         for level in (1, 2):
-            mover, support = order[level], order[level - 1]
-            blocks = env.blocks()
-            pick = blocks[mover, :3]
-            others = [(blocks[i, :2], blocks[i, 2] + BLOCK_SIZE / 2 - top)
-                      for i in range(3) if i != mover]
-            yaw = choose_yaw(pick[:2], others)
-            R = grasp_rotation(yaw)
-            grasp = pick - np.array([0, 0, GRASP_BELOW_CENTRE])
-            move(dur["hover"], grasp + [0, 0, HOVER_Z - grasp[2] + top], R)
-            move(dur["descend"], grasp, R)
-            hold(dur["settle"])
-            gripper(dur["close"], GRIPPER_CLOSED)
-            move(dur["lift"], grasp + [0, 0, CARRY_Z - grasp[2] + top], R)
-            # where the cube sits in the hand (it can swing about the finger axis while
-            # carried): measured after the lift and again above the tower, before lowering
-            def place_target():
-                in_hand = env.blocks()[mover, :3] - env.tcp_pose()[0]
-                centre = env.blocks()[support, :3] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
-                return centre - in_hand
-            place_tcp = place_target()
-            move(dur["carry"], [place_tcp[0], place_tcp[1], top + CARRY_Z], R)
-            hold(dur["settle"])
-            place_tcp = place_target()
-            move(dur["lower"], place_tcp, R)
-            # last correction of the residual xy error before letting go
-            place_tcp = place_target()
-            move(CORRECT_S, place_tcp, R)
-            hold(dur["settle"])
-            gripper(dur["open"], GRIPPER_OPEN)
-            move(dur["retreat"], place_tcp + [0, 0, 0.08], R)
-        # back home in joint space (min-jerk), then hold
-        q0 = ik.q.copy()
+            script.pick_and_place(order[level], order[level - 1], scene.table_top)
+        script.return_home()
+        script.record(panda.home())  # the final state (tick == episode_ticks())
+        demo = Demonstration(scene, goal, np.array(script.log_j), np.array(script.log_t),
+                             np.array(script.log_b), script.images)
+        demo.outcome = verify(self.env.blocks(), goal, self.env.block_velocities(), scene.table_top)
+        return demo
+
+
+class _Script:
+    """The expert's motions in one run: each control tick commands a joint target, steps the
+    simulation and records the joints, the target, the blocks (and the camera at the stored
+    ticks)."""
+
+    def __init__(self, env: Env, ik: TcpIK, render_at: set[int]):
+        self.env, self.ik, self.render_at = env, ik, render_at
+        self.log_j: list[np.ndarray] = []
+        self.log_t: list[np.ndarray] = []
+        self.log_b: list[np.ndarray] = []
+        self.images: dict[int, np.ndarray] = {}
+        self.tick_n, self.grip = 0, GRIPPER_OPEN
+
+    def record(self, target: np.ndarray) -> None:
+        if self.tick_n in self.render_at:
+            self.images[self.tick_n] = self.env.render()
+        self.log_j.append(self.env.joints())
+        self.log_t.append(target.copy())
+        self.log_b.append(self.env.blocks())
+
+    def tick(self, target: np.ndarray) -> None:
+        self.record(target)
+        self.env.step(target)
+        self.tick_n += 1
+
+    def hold(self, seconds: float, q: np.ndarray | None = None) -> None:
+        """Hold ``q`` (default: the IK's joints), the gripper at its current opening."""
+        for _ in range(int(round(seconds / CONTROL_DT))):
+            q_t = self.ik.q if q is None else q
+            q_t = q_t.copy()
+            q_t[7] = self.grip
+            self.tick(q_t)
+
+    def move(self, seconds: float, p1: np.ndarray, R1: np.ndarray) -> None:
+        """Min-jerk in task space to TCP pose (p1, R1) (slerp for the rotation), two IK
+        half-steps per tick."""
+        T0 = self.ik.tcp()
+        p0, R0 = T0.translation(), T0.rotation().as_matrix()
+        slerp = Slerp([0, 1], Rotation.from_matrix([R0, R1]))
+        n = int(round(seconds / CONTROL_DT))
+        for k in range(1, n + 1):
+            s = min_jerk(k / n)
+            target = se3(p0 + s * (np.asarray(p1) - p0), slerp(s).as_matrix())
+            q = self.ik.step(target, CONTROL_DT / 2, iterations=2)  # two half-steps per tick
+            q[7] = self.grip
+            self.tick(q)
+
+    def gripper(self, seconds: float, opening: float) -> None:
+        self.grip = opening
+        self.hold(seconds)
+
+    def place_target(self, mover: int, support: int) -> np.ndarray:
+        """The TCP position that puts the carried cube ``RELEASE_GAP`` above ``support``, from
+        where the cube sits in the hand now (it can swing about the finger axis while carried)."""
+        in_hand = self.env.blocks()[mover, :3] - self.env.tcp_pose()[0]
+        centre = self.env.blocks()[support, :3] + [0, 0, BLOCK_SIZE + RELEASE_GAP]
+        return centre - in_hand
+
+    def pick_and_place(self, mover: int, support: int, top: float) -> None:
+        """Grasp ``mover`` from above (yaw clear of the other cubes), carry it over ``support``
+        and release it there; the place is re-measured after the lift, above the tower and
+        once more before letting go."""
+        dur = dict(SEGMENTS)
+        blocks = self.env.blocks()
+        pick = blocks[mover, :3]
+        others = [(blocks[i, :2], blocks[i, 2] + BLOCK_SIZE / 2 - top) for i in range(3) if i != mover]
+        R = grasp_rotation(choose_yaw(pick[:2], others))
+        grasp = pick - np.array([0, 0, GRASP_BELOW_CENTRE])
+        self.move(dur["hover"], grasp + [0, 0, HOVER_Z - grasp[2] + top], R)
+        self.move(dur["descend"], grasp, R)
+        self.hold(dur["settle"])
+        self.gripper(dur["close"], GRIPPER_CLOSED)
+        self.move(dur["lift"], grasp + [0, 0, CARRY_Z - grasp[2] + top], R)
+        place_tcp = self.place_target(mover, support)
+        self.move(dur["carry"], [place_tcp[0], place_tcp[1], top + CARRY_Z], R)
+        self.hold(dur["settle"])
+        self.move(dur["lower"], self.place_target(mover, support), R)
+        place_tcp = self.place_target(mover, support)  # the residual xy error before letting go
+        self.move(CORRECT_S, place_tcp, R)
+        self.hold(dur["settle"])
+        self.gripper(dur["open"], GRIPPER_OPEN)
+        self.move(dur["retreat"], place_tcp + [0, 0, 0.08], R)
+
+    def return_home(self) -> None:
+        """Back home in joint space (min-jerk), then hold."""
+        q0 = self.ik.q.copy()
         n = int(round(RETURN_HOME / CONTROL_DT))
         for k in range(1, n + 1):
-            q = q0 + min_jerk(k / n) * (panda.home() - q0)
-            tick(q)
-        ik.reset(panda.home())
-        hold(HOLD_END, panda.home())
-        record(panda.home())  # the final state (tick == episode_ticks())
-        demo = Demonstration(scene, goal, np.array(log_j), np.array(log_t), np.array(log_b), images)
-        demo.outcome = verify(env.blocks(), goal, env.block_velocities(), scene.table_top)
-        return demo
+            self.tick(q0 + min_jerk(k / n) * (panda.home() - q0))
+        self.ik.reset(panda.home())
+        self.hold(HOLD_END, panda.home())
