@@ -143,7 +143,7 @@ class PinocchioPanda:
     def tcp_poses(self, q8s: np.ndarray) -> np.ndarray:
         """(N, 4, 4) world poses of the TCP for joint vectors (N, 8): the project's one TCP
         forward-kinematics loop (fresh Pinocchio data per call, so safe to share)."""
-        import pinocchio as pin
+        import pinocchio as pin  # lazy: `import robots` stays light (no Pinocchio)
 
         q9s = to_finger_q(np.atleast_2d(q8s))
         data = self.model.createData()
@@ -167,7 +167,7 @@ def tcp_positions(q8s: np.ndarray) -> np.ndarray:
 
 def build_pinocchio() -> PinocchioPanda:
     """Build fresh Pinocchio models of the Panda (callers may add environment geometry)."""
-    import pinocchio as pin
+    import pinocchio as pin  # lazy: `import robots` stays light (no Pinocchio)
 
     model, cmodel, vmodel = pin.buildModelsFromUrdf(
         str(urdf_path()), package_dirs=[str(share_dir())]

@@ -246,7 +246,7 @@ class PerceivedScene:
 def robot_spec():
     """MjSpec of the Panda from the example-robot-data URDF (STL collision meshes), with a TCP
     site, joint armature/damping, gravity compensation, and no actuators yet."""
-    import mujoco
+    import mujoco  # lazy: `import robots` stays light (no MuJoCo)
 
     spec = mujoco.MjSpec.from_file(str(panda.urdf_path()))
     spec.meshdir = str(panda.description_dir() / "meshes" / "collision")
@@ -281,7 +281,7 @@ ARM_FORCE = (87, 87, 87, 87, 12, 12, 12)
 
 
 def _add_actuators(spec) -> None:
-    import mujoco
+    import mujoco  # lazy: `import robots` stays light (no MuJoCo)
 
     lo_hi = panda.joint_ranges()
     for i, name in enumerate(panda.ARM_JOINT_NAMES):
@@ -307,7 +307,7 @@ def _look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     R = np.stack([x, y, z], axis=1)
-    import mujoco
+    import mujoco  # lazy: `import robots` stays light (no MuJoCo)
 
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, R.flatten())
@@ -317,7 +317,7 @@ def _look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
 def build_spec(robot_only: bool = False):
     """The whole scene as one ``mujoco.MjSpec``: Panda + actuators + table + 3 free cubes +
     camera + lights. ``robot_only=True`` gives the arm alone (for IK: no free joints)."""
-    import mujoco
+    import mujoco  # lazy: `import robots` stays light (no MuJoCo)
 
     spec = robot_spec()
     _add_actuators(spec)

@@ -12,8 +12,10 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (headless rendering)
 
+# the imports below come after it (E402)
 import numpy as np  # noqa: E402
 
+import vpc  # noqa: E402
 from executor.app import viewer  # noqa: E402
 from executor.app.figures import save_result_figures  # noqa: E402
 from executor.app.meshcat_server import LOCALHOST  # noqa: E402
@@ -25,11 +27,12 @@ from kinematics.errors import KinematicsError  # noqa: E402
 from robots import panda  # noqa: E402
 from robots.errors import RobotsError  # noqa: E402
 from robots.scene import Scene  # noqa: E402
-import vpc  # noqa: E402
-from vpc.cli import (add_eval_parser, add_plan_parser, add_progress_flag, add_search_flags,  # noqa: E402
-                     add_subcommand, add_train_parser, check_out, protocol_from_args, setup_torch)
+from vpc.cli import (add_eval_parser, add_plan_parser, add_progress_flag,  # noqa: E402
+                     add_search_flags, add_subcommand, add_train_parser, check_out,
+                     protocol_from_args, setup_torch)
 from vpc.errors import VPCError, first_line  # noqa: E402
-from vpc.files import NAME_MAX, atomic_write_json, is_disk_full, probe_writable, replace_directory_set  # noqa: E402
+from vpc.files import (NAME_MAX, atomic_write_json, is_disk_full, probe_writable,  # noqa: E402
+                       replace_directory_set)
 
 
 def error_roots() -> tuple[type[Exception], ...]:
@@ -47,7 +50,6 @@ def error_message(e: Exception, args: argparse.Namespace) -> str | None:
     an :func:`error_roots` error; for a name over the system's limit, or a full disk (or a hit
     file-size limit) that a library reported in its own words, a line naming the cause, what
     was kept and the fix."""
-
 
     if isinstance(e, OSError) and e.errno == errno.ENAMETOOLONG:
         name = max(Path(str(e.filename or "")).parts or [""], key=len)
@@ -158,7 +160,6 @@ def result_blocks(path: Path) -> np.ndarray:
     Raises:
         ExecutorError: the file is unreadable, no JSON, or has no finite (3, 3) ``scene.blocks``.
     """
-    import numpy as np
 
     fix = f"run `vpc-stack run ... --out {path.parent}` again to rewrite it"
     try:
@@ -194,8 +195,6 @@ def _cmd_view(args) -> int:
     if not args.serve:
         print(f"open {page.resolve().as_uri()} in a browser (standalone page), or pass --serve")
         return 0
-    import numpy as np
-
 
     blocks = np.zeros((3, 7))
     blocks[:, :3] = result_blocks(d / "result.json")
@@ -216,7 +215,6 @@ def _eval_with_execute(vpc_eval):
         rc = vpc_eval(args)
         if rc or not args.execute:
             return rc
-
 
         doc = json.loads(open(args.json).read())
         grounds = {"off": [False], "on": [True], "both": [False, True]}[args.ground]
@@ -258,7 +256,6 @@ def _cmd_probe(args) -> int:
     run a cheap error regression on validation episodes; print (and with --json write) one
     row.
     """
-    from vpc.files import atomic_write_json
 
     if args.json:
         check_out("probe", args.json, "--json")  # before the planning
@@ -358,7 +355,6 @@ def _add_probe_parser(sub) -> None:
 
 
 def _add_view_parser(sub) -> None:
-
     v = add_subcommand(sub, "view", _cmd_view)
     v.add_argument("result_dir", help="directory written by vpc-stack run or demo")
     v.add_argument("--serve", action="store_true", help="start a live meshcat server (on --host)")

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from robots.scene import CONTROL_DT
+from vpc.evaluation.figures import pyplot, save_plan_figures, save_png
 
 if TYPE_CHECKING:
     from executor.execution.pipeline import Result
@@ -24,7 +25,6 @@ STRIP_FRAMES = 8
 
 def rollout_strip(rollout: Rollout, goal_image: np.ndarray, title: str, path: str | Path) -> Path:
     """``executed.png``-style strip: ``STRIP_FRAMES`` frames of ``rollout`` and the goal image."""
-    from vpc.evaluation.figures import pyplot, save_png
 
     plt = pyplot()
     k = np.linspace(0, len(rollout.frames) - 1, STRIP_FRAMES).round().astype(int)
@@ -43,7 +43,6 @@ def rollout_strip(rollout: Rollout, goal_image: np.ndarray, title: str, path: st
 def save_result_figures(result: Result, directory: str | Path) -> list[Path]:
     """The plan's figures (:func:`vpc.evaluation.figures.save_plan_figures`) and, when frames of the
     execution were recorded, ``executed.png``; returns the written paths."""
-    from vpc.evaluation.figures import save_plan_figures
 
     d = Path(directory)
     paths = list(save_plan_figures(result.plan, d, goal_image=result.goal_image))

@@ -111,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     _die_with_parent(os.getppid())
     signal.signal(signal.SIGTERM, lambda *_: os._exit(0))
 
-    import tornado.web
-    from meshcat.servers import zmqserver
+    import tornado.web  # lazy: only the server process needs it, not the viewer importing start()
+    from meshcat.servers import zmqserver  # lazy (as above)
 
     listen = tornado.web.Application.listen
 

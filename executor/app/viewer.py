@@ -17,20 +17,22 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pinocchio as pin
 
 from executor.app import meshcat_server
-from executor.errors import ExecutorError
 from executor.app.meshcat_server import LOCALHOST
+from executor.errors import ExecutorError
 from robots import panda
 from robots.scene import (BLOCK_COLORS, BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT, TABLE_CENTER,
                           TABLE_HALF_SIZE)
+from vpc.files import atomic_write_text
 
 if TYPE_CHECKING:
     from executor.execution.pipeline import Result
 
 
 def _quat_pos_to_matrix(pose7: np.ndarray) -> np.ndarray:
-    import meshcat.transformations as tf
+    import meshcat.transformations as tf  # lazy: meshcat costs ~0.3 s of every vpc-stack start
 
     M = tf.quaternion_matrix(pose7[3:7])  # meshcat: (w, x, y, z), like MuJoCo
     M[:3, 3] = pose7[:3]
@@ -54,9 +56,9 @@ class Viewer:
 
     def __init__(self, zmq_url: str | None = None, ghost: bool = False, host: str = LOCALHOST,
                  web: bool = True):
-        import meshcat
-        import meshcat.geometry as g
-        from pinocchio.visualize import MeshcatVisualizer
+        import meshcat  # lazy: meshcat costs ~0.3 s of every vpc-stack start
+        import meshcat.geometry as g  # lazy (as above)
+        from pinocchio.visualize import MeshcatVisualizer  # lazy: it imports meshcat
 
         self._server: meshcat_server.Server | None = None
         self._ipc_dir: str | None = None
@@ -103,8 +105,6 @@ class Viewer:
         return self.vis.url()
 
     def _node_transforms(self, viz, q8: np.ndarray) -> dict[str, np.ndarray]:
-        import pinocchio as pin
-
         q = panda.to_finger_q(q8)
         pin.forwardKinematics(viz.model, viz.data, q)
         pin.updateGeometryPlacements(viz.model, viz.data, viz.visual_model, viz.visual_data)
@@ -131,7 +131,7 @@ class Viewer:
         """Animate a rollout: ``joints`` (N, 8) and ``blocks`` (N, 3, 7) at ``times`` (N,) s,
         resampled to ``fps``. ``ghost_joints`` (N, 8) animates the translucent plan robot.
         Returns the number of animation frames."""
-        from meshcat.animation import Animation
+        from meshcat.animation import Animation  # lazy (as in __init__)
 
         times = np.asarray(times, float)
         frames = np.arange(0.0, times[-1] + 1e-9, 1.0 / fps)
@@ -155,7 +155,6 @@ class Viewer:
 
     def save_html(self, path: str | Path) -> Path:
         """Write the standalone page atomically (:func:`vpc.files.atomic_write_text`)."""
-        from vpc.files import atomic_write_text
 
         return atomic_write_text(path, self.static_html())
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+
 import h5py
 import numpy as np
 

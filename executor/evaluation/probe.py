@@ -44,15 +44,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 from scipy.ndimage import binary_dilation
 
+import vpc
 from executor.execution.reading import goal_identification
-from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from executor.perception.localise import colour_masks
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from kinematics import JointTrajectory
 from robots.panda import tcp_positions
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT
 from vpc.errors import DatasetError
+from vpc.evaluation.evaluate import select_episodes
+from vpc.evaluation.metrics import joint_dtw
+from vpc.model.layout import role_targets
 from vpc.planning.protocol import Protocol
 
 #: The cheap error-regression protocol of the probe.
@@ -123,7 +128,6 @@ def summarise(
 def motor_references(model, joints: np.ndarray) -> dict[str, float]:
     """Per-sequence motor loss of three predictors that need no network, on ``joints`` (N, T, 8):
     the constant mean code, copy-the-previous-step, and the time-indexed mean code."""
-    import torch
 
     with torch.no_grad():
         m = model.encode_joints(torch.as_tensor(np.asarray(joints, np.float32))).double()  # (N, T, J, K)
@@ -156,8 +160,6 @@ class ProbeSet:
 
     @classmethod
     def from_dataset(cls, ds, k: int) -> ProbeSet:
-        from vpc.evaluation.evaluate import select_episodes
-
         if len(ds.blocks0) != len(ds):
             raise DatasetError(f"dataset {ds.path} stores no block poses; the probe needs them (re-collect it)")
         idx = select_episodes(ds.goals, min(k, len(ds)))
@@ -192,9 +194,6 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
     decoded joints (K, T, 8) with the observed prefix as the first Tg waypoints, and the
     per-sequence closed-loop motor loss (K,); with ``colours`` also :func:`colour_kept` of the
     closed-loop frames (t >= Tg) against the episodes' own."""
-    import torch
-
-    import vpc
 
     cfg = model.config
     Tg, T = cfg.prefix_len, images.shape[1]
@@ -215,9 +214,6 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
 
 def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.ndarray:
     """Free posterior means (training episodes by index) or the encoder's output, (K, S)."""
-    import torch
-
-    import vpc
 
     if not model.intention.amortised:
         if train_index is None:
@@ -235,7 +231,6 @@ def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.nd
 
 def _score(q: np.ndarray, ps: ProbeSet) -> tuple[list[dict[str, Any]], list[float]]:
     """Per-plan task metrics and DTW against the episodes' demonstrations."""
-    from vpc.evaluation.metrics import joint_dtw
 
     rows = [plan_metrics(q[i], ps.blocks0[i], ps.goals[i]) for i in range(len(q))]
     return rows, [joint_dtw(q[i], ps.joints[i]) for i in range(len(q))]
@@ -254,9 +249,6 @@ def _swap_partner(goals: list[str]) -> list[int]:
 def _layout_cm(model, mu: np.ndarray, ps: ProbeSet, sel: list[bool] | None = None) -> float | None:
     """RMS error (cm) of the layout read-out of intentions ``mu`` against the episodes' blocks
     (only the episodes where ``sel`` is true, if given)."""
-    import torch
-
-    from vpc.model.layout import role_targets
 
     with torch.no_grad():
         y = model.layout.to_metres(model.layout(torch.as_tensor(mu, dtype=torch.float32))).numpy()
@@ -289,7 +281,6 @@ def probe(
     seed: int = 0,
 ) -> dict[str, Any]:
     """One probe row (see the module docstring); flat keys ``<method>_<metric>``."""
-    import vpc
 
     t0 = time.perf_counter()
     row: dict[str, Any] = dict(references or {})
@@ -338,7 +329,6 @@ def make_probe(
     train_ds, val_ds=None, *, episodes: int = 20, protocol: Protocol | None = None, seed: int = 0
 ) -> Callable[[Any, int], dict[str, Any]]:
     """A ``probe(model, epoch) -> row`` callback for :func:`vpc.train` (``probe=...``)."""
-    import vpc
 
     train_ds = vpc.read_dataset(train_ds) if not hasattr(train_ds, "joints") else train_ds
     val_ds = vpc.read_dataset(val_ds) if val_ds is not None and not hasattr(val_ds, "joints") else val_ds

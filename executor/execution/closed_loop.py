@@ -42,10 +42,10 @@ import numpy as np
 
 from executor.execution.contact import (RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Contact, Grounding,
                                         finger_yaw, in_hand_offset)
-from executor.sim.env import Env
-from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
 from executor.perception.hypothesis import HypothesisRenderer
 from executor.perception.localise import colour_masks
+from executor.sim.env import Env
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP
 from executor.sim.verify import TILT_TOL_DEG, XY_TOL, Z_TOL, tilt_deg
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory

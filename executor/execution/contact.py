@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, min_jerk, grasp_rotation
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, grasp_rotation, min_jerk
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda

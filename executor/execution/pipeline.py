@@ -49,7 +49,6 @@ from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
-
 import torch
 
 import kinematics
@@ -413,7 +412,6 @@ def check_arguments(scene: Any, model: Any, plan: Any, protocol: Any) -> None:
     """Refuse arguments of :func:`plan_then_execute` of the wrong kind with one
     :class:`PipelineError` naming the argument and what it takes (instead of a TypeError or
     an AttributeError deep inside)."""
-    import torch
     if not isinstance(scene, Scene):
         raise PipelineError(f"scene must be a robots.scene.Scene, e.g. Scene.sample('test', seed=3), not "
                             f"{_short(scene)} (the goal order is goal=...)")

@@ -27,12 +27,18 @@ import shutil
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
+from tqdm import tqdm
 
 from executor.errors import CollectError
+from executor.sim.expert import Expert, stored_dt
 from robots import panda
 from robots.scene import (CAMERA_FOVY, CAMERA_POS, CAMERA_TARGET, COMBOS, CONTROL_DT, GRID_N,
                           IMAGE_SIZE, Scene, check_split)
+from vpc.errors import VPCError, first_line
+from vpc.files import (NAME_MAX, LockedError, atomic_write, check_name, exclusive_lock,
+                       is_disk_full, probe_writable)
 
 DATASET_VERSION = 1
 MAX_ATTEMPTS = 20
@@ -54,7 +60,6 @@ def episode_seed_scene(split: str, seed: int, index: int, attempt: int) -> Scene
 
 def _write_part(path: Path, **arrays) -> None:
     """One episode's part file, written atomically (a killed worker leaves no half file)."""
-    from vpc.files import atomic_write
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a path
@@ -70,7 +75,6 @@ def _collect_one(job: tuple) -> dict:
     """Worker: one episode (with resampling on failure), written to its part file."""
     global _EXPERT
     split, seed, index, T, parts_dir = job
-    from executor.sim.expert import Expert
 
     if _EXPERT is None:
         _EXPERT = Expert()
@@ -91,8 +95,6 @@ def _collect_one(job: tuple) -> dict:
 
 
 def root_attrs(split: str, seed: int, T: int) -> dict:
-    from executor.sim.expert import stored_dt
-
     return {
         "version": DATASET_VERSION, "split": split, "seed": int(seed), "grid_n": GRID_N[split],
         "T": int(T), "dt": float(stored_dt(T)), "image_size": IMAGE_SIZE,
@@ -108,8 +110,6 @@ def check_target(out: Path) -> None:
     """``out`` must be a file path in an existing directory in which a file can be created
     (:func:`vpc.files.probe_writable`), its name and those of ``<out>.parts``/``<out>.lock``
     within the system's limit (checked before any work)."""
-    from vpc.errors import VPCError
-    from vpc.files import NAME_MAX, check_name, probe_writable
 
     try:
         check_name(out, "--out")
@@ -183,9 +183,6 @@ def _check_parts(parts: Path, manifest: dict, episodes: int) -> None:
 def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
     """The number of episodes of a finished ``out`` that ``--resume`` extends, after checking
     that it is readable, of the same settings and not longer than ``episodes``."""
-    import h5py
-
-    from vpc.errors import first_line
 
     try:
         with h5py.File(out, "r") as f:
@@ -207,9 +204,6 @@ def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
 
 def _finished_to_parts(out: Path, parts: Path) -> None:
     """The episodes of a finished ``out`` become part files (extending it with ``--resume``)."""
-    import h5py
-
-    from vpc.errors import first_line
 
     with h5py.File(out, "r") as f:
         for key, g in f["episodes"].items():
@@ -228,9 +222,6 @@ def _finished_to_parts(out: Path, parts: Path) -> None:
 
 def _assemble(parts: Path, out: Path, attrs: dict, episodes: int) -> int:
     """Write the part files 0..episodes-1 into ``out`` atomically; the expert's failed attempts."""
-    import h5py
-
-    from vpc.files import atomic_write
 
     n_fail = [0]
 
@@ -267,7 +258,6 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
     (released by the kernel when the process dies, so a killed run never leaves a stale lock);
     a second one is refused with :class:`CollectError`.
     """
-    from vpc.files import LockedError, exclusive_lock, is_disk_full
 
     check_split(split)
     if int(episodes) < 1:
@@ -309,7 +299,6 @@ def _disk_full_note(out: Path) -> str:
 
 def _collect_locked(split: str, episodes: int, seed: int, out: Path, T: int, workers: int | None,
                     resume: bool, overwrite: bool, progress: bool) -> dict:
-    from tqdm import tqdm
 
     check_output(out, resume, overwrite)  # again: another collect may have finished meanwhile
     parts = parts_dir(out)
