@@ -182,10 +182,20 @@ def test_no_import_circle_in_executor():
     assert not found, f"import circles: {found}"
 
 
+def test_every_executor_module_is_in_a_room():
+    loose = [module_name(p) for p in sources("executor")
+             if room_of(module_name(p)) is None and module_name(p) not in ("executor", "executor.errors")]
+    assert not loose, f"executor modules outside the rooms {ROOMS}: {loose}"
+    assert all((REPO / "executor" / room / "__init__.py").is_file() for room in ROOMS)
+
+
 def test_no_library_function_over_the_limit():
-    over = {k: n for k, n in long_functions().items() if k not in KNOWN_LONG_VPC}
+    found = long_functions()
+    over = {k: n for k, n in found.items() if k not in KNOWN_LONG_VPC}
     assert not over, (f"functions over {MAX_FUNCTION_LINES} lines: {over}; split them into named steps")
     assert all(k.startswith("vpc/") for k in KNOWN_LONG_VPC)
+    stale = KNOWN_LONG_VPC - set(found)
+    assert not stale, f"{sorted(stale)} are no longer over the limit: remove them from KNOWN_LONG_VPC"
 
 
 # --------------------------------------------------------------------------- the checks can fail
