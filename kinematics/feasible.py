@@ -199,7 +199,8 @@ def make_feasible(traj: JointTrajectory, scene: SceneModel, dt: float = CONTROL_
     refine_kw, smooth_kw = dict(refine_kw or {}), dict(smooth_kw or {})
     world = _world()
     notes: list[str] = []
-    up, r_in, refined = _check_resample_refine(traj, scene, dt, world, grasp_windows, refine_kw, notes)
+    up, r_in, refined = _check_resample_refine(traj, scene, dt, world, grasp_windows, refine_kw,
+                                               notes)
     arm_pins = _input_keyframe_pins(traj, r_in, up, refined)
     out, report = _smoothing_rounds(refined, up, scene, dt, world, arm_pins, grasp_windows, notes,
                                     max_rounds=max_rounds, repair_margin=repair_margin,
@@ -215,8 +216,8 @@ def make_feasible(traj: JointTrajectory, scene: SceneModel, dt: float = CONTROL_
     return out, report.with_notes(*notes)
 
 
-def _check_resample_refine(traj: JointTrajectory, scene: SceneModel, dt: float, world: CollisionWorld,
-                           grasp_windows: list[tuple[str, float, float]] | None, refine_kw: dict,
+def _check_resample_refine(traj: JointTrajectory, scene: SceneModel, dt: float,
+                           world: CollisionWorld, grasp_windows: list[tuple[str, float, float]] | None, refine_kw: dict,
                            notes: list[str]) -> tuple[JointTrajectory, Report, JointTrajectory]:
     """The first steps of :func:`make_feasible`: check the input, resample it to ``dt`` and
     refine its infeasible configurations -> (resampled, the input's report, refined)."""

@@ -204,13 +204,15 @@ class _Repair:
             self.world.set_exempt_block(seg.carried)
             self._segment = s
         t = self.traj.times
-        self.out[i] = self.ik.advance(self.out[prev], self.q9[i], self.tcp[i], self.track.segments[s].carried,
-                                      abs(t[i] - t[prev]) or 1e-2, self.substeps, self.exact_clearance,
-                                      self.floor[i], strong_posture)
+        self.out[i] = self.ik.advance(self.out[prev], self.q9[i], self.tcp[i],
+                                      self.track.segments[s].carried, abs(t[i] - t[prev]) or 1e-2,
+                                      self.substeps, self.exact_clearance, self.floor[i],
+                                      strong_posture)
         self.changed.append(i)
 
     def result(self) -> JointTrajectory:
-        """The trajectory with the repaired waypoints (their gripper channel clipped to its range)."""
+        """The trajectory with the repaired waypoints (their gripper channel clipped to its
+        range)."""
         q8 = panda.from_finger_q(self.out)
         lo, hi = panda.joint_ranges().T
         changed_idx = np.array(sorted(set(self.changed)), dtype=int)

@@ -6,8 +6,8 @@ feasible in the scene perceived in the first camera frame (as a real robot would
 dataset's cells only set up the simulation and the verification,
 :func:`executor.execution.pipeline.plan_then_execute`), executed and verified. Rows hold executed
 success, the reason, goal identification (which blocks the decoded plan grasps and where it
-places them, :func:`goal_identification`) and the attention-vs-TCP distances; aggregates
-are split by seen (training) and unseen goal combos.
+places them, :func:`executor.execution.reading.goal_identification`) and the attention-vs-TCP
+distances; aggregates are split by seen (training) and unseen goal combos.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ loss falls can still plan at chance). One probe row holds:
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
   samples x 10 epochs) from the 5 observed frames and the goal image.
 
-Per method: ``order`` (pick and place in the goal order, :func:`goal_identification`),
+Per method: ``order`` (pick and place in the goal order,
+:func:`executor.execution.reading.goal_identification`),
 ``grasp_xy_cm`` / ``grasp_z_cm`` (TCP at each of the two grasp keyframes against the block the
 goal picks there, at the expert's grasp height), ``release_xy_cm`` / ``release_z_cm`` (TCP at the
 release against where the expert releases on the goal's support), ``two_grasps`` (share of plans

@@ -120,8 +120,9 @@ def correction_events(grounding: Grounding, traj: JointTrajectory, first_frame: 
         else:
             grasp = next(g for g in reversed(grounding.contacts[:n]) if g.kind == "grasp")
             events[loop.window(c)[0]] = partial(loop.on_lower, c=c, grasp=grasp, n=n)
-            events[loop.tick(c.time - RELEASE_PRE_HOLD_S)] = partial(loop.on_arrival, c=c, grasp=grasp, n=n)
-            events[min(loop.window(c)[2], len(traj) - 1)] = partial(loop.after_release, c=c, grasp=grasp)
+            arrival, end = loop.tick(c.time - RELEASE_PRE_HOLD_S), min(loop.window(c)[2], len(traj) - 1)
+            events[arrival] = partial(loop.on_arrival, c=c, grasp=grasp, n=n)
+            events[end] = partial(loop.after_release, c=c, grasp=grasp)
     return events
 
 
@@ -133,7 +134,8 @@ class _Loop:
         self.contacts, self.t0, self.log = contacts, t0, log
         self.ik = TcpIK()
         self.robot = panda.pinocchio_panda()
-        self.support_shift: dict[int, np.ndarray] = {}  # release n -> its support's measured displacement
+        # release n -> its support's measured displacement
+        self.support_shift: dict[int, np.ndarray] = {}
         self._hyp: HypothesisRenderer | None = None
         self._cam: mujoco.Renderer | None = None
 
@@ -193,7 +195,8 @@ class _Loop:
             self.support_shift[n + 1] = d
             entry["corrected_cm"] = np.round(100 * d, 2).tolist()
 
-    def on_descent(self, env: Env, tr: JointTrajectory, k: int, *, c: Contact, n: int) -> JointTrajectory:
+    def on_descent(self, env: Env, tr: JointTrajectory, k: int, *, c: Contact,
+                   n: int) -> JointTrajectory:
         """Before grasp ``c``'s descent: re-localise the cube (and the next place's support) and
         shift the descent onto it."""
         img = self.frame(env)
@@ -220,7 +223,8 @@ class _Loop:
         return tr if d is None else _shift(tr, d, *self.window(c), self.ik)
 
     def _free_axis(self, env: Env) -> tuple[np.ndarray, np.ndarray]:
-        """The TCP pose and the fingers' free axis (horizontal, unit): the cube may slide along it."""
+        """The TCP pose and the fingers' free axis (horizontal, unit), along which the cube may
+        slide."""
         T = self.robot.tcp_pose(env.joints())
         a = T[:3, 0].copy()
         a[2] = 0

@@ -7,7 +7,8 @@
 What the robot may know: before execution, every stage sees only the camera images, the
 joint readings, the workcell's fixed geometry (table, camera) and what perception estimated
 from them: the scene model :class:`robots.scene.PerceivedScene`, the blocks localised in the
-first camera frame (:func:`executor.perception.localise.perceive_scene`, one estimate for every stage).
+first camera frame (:func:`executor.perception.localise.perceive_scene`, one estimate for every
+stage).
 The simulator's truth, the :class:`robots.scene.Scene` given to :func:`plan_then_execute`, is
 used only to simulate (``Env.reset``, stepping MuJoCo) and to verify the outcome; the goal
 image rendered from a goal order is the task's specification
@@ -23,19 +24,21 @@ Stages (each timed in ``Result.timings``):
 3. **plan**: error regression of the VPC intention (:func:`vpc.plan`); its decoded joints are
    the plan, on the stored time grid with the observed prefix as the first Tg waypoints (the
    robot is really there: :func:`executor.sim.expert.stored_trajectory`). Which blocks it picks
-   and places (:func:`executor.execution.reading.goal_identification`, against the perceived blocks)
-   and how well its attention follows its TCP (:mod:`executor.execution.reading`) are recorded.
+   and places (:func:`executor.execution.reading.goal_identification`, against the perceived
+   blocks) and how well its attention follows its TCP (:mod:`executor.execution.reading`) are
+   recorded.
 4. **ground** (default on): the plan's grasp and release keyframes get contact poses from the
-   perceived scene (:mod:`executor.perception.localise`, never simulator state), and the motion around
-   them is re-synthesised (:func:`executor.execution.contact.ground_contacts`); the plan's picks, places
-   and timing stand. A plan whose keyframe is > 5 cm from every block is wrong, not
-   imprecise: it is left as it is and ``Result.grounding`` says so.
+   perceived scene (:mod:`executor.perception.localise`, never simulator state), and the motion
+   around them is re-synthesised (:func:`executor.execution.contact.ground_contacts`); the
+   plan's picks, places and timing stand. A plan whose keyframe is > 5 cm from every block is
+   wrong, not imprecise: it is left as it is and ``Result.grounding`` says so.
 5. **feasible**: :func:`kinematics.make_feasible` (refine + smooth + check) or, with
-   ``ExecuteOptions(refine=False, smooth=False)``, only upsampling and :func:`kinematics.check`, in the perceived
-   scene (collision repair and the verdict that gates execution), grounded or not.
-6. **execute**: closed-loop tracking in MuJoCo (:func:`executor.sim.track.track`), the simulation
-   reset to the true scene — refused for an infeasible plan unless ``ExecuteOptions(execute_infeasible=True)``,
-   and the result says so.
+   ``ExecuteOptions(refine=False, smooth=False)``, only upsampling and :func:`kinematics.check`,
+   in the perceived scene (collision repair and the verdict that gates execution), grounded or
+   not.
+6. **execute**: closed-loop tracking in MuJoCo (:func:`executor.sim.track.track`), the
+   simulation reset to the true scene — refused for an infeasible plan unless
+   ``ExecuteOptions(execute_infeasible=True)``, and the result says so.
 7. **verify**: :func:`executor.sim.verify.verify` on the final (simulated, true) block poses.
 """
 
@@ -176,8 +179,8 @@ class ExecuteOptions:
 
     def to_dict(self) -> dict:
         """The switches as JSON-ready data (``Result.settings``)."""
-        return {"refine": self.refine, "smooth": self.smooth, "ground": self.ground, "seed": self.seed,
-                "execute_infeasible": self.execute_infeasible}
+        return {"refine": self.refine, "smooth": self.smooth, "ground": self.ground,
+                "seed": self.seed, "execute_infeasible": self.execute_infeasible}
 
 
 class Execution(NamedTuple):
@@ -238,7 +241,8 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
     else:
         outcome = Outcome(False, "not executed: the plan is infeasible after refinement "
                                  f"({report.summary(max_items=1).splitlines()[0]}); pass "
-                                 "ExecuteOptions(execute_infeasible=True) (--execute-infeasible) to run it anyway")
+                                 "ExecuteOptions(execute_infeasible=True) (--execute-infeasible) "
+                                 "to run it anyway")
     if grounding is not None and grounding.wrong_plan:
         outcome = Outcome(outcome.success, f"{outcome.reason} ({grounding.summary()})")
     return Execution(planned=planned, localised=perceived.blocks, grounding=grounding, trajectory=traj,
@@ -247,7 +251,8 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
 
 
 def _execute(traj: JointTrajectory, scene: Scene, env: Env, first_frame: np.ndarray,
-             grounding: Grounding | None, options: ExecuteOptions) -> tuple[Rollout, LoopLog | None]:
+             grounding: Grounding | None,
+             options: ExecuteOptions) -> tuple[Rollout, LoopLog | None]:
     """Track ``traj`` in ``env`` reset to the true ``scene``, the loop closed on the camera when
     the plan was grounded (and ``options.closed_loop``)."""
     env.reset(scene, q=traj.q[0])

@@ -1,12 +1,13 @@
-"""Reading a decoded plan: which blocks it picks and places, and whether its attention tracks its hand.
+"""Reading a decoded plan: which blocks it picks and places; does its attention track its hand?
 
 :func:`goal_identification`: the blocks the plan grasps and the blocks it places them on, from
 its TCP at the gripper keyframes against the perceived blocks; the pipeline records it with
 every result and evaluation aggregates it.
 
-:func:`attention_vs_tcp` (the paper's claim, measured): for each step of a plan, the distance (pixels of the 64x64 image) between the centre of the
-ventral stream's attention window and the TCP of the plan's own joints projected by the scene
-camera, against the baseline of a window fixed at the image centre.
+:func:`attention_vs_tcp` (the paper's claim, measured): for each step of a plan, the
+distance (pixels of the 64x64 image) between the centre of the ventral stream's attention
+window and the TCP of the plan's own joints projected by the scene camera, against the baseline
+of a window fixed at the image centre.
 """
 
 from __future__ import annotations

@@ -210,7 +210,8 @@ class _Script:
         dur = dict(SEGMENTS)
         blocks = self.env.blocks()
         pick = blocks[mover, :3]
-        others = [(blocks[i, :2], blocks[i, 2] + BLOCK_SIZE / 2 - top) for i in range(3) if i != mover]
+        others = [(blocks[i, :2], blocks[i, 2] + BLOCK_SIZE / 2 - top)
+                  for i in range(3) if i != mover]
         R = grasp_rotation(choose_yaw(pick[:2], others))
         grasp = pick - np.array([0, 0, GRASP_BELOW_CENTRE])
         self.move(dur["hover"], grasp + [0, 0, HOVER_Z - grasp[2] + top], R)
