@@ -9,11 +9,11 @@ deterministic model). Per episode and run:
 - ``block_distance``: the perceptual distance, :func:`block_mask_distance` (LPIPS needs
   ImageNet weights that no package ships; the paper's point about the background memory is
   whether blocks stay in the mental simulation, which this measures directly);
-- ``colours_kept``: :func:`executor.probe.colour_kept` of the mental simulation;
+- ``colours_kept``: :func:`executor.evaluation.probe.colour_kept` of the mental simulation;
 - ``order``, ``grasp_xy_cm``: the plan's pick-and-place order and grasp error
-  (:func:`executor.probe.plan_metrics`, against the simulator's initial blocks: verification);
+  (:func:`executor.evaluation.probe.plan_metrics`, against the simulator's initial blocks: verification);
 - ``attention_px`` and ``centre_px``: the attention centre's and the image centre's mean
-  distance to the projected TCP (:func:`executor.attention.attention_vs_tcp`);
+  distance to the projected TCP (:func:`executor.execution.reading.attention_vs_tcp`);
 - with ``--execute``: executed success, grounded and raw (the fair raw ablation), of the same plans.
 
 The summary gives mean and standard deviation per run, and for every run after the first the
@@ -45,11 +45,11 @@ METRICS = ("dtw", "ssim", "psnr", "block_distance", "colours_kept", "order", "gr
 
 def block_mask_distance(pred: np.ndarray, true: np.ndarray) -> float:
     r"""1 - the mean intersection over union of the blocks' colour masks (R, G, B of
-    :func:`executor.grounding.colour_masks`) between predicted and recorded frames, over the
+    :func:`executor.perception.localise.colour_masks`) between predicted and recorded frames, over the
     frames and colours visible in the recorded frame: 0 when every block is drawn where it is,
     1 when none is (a block left out, smeared or drawn at its old place). ``pred``, ``true``:
     uint8 ``(T, H, W, 3)``."""
-    from executor.grounding import colour_masks
+    from executor.perception.localise import colour_masks
 
     ious = []
     for p, t in zip(np.asarray(pred), np.asarray(true)):
@@ -75,8 +75,8 @@ def paired_interval(a: np.ndarray, b: np.ndarray, resamples: int = 10_000, seed:
 def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: int) -> tuple[list[dict], dict]:
     """Plan ``episodes`` with ``run``; per-episode rows and the plans (by episode)."""
     import vpc
-    from executor.attention import attention_vs_tcp
-    from executor.probe import colour_kept, plan_metrics as task_metrics
+    from executor.execution.reading import attention_vs_tcp
+    from executor.evaluation.probe import colour_kept, plan_metrics as task_metrics
     from tqdm import tqdm
     from vpc.evaluation.evaluate import plan_metrics
 
@@ -101,7 +101,7 @@ def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: i
 
 def execute_rows(run: str, data: str, rows: list[dict], plans: dict) -> None:
     """Add executed success, grounded and raw, of the same plans to ``rows``."""
-    from executor.evaluate import execute_episodes
+    from executor.evaluation.evaluate import execute_episodes
 
     out = execute_episodes(run, data, [r["episode"] for r in rows], grounds=(True, False), plans=plans)
     for res in out:

@@ -8,7 +8,7 @@ lower the vision loss, nothing pulls the window to the hand. Per run, on K episo
 from the encoder's (or the prior's) intention, teacher-forced as in training:
 
 - ``attention_px`` / ``centre_px``: the window centre's and the fixed image centre's mean
-  distance to the projected TCP of the demonstrated joints (:func:`executor.attention.attention_vs_tcp`);
+  distance to the projected TCP of the demonstrated joints (:func:`executor.execution.reading.attention_vs_tcp`);
   ``ratio`` = attention / centre (the issue's gate: <= 0.6);
 - ``half_px``: the window's mean half-width in image pixels (a window covering the whole image
   sees no more than the periphery);
@@ -45,8 +45,8 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
     import torch
 
     import vpc
-    from executor.attention import attention_vs_tcp
-    from executor.grounding import colour_masks
+    from executor.execution.reading import attention_vs_tcp
+    from executor.perception.localise import colour_masks
     from vpc.model.resample import downsample, upsample
     from vpc.model.stn import window_pixels
 

@@ -28,7 +28,8 @@ loss falls can still plan at chance). One probe row holds:
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
   samples x 10 epochs) from the 5 observed frames and the goal image.
 
-Per method: ``order`` (pick and place in the goal order, :func:`goal_identification`),
+Per method: ``order`` (pick and place in the goal order,
+:func:`executor.execution.reading.goal_identification`),
 ``grasp_xy_cm`` / ``grasp_z_cm`` (TCP at each of the two grasp keyframes against the block the
 goal picks there, at the expert's grasp height), ``release_xy_cm`` / ``release_z_cm`` (TCP at the
 release against where the expert releases on the goal's support), ``two_grasps`` (share of plans
@@ -47,16 +48,21 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 from scipy.ndimage import binary_dilation
 
-from executor.attention import attention_vs_tcp
-from executor.evaluate import goal_identification
-from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
-from executor.grounding import colour_masks
+import vpc
+from executor.execution.reading import attention_vs_tcp, goal_identification
+from executor.perception.localise import colour_masks
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from kinematics import JointTrajectory
 from robots.panda import tcp_positions
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT
 from vpc.errors import DatasetError
+from vpc.model.stn import window_pixels
+from vpc.evaluation.evaluate import select_episodes
+from vpc.evaluation.metrics import joint_dtw
+from vpc.model.layout import role_targets
 from vpc.planning.protocol import Protocol
 
 #: The cheap error-regression protocol of the probe.
@@ -127,7 +133,6 @@ def summarise(
 def motor_references(model, joints: np.ndarray) -> dict[str, float]:
     """Per-sequence motor loss of three predictors that need no network, on ``joints`` (N, T, 8):
     the constant mean code, copy-the-previous-step, and the time-indexed mean code."""
-    import torch
 
     with torch.no_grad():
         m = model.encode_joints(torch.as_tensor(np.asarray(joints, np.float32))).double()  # (N, T, J, K)
@@ -160,8 +165,6 @@ class ProbeSet:
 
     @classmethod
     def from_dataset(cls, ds, k: int) -> ProbeSet:
-        from vpc.evaluation.evaluate import select_episodes
-
         if len(ds.blocks0) != len(ds):
             raise DatasetError(f"dataset {ds.path} stores no block poses; the probe needs them (re-collect it)")
         idx = select_episodes(ds.goals, min(k, len(ds)))
@@ -172,7 +175,7 @@ def colour_kept(pred: np.ndarray, true: np.ndarray, near: int = 2) -> float:
     r"""How much of each block's colour a predicted video keeps *in place*: the mean over frames
     t and the colours c in {R, G, B} visible in the true frame of
     :math:`\min(1, n(\hat M_{c,t} \wedge D(M_{c,t})) / n(M_{c,t}))`, with :math:`M_{c,t}` the
-    pixel mask of :func:`executor.grounding.colour_masks` (saturated red / green / blue) and
+    pixel mask of :func:`executor.perception.localise.colour_masks` (saturated red / green / blue) and
     :math:`D` its dilation by ``near`` pixels (Chebyshev). 1: every block keeps its coloured
     area where the block is; 0: no block colour there (grey or dark blobs, or the colour left
     behind where a moved block stood: a memory image that never lets go of the first frame
@@ -198,10 +201,6 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
     closed-loop frames (t >= Tg) against the episodes' own, and the attention window's and the
     image centre's mean distance (px) to the projected TCP of the decoded joints (the paper's
     smooth pursuit: a window that tracks the hand is nearer to it than the fixed centre is)."""
-    import torch
-
-    import vpc
-    from vpc.model.stn import window_pixels
 
     cfg = model.config
     Tg, T = cfg.prefix_len, images.shape[1]
@@ -227,9 +226,6 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
 
 def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.ndarray:
     """Free posterior means (training episodes by index) or the encoder's output, (K, S)."""
-    import torch
-
-    import vpc
 
     if not model.intention.amortised:
         if train_index is None:
@@ -247,7 +243,6 @@ def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.nd
 
 def _score(q: np.ndarray, ps: ProbeSet) -> tuple[list[dict[str, Any]], list[float]]:
     """Per-plan task metrics and DTW against the episodes' demonstrations."""
-    from vpc.evaluation.metrics import joint_dtw
 
     rows = [plan_metrics(q[i], ps.blocks0[i], ps.goals[i]) for i in range(len(q))]
     return rows, [joint_dtw(q[i], ps.joints[i]) for i in range(len(q))]
@@ -266,9 +261,6 @@ def _swap_partner(goals: list[str]) -> list[int]:
 def _layout_cm(model, mu: np.ndarray, ps: ProbeSet, sel: list[bool] | None = None) -> float | None:
     """RMS error (cm) of the layout read-out of intentions ``mu`` against the episodes' blocks
     (only the episodes where ``sel`` is true, if given)."""
-    import torch
-
-    from vpc.model.layout import role_targets
 
     with torch.no_grad():
         y = model.layout.to_metres(model.layout(torch.as_tensor(mu, dtype=torch.float32))).numpy()
@@ -301,7 +293,6 @@ def probe(
     seed: int = 0,
 ) -> dict[str, Any]:
     """One probe row (see the module docstring); flat keys ``<method>_<metric>``."""
-    import vpc
 
     t0 = time.perf_counter()
     row: dict[str, Any] = dict(references or {})
@@ -352,7 +343,6 @@ def make_probe(
     train_ds, val_ds=None, *, episodes: int = 20, protocol: Protocol | None = None, seed: int = 0
 ) -> Callable[[Any, int], dict[str, Any]]:
     """A ``probe(model, epoch) -> row`` callback for :func:`vpc.train` (``probe=...``)."""
-    import vpc
 
     train_ds = vpc.read_dataset(train_ds) if not hasattr(train_ds, "joints") else train_ds
     val_ds = vpc.read_dataset(val_ds) if val_ds is not None and not hasattr(val_ds, "joints") else val_ds

@@ -2,7 +2,7 @@
 
 The plan decides *what* happens (which block is picked, what it is placed on, when the
 gripper closes and opens); grounding decides only *where exactly* the hand is at those
-moments, from the blocks localised in the first camera image (:mod:`executor.grounding`,
+moments, from the blocks localised in the first camera image (:mod:`executor.perception.localise`,
 never simulator state) and the scene's known geometry:
 
 * **grasp** (a close keyframe): the block taken is the localised block nearest in xy to the
@@ -30,7 +30,7 @@ Grounding never changes which block is picked or what it is placed on. A plan wh
 point is more than ``WRONG_PLAN_DISTANCE`` from every block (from the cube it would take, or
 from the cube-sized place on top of the support it would release onto) is a *wrong* plan, not
 an imprecise one: it is returned unchanged, and :class:`Grounding` says which keyframe was how
-far off. Execution then closes the loop on the camera (:mod:`executor.closed_loop`).
+far off. Execution then closes the loop on the camera (:mod:`executor.execution.closed_loop`).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from executor.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, min_jerk, grasp_rotation
+from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, grasp_rotation, min_jerk
 from kinematics.ik import TcpIK, se3
 from kinematics.trajectory import JointTrajectory
 from robots import panda
@@ -275,7 +275,14 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
 
     The first ``prefix`` waypoints (observed) and the last one (home) are kept as they are.
     A wrong plan (a keyframe more than ``WRONG_PLAN_DISTANCE`` from its contact pose) is
-    returned unchanged; so is one with no grasp.
+    returned unchanged; so is one with no grasp, or one whose re-synthesised segments would
+    not fit between its keyframes (``Grounding.notes`` says which).
+
+    Steps: the contacts (:func:`find_contacts`); a segment around each (:func:`_segments`);
+    the knots, the plan's waypoints outside the segments and the segments' own
+    (:func:`_knot_times`); the plan's TCP corrections at the segment boundaries
+    (:func:`_boundary_corrections`); every knot solved with IK (:func:`_solve_knots`); the
+    gripper channel (:func:`_gripper_channel`).
     """
     contacts = find_contacts(traj, blocks)
     info = Grounding(contacts)
@@ -284,17 +291,34 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     if not contacts:
         info.notes.append("the plan never closes the gripper")
         return traj, info
-    robot = panda.pinocchio_panda()
-    times, q = np.asarray(traj.times, float), np.asarray(traj.q, float)
+    times = np.asarray(traj.times, float)
     t_first = float(times[min(prefix, len(times)) - 1])
     t_last = float(times[-1])
     if contacts[0].time - t_first < GRASP_PRE_HOLD + MIN_SCALE * DESCEND or \
             t_last - contacts[-1].time < 0.5:
         info.notes.append("a keyframe is too close to the observed prefix or the end")
         return traj, info
-    scales = _durations(contacts, t_first, t_last)
+    segs = _segments(traj, contacts, t_first, t_last)
+    knot_t = _knot_times(times, segs)
+    boundaries = _boundary_corrections(traj, segs, t_first, t_last) if knot_t is not None else None
+    if boundaries is None:
+        info.notes.append("segments overlap (keyframes too close together)")
+        return traj, info
+    out = _solve_knots(traj, knot_t, segs, boundaries, t_first, t_last)
+    _gripper_channel(out, knot_t, contacts, t_first, t_last)
+    info.applied = True
+    return JointTrajectory(knot_t, out), info
+
+
+def _segments(traj: JointTrajectory, contacts: list[Contact], t_first: float,
+              t_last: float) -> list[_Segment]:
+    """The re-synthesised segment around each contact (its moves scaled to fit,
+    :func:`_durations`; its heights from the plan's own TCP before and after it, clipped);
+    each contact's ``segment`` is set to its window."""
+    robot = panda.pinocchio_panda()
+    times = np.asarray(traj.times, float)
     segs = []
-    for c, (fb, fa) in zip(contacts, scales):
+    for c, (fb, fa) in zip(contacts, _durations(contacts, t_first, t_last)):
         t_b, t_a = c.time - GRASP_PRE_HOLD - DESCEND * fb, None
         plan_z_before = robot.tcp_pose(traj.at(max(t_b, times[0])))[2, 3] - c.position[2]
         if c.kind == "grasp":
@@ -307,7 +331,12 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
             after = (RETREAT * fa, RELEASE_POST_HOLD, RETREAT_UP)
         segs.append(_Segment(c, before, after))
         c.segment = (float(segs[-1].start), float(segs[-1].end))
-    # knots: the plan's waypoints outside the segments, and the segments' own
+    return segs
+
+
+def _knot_times(times: np.ndarray, segs: list[_Segment]) -> np.ndarray | None:
+    """The sorted knot times: the plan's waypoints outside the segments and the segments' own
+    knots; None where two knots coincide (overlapping segments)."""
     inside = np.zeros(len(times), bool)
     for s in segs:
         inside |= (times >= s.start - 1e-9) & (times <= s.end + 1e-9)
@@ -316,10 +345,16 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     order = np.argsort(knot_t, kind="stable")
     knot_t = knot_t[order]
     if np.any(np.diff(knot_t) <= 1e-6):
-        info.notes.append("segments overlap (keyframes too close together)")
-        return traj, info
-    # corrections at the segment boundaries (target vs the plan's own TCP there), zero at the
-    # end of the observed prefix and at the last waypoint
+        return None
+    return knot_t
+
+
+def _boundary_corrections(traj: JointTrajectory, segs: list[_Segment], t_first: float, t_last: float
+                          ) -> tuple[np.ndarray, np.ndarray, list[Rotation]] | None:
+    """(times, position corrections (n, 3), rotation corrections) at the segment boundaries:
+    each segment's target against the plan's own TCP there, zero at the end of the observed
+    prefix and at the last waypoint. None where the boundaries are out of order (overlap)."""
+    robot = panda.pinocchio_panda()
     bt, bp, br = [t_first], [np.zeros(3)], [Rotation.identity()]
     for s in segs:
         for t, x in ((s.times[0], s.positions[0]), (s.times[-1], s.positions[-1])):
@@ -332,16 +367,26 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     br.append(Rotation.identity())
     bt = np.array(bt)
     if np.any(np.diff(bt) < 0):
-        info.notes.append("segments overlap (keyframes too close together)")
-        return traj, info
-    bp = np.array(bp)
+        return None
+    return bt, np.array(bp), br
+
+
+def _solve_knots(traj: JointTrajectory, knot_t: np.ndarray, segs: list[_Segment],
+                 boundaries: tuple[np.ndarray, np.ndarray, list[Rotation]], t_first: float,
+                 t_last: float) -> np.ndarray:
+    """(len(knot_t), 8) joints: the plan's own outside (t_first, t_last); a segment's knot at
+    its target; any other knot at the plan's TCP moved by the boundary corrections, blended
+    linearly (slerp for the rotation). Each solved by IK from the previous knot, posture toward
+    the plan's (its gripper channel is set after)."""
+    robot = panda.pinocchio_panda()
+    bt, bp, br = boundaries
     seg_of = {}
     for n, s in enumerate(segs):
         for m, t in enumerate(s.times):
             seg_of[round(float(t), 9)] = (n, m)
     ik = TcpIK()
     out = np.zeros((len(knot_t), 8))
-    prev = q[0]
+    prev = np.asarray(traj.q, float)[0]
     for j, t in enumerate(knot_t):
         q_plan = traj.at(t)
         if t <= t_first + 1e-9 or t >= t_last - 1e-9:
@@ -367,8 +412,14 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
                          posture=q_plan)
         out[j, :7] = qi[:7]
         prev = out[j].copy()
-    # the gripper channel ramps over GRIPPER_RAMP s through the midpoint at the plan's keyframe
-    # times (within the gripper's velocity / acceleration limits)
+    return out
+
+
+def _gripper_channel(out: np.ndarray, knot_t: np.ndarray, contacts: list[Contact], t_first: float,
+                     t_last: float) -> None:
+    """Set ``out``'s gripper channel in place: it ramps over ``GRIPPER_RAMP`` s through the
+    midpoint at the plan's keyframe times (within the gripper's velocity and acceleration
+    limits); outside (t_first, t_last) it stays the plan's."""
     events = sorted([(c.time, c.kind) for c in contacts])
     for j, t in enumerate(knot_t):
         if t <= t_first + 1e-9 or t >= t_last - 1e-9:
@@ -380,87 +431,8 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
             if t >= te - GRIPPER_RAMP / 2:
                 g = GRIPPER_OPEN + closed * (GRIPPER_CLOSED - GRIPPER_OPEN)
         out[j, 7] = g
-    info.applied = True
-    return JointTrajectory(knot_t, out), info
 
 
-# --------------------------------------------------------------------------- xy-only grounding
-
-RELEASE_SNAP_MIN = 0.03  # m, a place still this far off its support (after the common shift) snaps
-
-
-def ground_plan(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5) -> JointTrajectory:
-    r"""Snap the plan's grasps and places, in xy, to block positions (3, 3) localised in the image.
-
-    The earlier, xy-only grounding, kept for comparison: the pipeline grounds with
-    :func:`ground_contacts`, which also sets the contact heights and re-synthesises the motion
-    around the contacts.
-
-    Anchors: at each grasp keyframe the TCP goes over the nearest localised block. At the last
-    closed waypoint before each release the plan's own aim is kept, shifted by the mean grasp
-    correction :math:`\bar d` (a plan that is off as a whole stays consistent), unless it then
-    still misses the block it is placed on (the nearest other block, which moves onto its
-    support once placed) by more than ``RELEASE_SNAP_MIN``; then it snaps onto it. The aim is
-    not snapped blindly: the cube in the hand sits up to ~2 cm off the TCP (it shifts in the
-    grip) and the demonstrations, hence the plans, compensate for that.
-
-    The xy offset :math:`\delta_i` of waypoint :math:`i` interpolates linearly between the
-    anchors' offsets :math:`d_a` at their waypoints :math:`i_a`, is :math:`0` during the
-    observed prefix and at the end (home), and :math:`\delta_i = d_a` over the waypoints of each
-    anchor's gripper phase next to it. Each waypoint is re-solved with mink IK for its planned
-    TCP pose shifted by :math:`(\delta_i, 0)` (height and orientation kept).
-    """
-    q = np.asarray(traj.q, float)
-    n = len(q)
-    tcp = panda.pinocchio_panda().tcp_poses(q)
-    pos = np.asarray(blocks, float)[:, :3].copy()
-    closed = traj.gripper_closed()
-    # pass 1: which block each grasp takes and where the plan places it
-    events, carried = [], None
-    for k in traj.keyframes():
-        if k.kind == "grasp":
-            carried = nearest_block(tcp[k.index, :2, 3], pos)
-            events.append((k.index, carried, pos[carried, :2] - tcp[k.index, :2, 3]))
-        elif carried is not None:
-            i = max(k.index - 1, 0)  # still closed, at the place height
-            support = nearest_block(tcp[i, :2, 3], pos, exclude=[carried])
-            events.append((i, None, pos[support, :2] - tcp[i, :2, 3]))
-            pos[carried] = pos[support] + [0, 0, BLOCK_SIZE]
-            carried = None
-    grasp_deltas = [d for _, b, d in events if b is not None]
-    common = np.mean(grasp_deltas, axis=0) if grasp_deltas else np.zeros(2)
-    # pass 2: grasps snap fully; a place keeps the plan's own aim (shifted by the plan's common
-    # grasp error) unless it then still misses its support by more than RELEASE_SNAP_MIN
-    anchors: list[tuple[int, np.ndarray]] = []  # (waypoint, xy offset)
-    for i, b, d in events:
-        if b is None and np.linalg.norm(d - common) <= RELEASE_SNAP_MIN:
-            d = common
-        anchors.append((i, d))
-    if not anchors:
-        return traj
-    ts = [min(prefix, anchors[0][0]) - 1, *[a for a, _ in anchors], n - 2]
-    ds = [np.zeros(2), *[d for _, d in anchors], np.zeros(2)]
-    offset = np.stack([np.interp(np.arange(n), ts, [d[j] for d in ds]) for j in range(2)], 1)
-    for a, d in anchors:
-        lo, hi = a, a
-        while lo - 1 >= 0 and closed[lo - 1] == closed[a] and a - lo < 2:
-            lo -= 1
-        while hi + 1 < n and closed[hi + 1] == closed[a] and hi - a < 1:
-            hi += 1
-        offset[lo:hi + 1] = d
-    ik = TcpIK()
-    out = q.copy()
-    ik.reset(q[0])
-    for i in range(n):
-        if np.linalg.norm(offset[i]) < 1e-4:
-            continue
-        target = tcp[i, :3, 3] + [offset[i, 0], offset[i, 1], 0.0]
-        qi, _ = ik.solve(se3(target, tcp[i, :3, :3]), q0=q[i], max_iters=100, tol=IK_TOL,
-                         posture=q[i])
-        out[i, :7] = qi[:7]
-    return traj.with_q(out)
-
-
-__all__ = ["Contact", "Grounding", "WRONG_PLAN_DISTANCE", "IN_HAND_OFFSET", "RELEASE_SNAP_MIN",
-           "find_contacts", "ground_contacts", "ground_plan", "nearest_block", "snap_yaw",
+__all__ = ["Contact", "Grounding", "WRONG_PLAN_DISTANCE", "IN_HAND_OFFSET",
+           "find_contacts", "ground_contacts", "nearest_block", "snap_yaw",
            "in_hand_offset"]
