@@ -37,7 +37,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import partial
 
-import mujoco
 import numpy as np
 
 from executor.execution.contact import (RELEASE_PRE_HOLD as RELEASE_PRE_HOLD_S, Contact, Grounding,
@@ -57,6 +56,7 @@ BLEND_IN, BLEND_OUT = 0.3, 0.6  # s
 # the closed loop reads the fixed camera at this resolution (a pixel is ~1 cm on the table at
 # 64 px and ~1.7 cm along the camera's depth: too coarse to tell where a cube sits in the hand)
 IMAGE_SIZE = 128
+_RENDERERS: dict[int, HypothesisRenderer] = {}  # the process's hypothesis renderer, by image size
 MIN_PIXELS = 8  # a block seen with fewer pixels (at IMAGE_SIZE) is not re-localised
 MIN_CONTRAST = 16  # px: the best hypothesis must explain the image this much better than the worst
 XY = np.eye(3)[:2]
@@ -136,8 +136,6 @@ class _Loop:
         self.robot = panda.pinocchio_panda()
         # release n -> its support's measured displacement
         self.support_shift: dict[int, np.ndarray] = {}
-        self._hyp: HypothesisRenderer | None = None
-        self._cam: mujoco.Renderer | None = None
 
     def tick(self, t: float) -> int:
         return int(round((t - self.t0) / CONTROL_DT))
@@ -147,17 +145,18 @@ class _Loop:
         k0, k_end = self.tick(c.segment[0]), self.tick(c.segment[1])
         return k0, k0 + int(round(BLEND_IN / CONTROL_DT)), k_end, k_end + int(round(BLEND_OUT / CONTROL_DT))
 
-    def renderer(self) -> HypothesisRenderer:
-        if self._hyp is None:
-            self._hyp = HypothesisRenderer(IMAGE_SIZE)
-        return self._hyp
+    @staticmethod
+    def renderer() -> HypothesisRenderer:
+        """The process's hypothesis renderer (made on first use, kept: its OpenGL context and
+        scene model cost ~0.3 s to build; like :class:`Env`, one per process)."""
+        if IMAGE_SIZE not in _RENDERERS:
+            _RENDERERS[IMAGE_SIZE] = HypothesisRenderer(IMAGE_SIZE)
+        return _RENDERERS[IMAGE_SIZE]
 
-    def frame(self, env: Env) -> np.ndarray:
+    @staticmethod
+    def frame(env: Env) -> np.ndarray:
         """The current camera frame at ``IMAGE_SIZE`` (the model's frames are 64 x 64)."""
-        if self._cam is None:
-            self._cam = mujoco.Renderer(env.model, IMAGE_SIZE, IMAGE_SIZE)
-        self._cam.update_scene(env.data, camera=env.camera)
-        return self._cam.render().copy()
+        return env.render(IMAGE_SIZE)
 
     def find(self, env: Env, img: np.ndarray, block: int, expected: np.ndarray, axes: np.ndarray,
              yaw: float, entry: dict, min_px: int | None = None,

@@ -26,7 +26,7 @@ class Env:
         self.model = mj_model()
         self.data = mujoco.MjData(self.model)
         self.image_size = image_size
-        self._renderer: mujoco.Renderer | None = None
+        self._renderers: dict[int, mujoco.Renderer] = {}  # by image size, made on first use
         m = self.model
         self._arm_qadr = np.array([m.joint(n).qposadr[0] for n in panda.ARM_JOINT_NAMES])
         self._arm_dadr = np.array([m.joint(n).dofadr[0] for n in panda.ARM_JOINT_NAMES])
@@ -131,17 +131,20 @@ class Env:
                 worst = max(worst, abs(f6[0]))
         return worst
 
-    def render(self) -> np.ndarray:
-        """(H, W, 3) uint8 RGB image from the fixed camera."""
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
-        self._renderer.update_scene(self.data, camera=self.camera)
-        return self._renderer.render().copy()
+    def render(self, size: int | None = None) -> np.ndarray:
+        """(size, size, 3) uint8 RGB image from the fixed camera (default size: ``image_size``);
+        one renderer per size, kept for the next frame (an OpenGL context costs ~0.1 s)."""
+        size = self.image_size if size is None else size
+        if size not in self._renderers:
+            self._renderers[size] = mujoco.Renderer(self.model, size, size)
+        r = self._renderers[size]
+        r.update_scene(self.data, camera=self.camera)
+        return r.render().copy()
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in self._renderers.values():
+            r.close()
+        self._renderers = {}
 
     def __del__(self):
         try:
