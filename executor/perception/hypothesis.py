@@ -6,14 +6,14 @@ hypothesised pose, and counting the pixels where that rendering's colour mask an
 differ, handles the occlusion exactly. The closed loop (:mod:`executor.execution.closed_loop`)
 searches the pose that minimises that count.
 
-Cost. A software OpenGL render of this scene is cheap to issue and expensive to read back: the
-read waits for the rasteriser, once per read whatever its size. So the hypotheses of one step
-of the search are rendered side by side, each into its own tile (viewport) of one offscreen
-buffer, and read back once (:meth:`HypothesisRenderer.mismatches`); and the search evaluates
-about a sixth of the hypotheses two full grids did: a coarse grid over the span (its worst
+Cost. A software OpenGL render of this scene is cheap to issue and expensive to read back (the
+read waits for the rasteriser). So the search evaluates fewer hypotheses than two full grids
+would (about 45 % as many in a closed-loop execution): a coarse grid over the span (its worst
 hypothesis says whether the image tells the place at all), a pattern search that halves its
-step down to ``fine``, and a fine grid around the result whose equally good hypotheses are
-averaged (the mismatch is a pixel count: it has plateaus). A tile's pixels can differ from a
+step down to ``2 * fine``, and a grid of step ``fine`` around the result whose equally good
+hypotheses are averaged (the mismatch is a pixel count: it has plateaus). The hypotheses of one
+step are rendered side by side, each into its own tile (viewport) of one offscreen buffer, and
+read back together (:meth:`HypothesisRenderer.render`). A tile's pixels can differ from a
 full-frame render of the same pose in 0-2 edge pixels (the rasteriser's fixed-point edges).
 """
 
