@@ -43,7 +43,8 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
     grounding setting in ``grounds`` (default both: the raw plan and the grounded one). Each
     episode is planned once and that plan is executed under every setting, so the grounding
     ablation is paired. The kinematics stage runs all its smoothing rounds (no wall-time
-    budget): a verdict must not depend on how loaded the machine was. ``plans`` ({episode:
+    budget): a verdict must not depend on how loaded the machine was; no frames are kept for
+    figures (``render_every=0``: the verdict does not read them). ``plans`` ({episode:
     :class:`vpc.Plan`} made by this run for these episodes) are executed as they are, without
     planning again.
 
@@ -62,7 +63,7 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
         plan = (plans or {}).get(i)
         for g in grounds:
             t = time.perf_counter()
-            options = ExecuteOptions(ground=g, seed=seed, kinematics_budget=math.inf)
+            options = ExecuteOptions(ground=g, seed=seed, kinematics_budget=math.inf, render_every=0)
             res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,
                                     options=options, protocol=protocol, env=env, plan=plan)
             plan = res.plan
