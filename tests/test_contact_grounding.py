@@ -138,3 +138,18 @@ def test_closed_loop_follows_a_nudged_block_and_checks_each_step(setup):
     assert out.success, (out.reason, log.to_dict())
     steps = log.steps
     assert [(s["placed"], s["on"], s["ok"]) for s in steps] == [("B", "G", True), ("R", "B", True)]
+
+
+def test_the_wrong_plan_radius_is_a_parameter(setup):
+    """The radius beyond which a plan is wrong decides, per plan, grounded or as planned: a plan
+    whose contacts are ~2 cm from the cubes (4.5 cm from their centres) is grounded under the
+    default 5 cm and wrong under 1 cm, and the summary names the radius used."""
+    _, _, frames, plan = setup
+    blocks = localise_blocks(frames[0])
+    near = shift_contacts(plan, np.tile([0.045, 0.0, 0.0], (4, 1)))
+    out5, g5 = ground_contacts(near, blocks)
+    out1, g1 = ground_contacts(near, blocks, wrong_distance=0.01)
+    assert g5.applied and not g5.wrong_plan and out5 is not near
+    assert g1.wrong_plan and not g1.applied and out1 is near and "(> 1 cm)" in g1.summary()
+    assert [c.distance for c in g1.contacts] == [c.distance for c in g5.contacts]
+    assert all(0.01 < c.distance < WRONG_PLAN_DISTANCE for c in g1.contacts)

@@ -36,7 +36,7 @@ far off. Execution then closes the loop on the camera (:mod:`executor.execution.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -88,6 +88,7 @@ class Contact:
     yaw: float  # rad, finger-axis yaw (snapped to the cube's faces)
     distance: float  # m, plan_position from the cube taken (grasp) / the place on the support
     segment: tuple[float, float] | None = None  # s, the re-synthesised segment around it
+    limit: float = WRONG_PLAN_DISTANCE  # m, farther than this from its block: a wrong plan
 
     @property
     def moved(self) -> float:
@@ -96,7 +97,7 @@ class Contact:
 
     @property
     def wrong(self) -> bool:
-        return self.distance > WRONG_PLAN_DISTANCE
+        return self.distance > self.limit
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "index": self.index, "time": round(self.time, 3),
@@ -138,7 +139,7 @@ class Grounding:
             bad = [c for c in self.contacts if c.wrong]
             return "wrong plan, not grounded: " + "; ".join(
                 f"{c.kind} at waypoint {c.index} is {100 * c.distance:.1f} cm from the nearest "
-                f"block{'' if c.kind == 'grasp' else ' top'} (> {100 * WRONG_PLAN_DISTANCE:.0f} cm)"
+                f"block{'' if c.kind == 'grasp' else ' top'} (> {100 * c.limit:g} cm)"
                 for c in bad)
         if not self.applied:
             return "not grounded: " + ("; ".join(self.notes) or "no gripper keyframes")
@@ -269,13 +270,13 @@ def _durations(contacts: list[Contact], t_first: float, t_last: float) -> list[t
     return [tuple(s) for s in scales]
 
 
-def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
-                    ) -> tuple[JointTrajectory, Grounding]:
+def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5,
+                    wrong_distance: float = WRONG_PLAN_DISTANCE) -> tuple[JointTrajectory, Grounding]:
     """Ground the plan's contacts on localised ``blocks`` (3, 3) -> (grounded plan, report).
 
     The first ``prefix`` waypoints (observed) and the last one (home) are kept as they are.
-    A wrong plan (a keyframe more than ``WRONG_PLAN_DISTANCE`` from its contact pose) is
-    returned unchanged; so is one with no grasp, or one whose re-synthesised segments would
+    A wrong plan (a keyframe more than ``wrong_distance``, default ``WRONG_PLAN_DISTANCE``,
+    from its contact pose) is returned unchanged; so is one with no grasp, or one whose re-synthesised segments would
     not fit between its keyframes (``Grounding.notes`` says which).
 
     Steps: the contacts (:func:`find_contacts`); a segment around each (:func:`_segments`);
@@ -284,7 +285,7 @@ def ground_contacts(traj: JointTrajectory, blocks: np.ndarray, prefix: int = 5
     (:func:`_boundary_corrections`); every knot solved with IK (:func:`_solve_knots`); the
     gripper channel (:func:`_gripper_channel`).
     """
-    contacts = find_contacts(traj, blocks)
+    contacts = [replace(c, limit=wrong_distance) for c in find_contacts(traj, blocks)]
     info = Grounding(contacts)
     if info.wrong_plan:
         return traj, info

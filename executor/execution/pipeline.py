@@ -58,7 +58,7 @@ import kinematics
 import vpc
 from executor.errors import PipelineError
 from executor.execution.closed_loop import LoopLog, correction_events
-from executor.execution.contact import Grounding, find_contacts, ground_contacts
+from executor.execution.contact import WRONG_PLAN_DISTANCE, Grounding, find_contacts, ground_contacts
 from executor.execution.reading import attention_vs_tcp, goal_identification
 from executor.perception.localise import perceive_scene, read_tower
 from executor.sim.env import Env
@@ -165,6 +165,9 @@ class ExecuteOptions:
             verdict does not depend on the machine's load (what evaluation does).
         seed: seeds the planning (torch and :func:`vpc.plan`'s samples).
         progress: show the planning's progress bar.
+        wrong_plan_distance: m; a plan whose grasp or release is farther than this from every
+            block is wrong and executed as planned (not grounded). The default is
+            :data:`executor.execution.contact.WRONG_PLAN_DISTANCE`; ``bench/baselines.py`` sweeps it.
     """
 
     ground: bool = True
@@ -176,11 +179,13 @@ class ExecuteOptions:
     kinematics_budget: float = 1.0
     seed: int = 0
     progress: bool = False
+    wrong_plan_distance: float = WRONG_PLAN_DISTANCE
 
     def to_dict(self) -> dict:
         """The switches as JSON-ready data (``Result.settings``)."""
         return {"refine": self.refine, "smooth": self.smooth, "ground": self.ground,
-                "seed": self.seed, "execute_infeasible": self.execute_infeasible}
+                "seed": self.seed, "execute_infeasible": self.execute_infeasible,
+                "wrong_plan_distance": self.wrong_plan_distance}
 
 
 class Execution(NamedTuple):
@@ -227,7 +232,8 @@ def execute_planned(planned: JointTrajectory, scene: Scene, goal: str | None, en
     perceived = perceived if perceived is not None else perceive_scene(first_frame)
     grounding = None
     if options.ground:
-        planned, grounding = ground_contacts(planned, perceived.blocks, prefix=prefix)
+        planned, grounding = ground_contacts(planned, perceived.blocks, prefix=prefix,
+                                             wrong_distance=options.wrong_plan_distance)
     lap("ground")
     traj, report = make_trajectory(planned, perceived, refine=options.refine, smooth=options.smooth,
                                    grasp_windows=grasp_windows(planned, perceived, grounding),
