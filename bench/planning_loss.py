@@ -77,6 +77,11 @@ CANDIDATES: dict[str, dict[str, float]] = {
     "today, beta 1": {"prefix_vision": 1, "prefix_motor": 1, "goal_vision": 1, "kl": 1.0},
     "colour 20, beta 1": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
                           "goal_colour": 20, "kl": 1.0},
+    # the encoder's posterior as the prior of the search (a MAP estimate around the amortised guess)
+    "colour 20 + encoder prior 10": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
+                                     "goal_colour": 20, "kl": 1e-5, "kl_to_start": 10},
+    "colour 20 + encoder prior 100": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
+                                      "goal_colour": 20, "kl": 1e-5, "kl_to_start": 100},
 }
 
 ERRORS = ("grasp_xy_cm", "release_xy_cm", "order_wrong")
@@ -90,20 +95,29 @@ def main() -> int:
     ap.add_argument("--path", type=int, default=10, help="error-regression steps recorded")
     ap.add_argument("--other", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rows-from", default=None, metavar="JSON",
+                    help="rank the candidates on the rows an earlier run wrote (no rollouts)")
     a = ap.parse_args()
+
+    import json
 
     import numpy as np
 
-    model, ps = _episodes.model_and_episodes(a)
-    for q in model.parameters():
-        q.requires_grad_(False)
-    t0 = time.perf_counter()
-    rows = measure(model, ps, a)
-    wall = time.perf_counter() - t0
+    if a.rows_from:
+        with open(a.rows_from) as f:
+            earlier = json.load(f)
+        rows, index, wall = earlier["rows"], earlier["episodes"], earlier["wall_s"]
+    else:
+        model, ps = _episodes.model_and_episodes(a)
+        for q in model.parameters():
+            q.requires_grad_(False)
+        t0 = time.perf_counter()
+        rows = measure(model, ps, a)
+        index, wall = ps.index, time.perf_counter() - t0
     table = rank_table(rows, np.asarray([r["episode"] for r in rows]))
-    out = {"run": a.run, "data": a.data, "episodes": ps.index, "intentions_per_episode": len(rows) // len(ps.index),
+    out = {"run": a.run, "data": a.data, "episodes": index, "intentions_per_episode": len(rows) // len(index),
            "wall_s": wall, "candidates": CANDIDATES, "table": table, "rows": rows}
-    print_table(table, len(ps.index), len(rows) // len(ps.index), wall)
+    print_table(table, len(index), len(rows) // len(index), wall)
     if a.json:
         from vpc.files import atomic_write_json
 
