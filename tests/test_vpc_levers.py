@@ -358,3 +358,24 @@ def test_a_coarse_periphery_changes_only_the_prediction_not_the_parameters(data)
     assert torch.isfinite(b.loss) and not torch.allclose(a.vision, b.vision)
     with pytest.raises(ConfigError, match="periphery_factor must divide view_size"):
         VPCConfig.from_preset("tiny", periphery_factor=3)
+
+
+@pytest.mark.parametrize("ablation", [{"background_memory": False}, {"stochastic": False}])
+def test_the_shipped_recipe_trains_as_each_paper_ablation(data, ablation):
+    """The paper's two ablations on the shipped recipe (role encoder, colour-weighted vision
+    loss, layout read-out): no background memory removes the memory and its read-memory input;
+    the deterministic intention keeps only the mean; both give a finite loss with gradients."""
+    torch.manual_seed(0)
+    model = vpc.VPCNetwork(config_for_data(VPCConfig.from_preset("shipped", **ablation), data))
+    f, m, i = _batch(model, data)
+    lxy = layout_targets(model, data)[:2]
+    out = model(f, m, i, layout_xy=lxy)
+    out.loss.backward()
+    assert torch.isfinite(out.loss) and model.config.vision_colour_weight == 20
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
+    ro = model.generate(model.intention_start(f[:, :5], m[:, :5], f[:, -1]).mu.detach(), 8, f[:, :5], m[:, :5])
+    if ablation.get("background_memory") is False:
+        assert model.prediction.memory is None and ro.background is None and ro.read_memory is None
+    else:
+        q = model.intention_start(f[:, :5], m[:, :5], f[:, -1])
+        assert not model.intention.stochastic and torch.equal(model.intention.sample(q), q.mu)
