@@ -44,6 +44,7 @@ bench-model: $(STAMP)
 	$(BIN)/python bench/plan_precision.py runs/shipped --data data/val.h5 --episodes 12
 	$(BIN)/python bench/role_swap.py runs/shipped --data data/test.h5
 	$(BIN)/python bench/baselines.py --train data/train.h5 --data data/test.h5 --episodes 24
+	$(BIN)/python bench/attention.py runs/shipped --data data/val.h5 --episodes 20
 
 clean:
 	rm -rf $(VENV) out
