@@ -47,7 +47,7 @@ COMMANDS = {
     "runs/shipped/exec_test.json": _EVAL.format("runs/shipped/exec_test.json"),
     "runs/baselines_test.json":
         "python bench/baselines.py --train data/train.h5 --data data/test.h5 --episodes 45 "
-        "--json runs/baselines_test.json",
+        "--radii 1 2 3 4 5 --json runs/baselines_test.json --plot docs/executed_radius.png",
     "runs/planning_loss/shipped_val.json":
         "python bench/planning_loss.py runs/shipped --data data/val.h5 --episodes 30 "
         "--json runs/planning_loss/shipped_val.json",
@@ -174,6 +174,12 @@ def baseline_rows(root: Path, model: float) -> tuple[list[Row], str]:
     d = Result(root, "runs/shipped/exec_test_perceived.json")
     out.append(("the shipped model, through the same pipeline",
                 stacked(d.executed(True)).split(" (")[0], d.command()))
+    sweep = {k: b.at("summary", k).get("success_by_radius") for k in ("mean", "nearest", "model")}
+    radii = list(sweep["model"])
+    out.append((f"executed success against the wrong-plan radius ({', '.join(radii)} cm; a plan with a "
+                "contact farther from every cube is executed as planned)",
+                "; ".join(f"{k} " + " / ".join(f"{100 * v[r]:.0f}" for r in radii) + " %"
+                          for k, v in sweep.items()), b.command()))
     near = [k for k, (_, gap) in gaps.items() if gap <= NEAR_POINTS]
     said = "; ".join(f"{k} {share:.0f} % ({gap:.0f} points below)"
                      for k, (share, gap) in gaps.items())
