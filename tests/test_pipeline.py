@@ -70,6 +70,10 @@ def test_bad_input(tiny_run):
         plan_then_execute(scene, model=tiny_run)
     with pytest.raises(PipelineError, match="given plan"):
         plan_then_execute(scene, goal="RGB", model=tiny_run, plan=SimpleNamespace(joints=np.zeros((10, 8))))
+    with pytest.raises(PipelineError, match=r"pass options=ExecuteOptions\(ground=False\)"):
+        plan_then_execute(scene, goal="RGB", model=tiny_run, ground=False)  # a switch of the options
+    with pytest.raises(TypeError, match="groud"):
+        plan_then_execute(scene, goal="RGB", model=tiny_run, groud=False)
 
 
 def test_run_cli(tiny_run, tmp_path):

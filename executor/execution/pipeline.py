@@ -47,7 +47,7 @@ from __future__ import annotations
 import os
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
@@ -443,8 +443,11 @@ def check_arguments(scene: Any, model: Any, plan: Any, protocol: Any) -> None:
 def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndarray | None = None,
                       model: Any = None, *, options: ExecuteOptions = ExecuteOptions(),
                       protocol: Protocol | None = None, plan: Plan | None = None,
-                      env: Env | None = None) -> Result:
+                      env: Env | None = None, **switches: Any) -> Result:
     """Plan a stack with VPC and execute it in MuJoCo. See the module docstring.
+
+    ``switches`` exist only to name the fix: a switch such as ``ground=False`` is a field of
+    ``options`` (``options=ExecuteOptions(ground=False)``), and is refused with that message.
 
     Args:
         scene: where the blocks start: the simulator's truth, used only to simulate (observe,
@@ -464,6 +467,13 @@ def plan_then_execute(scene: Scene, goal: str | None = None, goal_image: np.ndar
             The grounding ablation uses it to execute one plan with and without grounding.
         env: the simulation to run in (default: a new :class:`executor.sim.env.Env`).
     """
+    if switches:
+        known = sorted(set(switches) & {f.name for f in fields(ExecuteOptions)})
+        if known:
+            given = ", ".join(f"{k}={switches[k]!r}" for k in known)
+            raise PipelineError(f"{', '.join(known)} {'is an' if len(known) == 1 else 'are'} ExecuteOptions "
+                                f"field{'s' if len(known) > 1 else ''}: pass options=ExecuteOptions({given})")
+        raise TypeError(f"plan_then_execute() got unexpected keyword argument(s): {', '.join(sorted(switches))}")
     check_arguments(scene, model, plan, protocol)
     goal, goal_image = _check_goal(goal, goal_image)
     timings: dict[str, float] = {}
