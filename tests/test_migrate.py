@@ -59,8 +59,8 @@ def test_every_committed_config_upgrades_or_is_refused_by_name(path):
         return
     cfg = read_config_file(d, run)
     assert cfg.has_data and cfg.replace() == cfg  # a valid current config
-    for k, v in d.items():  # every stored field keeps its value
-        if k != "role_cues":
+    for k, v in d.items():  # every stored field keeps its value (the version is the file's, not a field)
+        if k not in ("role_cues", VERSION_KEY):
             assert cfg.to_dict()[k] == v, k
     for k, v in V1_BEFORE_FIELD.items():  # a field the run predates reads as the run trained
         if k not in d and k != "role_cues":

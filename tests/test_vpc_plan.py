@@ -1,7 +1,8 @@
 """Planning by error regression (vpc.plan), the plan/eval command lines and the figures.
 
 A tiny model (32x32 frames, observed prefix as input, free posteriors) is trained in the
-module fixture on 4 synthetic episodes; planning must then recover a training episode's
+module fixtures on 4 synthetic episodes: briefly for the plan's fields, figures and command
+lines; for 150 updates for the (slow) test that planning recovers a training episode's
 intention better than a random one.
 """
 
@@ -35,15 +36,26 @@ def tiny(**kw):
     return vpc.VPCConfig.from_preset("tiny", **{**base, **kw})
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    """A tiny model trained for 150 updates (all 4 episodes per batch), lr 3e-3, posteriors 0.03."""
+def _trained(tmp_path_factory, epochs: int) -> dict:
+    """A tiny model trained for ``epochs`` updates (all 4 episodes per batch), lr 3e-3, posteriors 0.03."""
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("plan")
     data = write_synthetic_dataset(root / "train.h5", n_episodes=4, T=T, image_size=SIZE, seed=0)
-    result = vpc.train(data, root / "run", tiny(lr=3e-3, lr_posterior=0.03), epochs=150, progress=False)
+    result = vpc.train(data, root / "run", tiny(lr=3e-3, lr_posterior=0.03), epochs=epochs, progress=False)
     return {"root": root, "data": data, "run": root / "run", "model": result.model.eval(),
             "ds": vpc.read_dataset(data)}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """Trained for 10 updates: a run with a checkpoint, for the plan's fields, figures and CLI."""
+    return _trained(tmp_path_factory, 10)
+
+
+@pytest.fixture(scope="module")
+def well_trained(tmp_path_factory):
+    """Trained for 150 updates (~40 s on one thread): enough to recover its episodes' intentions."""
+    return _trained(tmp_path_factory, 150)
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +68,11 @@ def untrained(tmp_path_factory):
 
 
 # --------------------------------------------------------------------------- recovery
-def test_planning_recovers_a_training_episodes_intention(trained):
+@pytest.mark.slow  # ~65 s: 150 training updates, then 4 plans of 20 epochs
+def test_planning_recovers_a_training_episodes_intention(well_trained):
     """On every training episode: the planned joints are closer (DTW) to the episode than those
     of random prior samples rolled out after the same prefix, and the loss falls."""
-    model, ds = trained["model"], trained["ds"]
+    model, ds = well_trained["model"], well_trained["ds"]
     prior = model.intention.prior()
     g = torch.Generator().manual_seed(5)
     for i in range(len(ds)):
