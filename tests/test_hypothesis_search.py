@@ -35,3 +35,22 @@ def test_search_finds_the_cube_within_a_millimetre_or_two(renderer):
     found, best, worst = renderer.search(image, 1, panda.home(), true + [0.017, -0.012, 0.0], xy, span=0.03)
     assert np.linalg.norm(found[:2] - true[:2]) < 0.002
     assert best <= 2 and worst - best > 16  # the image tells where it is (the closed loop's contrast)
+
+
+def test_a_window_counts_what_the_whole_image_does(renderer):
+    """Rendering only the window where the cube can be gives the full frame's mismatch (to the
+    rasteriser's 0-2 edge pixels), and the window holds every hypothesis's whole cube."""
+    true = np.array([0.5, -0.04, 0.425])
+    image = renderer.render(2, panda.home(), true[None], 0.3)[0]
+    mask = colour_masks(image)[2]
+    g = np.stack(np.meshgrid(np.linspace(-0.03, 0.03, 5), np.linspace(-0.03, 0.03, 5), indexing="ij"), -1)
+    centres = true + np.c_[g.reshape(-1, 2), np.zeros(25)]
+    window = renderer.window(centres, 0.3)
+    row0, col0, rows, cols = window
+    assert rows * cols < 0.25 * renderer.size ** 2  # a fraction of the pixels
+    for full in renderer.render(2, panda.home(), centres, 0.3):
+        cube = colour_masks(full)[2]
+        assert cube.sum() > 20 and cube.sum() == cube[row0:row0 + rows, col0:col0 + cols].sum()
+    narrow = renderer.mismatches(mask, 2, panda.home(), centres, 0.3, window)
+    whole = renderer.mismatches(mask, 2, panda.home(), centres, 0.3, renderer.full())
+    assert np.abs(narrow - whole).max() <= 2 and whole.max() > 100

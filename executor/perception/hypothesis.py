@@ -15,6 +15,17 @@ hypotheses are averaged (the mismatch is a pixel count: it has plateaus). The hy
 step are rendered side by side, each into its own tile (viewport) of one offscreen buffer, and
 read back together (:meth:`HypothesisRenderer.render`). A tile's pixels can differ from a
 full-frame render of the same pose in 0-2 edge pixels (the rasteriser's fixed-point edges).
+
+Only the window where the cube can appear is rendered. The cubes centred anywhere in the
+search box form a convex set (the box plus the cube), so its image lies inside the bounding
+box of the projected vertices: every box corner plus every cube corner
+(:meth:`HypothesisRenderer.window`). The camera's frustum is narrowed to that window, pixel
+for pixel: with the full frame's half-height :math:`h` at the near plane and :math:`n` pixels
+a side, a pixel is :math:`2h/n` wide, and the window of columns :math:`[c_0, c_0 + w)` and GL
+rows :math:`[y_0, y_0 + r)` has the frustum left :math:`-h + 2h c_0/n`, half-width
+:math:`h w/n`, bottom :math:`-h + 2h y_0/n`, top :math:`-h + 2h (y_0 + r)/n`. Outside the
+window the hypothesis has no cube pixel, so the mismatch there is the image's own mask pixels,
+the same for every hypothesis: the count is exact, at a fraction of the pixels.
 """
 
 from __future__ import annotations
@@ -24,10 +35,16 @@ import numpy as np
 
 from executor.perception.localise import colour_masks
 from executor.sim.env import Env
-from robots.scene import Scene
+from robots.camera import Camera
+from robots.scene import BLOCK_SIZE, Scene
 
-#: tiles per side of the offscreen buffer: up to TILES**2 hypotheses per read
+#: tiles per side of the offscreen buffer: up to TILES**2 full-frame hypotheses per read
 TILES = 7
+#: pixels added around a window (the pinhole model's and the rasteriser's rounding)
+WINDOW_MARGIN = 2
+#: a window of the image: top row, left column, rows, columns (pixels, top-left origin)
+Window = tuple[int, int, int, int]
+_CUBE_CORNERS = 0.5 * BLOCK_SIZE * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
 
 
 class HypothesisRenderer:
@@ -53,7 +70,8 @@ class HypothesisRenderer:
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._camera.fixedcamid = self.env.camera
-        self._buffer = np.empty((side, side, 3), np.uint8)
+        self._side = side
+        self._pinhole = Camera.scene(image_size)
 
     def _pose(self, block: int, centre: np.ndarray, yaw: float) -> np.ndarray:
         poses = np.zeros((3, 7))
@@ -63,35 +81,76 @@ class HypothesisRenderer:
         poses[block, 3:] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         return poses
 
-    def render(self, block: int, q8: np.ndarray, centres: np.ndarray, yaw: float) -> list[np.ndarray]:
-        """(size, size, 3) uint8 images of cube ``block`` at each of ``centres`` (N, 3) with
-        the robot at ``q8``, rendered into the buffer's tiles and read back in one read per
-        ``TILES**2``."""
+    def full(self) -> Window:
+        """The whole image as a window."""
+        return 0, 0, self.size, self.size
+
+    def window(self, centres: np.ndarray, yaw: float) -> Window:
+        """The smallest window (plus :data:`WINDOW_MARGIN`) that holds the cube, yawed by
+        ``yaw``, centred at any point of the convex hull of ``centres`` (N, 3): the bounding box
+        of every centre plus every cube corner, projected. Clipped to the image."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        corners = _CUBE_CORNERS @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+        uv = self._pinhole.project(np.asarray(centres, float)[:, None, :] + corners[None]).reshape(-1, 2)
+        lo = np.clip(np.floor(uv.min(0)).astype(int) - WINDOW_MARGIN, 0, self.size)
+        hi = np.clip(np.ceil(uv.max(0)).astype(int) + WINDOW_MARGIN, 0, self.size)
+        if np.any(hi - lo < 1):  # out of view: one pixel (its mismatch is the image's own mask)
+            return 0, 0, 1, 1
+        return int(lo[1]), int(lo[0]), int(hi[1] - lo[1]), int(hi[0] - lo[0])
+
+    def _narrow(self, window: Window) -> None:
+        """Narrow the scene's cameras' frustum to ``window`` (module doc)."""
+        row0, col0, rows, cols = window
+        y0 = self.size - (row0 + rows)  # OpenGL counts rows from the bottom
+        for cam in self._scene.camera:
+            bottom, top = cam.frustum_bottom, cam.frustum_top
+            px = (top - bottom) / self.size
+            left = cam.frustum_center - (cam.frustum_width or 0.5 * (top - bottom))
+            cam.frustum_center = left + (col0 + 0.5 * cols) * px
+            cam.frustum_width = 0.5 * cols * px
+            cam.frustum_bottom, cam.frustum_top = bottom + y0 * px, bottom + (y0 + rows) * px
+
+    def render(self, block: int, q8: np.ndarray, centres: np.ndarray, yaw: float,
+               window: Window | None = None) -> list[np.ndarray]:
+        """(rows, cols, 3) uint8 images of ``window`` (default: the whole image) with cube
+        ``block`` at each of ``centres`` (N, 3) and the robot at ``q8``, rendered into the
+        buffer's tiles and read back in one read per buffer."""
         self.env.set_robot(q8)
         self._gl.make_current()
-        m, d, s = self.env.model, self.env.data, self.size
+        m, d = self.env.model, self.env.data
+        _, _, rows, cols = window = self.full() if window is None else window
+        across, down = self._side // cols, self._side // rows
         images = []
-        for start in range(0, len(centres), TILES * TILES):
-            chunk = centres[start:start + TILES * TILES]
+        for start in range(0, len(centres), across * down):
+            chunk = centres[start:start + across * down]
             for i, c in enumerate(chunk):
                 self.env.set_blocks(self._pose(block, c, yaw))
                 mujoco.mjv_updateScene(m, d, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL,
                                        self._scene)
-                mujoco.mjr_render(mujoco.MjrRect((i % TILES) * s, (i // TILES) * s, s, s), self._scene, self._ctx)
-            rows = (len(chunk) + TILES - 1) // TILES
-            view = self._buffer[: rows * s]
-            mujoco.mjr_readPixels(view, None, mujoco.MjrRect(0, 0, TILES * s, rows * s), self._ctx)
-            # OpenGL's rows run bottom-up: tile i's rows are (i // TILES) * s onwards, flipped
-            images += [np.flipud(view[(i // TILES) * s:(i // TILES + 1) * s, (i % TILES) * s:(i % TILES + 1) * s])
-                       for i in range(len(chunk))]
+                if window != self.full():
+                    self._narrow(window)
+                mujoco.mjr_render(mujoco.MjrRect((i % across) * cols, (i // across) * rows, cols, rows),
+                                  self._scene, self._ctx)
+            used = (len(chunk) + across - 1) // across
+            view = np.empty((used * rows, across * cols, 3), np.uint8)
+            mujoco.mjr_readPixels(view, None, mujoco.MjrRect(0, 0, across * cols, used * rows), self._ctx)
+            # OpenGL's rows run bottom-up: tile i's rows are (i // across) * rows onwards, flipped
+            images += [np.flipud(view[(i // across) * rows:(i // across + 1) * rows,
+                                      (i % across) * cols:(i % across + 1) * cols]) for i in range(len(chunk))]
         return images
 
     def mismatches(self, mask: np.ndarray, block: int, q8: np.ndarray, centres: np.ndarray,
-                   yaw: float) -> np.ndarray:
-        """Per hypothesis in ``centres`` (N, 3): the pixels where the rendered cube's colour
-        mask and ``mask`` differ."""
-        return np.array([np.count_nonzero(colour_masks(img)[block] != mask)
-                         for img in self.render(block, q8, np.asarray(centres, float), yaw)])
+                   yaw: float, window: Window | None = None) -> np.ndarray:
+        """Per hypothesis in ``centres`` (N, 3): the pixels of the whole image where the rendered
+        cube's colour mask and ``mask`` differ, rendered in ``window`` only (default: the
+        window of ``centres``, :meth:`window`); outside it the count is ``mask``'s own pixels."""
+        centres = np.asarray(centres, float)
+        window = self.window(centres, yaw) if window is None else window
+        row0, col0, rows, cols = window
+        inside = mask[row0:row0 + rows, col0:col0 + cols]
+        outside = int(np.count_nonzero(mask)) - int(np.count_nonzero(inside))
+        return np.array([np.count_nonzero(colour_masks(img)[block] != inside) + outside
+                         for img in self.render(block, q8, centres, yaw, window)])
 
     def search(self, image: np.ndarray, block: int, q8: np.ndarray, origin: np.ndarray,
                axes: np.ndarray, yaw: float = 0.0, span=0.03, coarse: float = 0.01,
@@ -107,6 +166,8 @@ class HypothesisRenderer:
         axes = np.atleast_2d(np.asarray(axes, float))
         spans = np.broadcast_to(np.asarray(span, float), (len(axes),))
         seen: dict[tuple, int] = {}  # hypotheses on the lattice of step fine, each rendered once
+        box = np.stack([g.ravel() for g in np.meshgrid(*[[-h, h] for h in spans], indexing="ij")], 1)
+        window = self.window(origin + box @ axes, yaw)  # every hypothesis's cube is inside it
 
         def evaluate(ss: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """The points ``ss`` snapped to the lattice inside the span, and their mismatches."""
@@ -114,7 +175,7 @@ class HypothesisRenderer:
             new = sorted({k for k in keys if k not in seen})
             if new:
                 points = np.array(new, float) * fine
-                for k, v in zip(new, self.mismatches(mask, block, q8, origin + points @ axes, yaw)):
+                for k, v in zip(new, self.mismatches(mask, block, q8, origin + points @ axes, yaw, window)):
                     seen[k] = int(v)
             return np.array(keys, float) * fine, np.array([seen[k] for k in keys])
 
