@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 import torch
 
+import vpc
 from vpc.config import PAPER_RECIPE, VPCConfig
 from vpc.model.network import VPCNetwork
+from vpc.synthetic import write_synthetic_dataset
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -140,6 +142,25 @@ def test_the_colour_weight_counts_the_block_pixels_more_and_reports_the_plain_vi
     assert extra.item() == pytest.approx(expect.item(), rel=1e-4) and expect > 0
     with pytest.raises(Exception, match="vision_colour_weight >= 0"):
         build(vision_colour_weight=-1.0)
+    # the weight passed in (training's schedule) overrides the config's: 0 is the plain loss
+    torch.manual_seed(3)
+    c = weighted(frames, motor, torch.tensor([0, 1]), colour_weight=0.0)
+    assert torch.allclose(c.loss, a.loss)
+
+
+def test_the_colour_weight_starts_after_its_epochs(tmp_path):
+    """vision_colour_after_epochs: epochs 0..N-1 train on the unweighted vision loss, the weight
+    applies from epoch N (the metrics say which weight each epoch used)."""
+    cfg = vpc.VPCConfig.from_preset("tiny", vision_colour_weight=20.0, vision_colour_after_epochs=2)
+    assert [cfg.colour_weight_at(e) for e in (0, 1, 2, 9)] == [0.0, 0.0, 20.0, 20.0]
+    assert vpc.VPCConfig.from_preset("tiny", vision_colour_weight=5.0).colour_weight_at(0) == 5.0
+    assert vpc.VPCConfig.from_preset("shipped").colour_weight_at(129) == 0.0
+    data = write_synthetic_dataset(tmp_path / "d.h5", n_episodes=2, T=8, image_size=32, seed=0)
+    r = vpc.train(data, tmp_path / "run", cfg.replace(image_size=32, view_size=16, batch_size=2), 3,
+                  progress=False)
+    assert [row["colour_weight"] for row in r.metrics] == [0.0, 0.0, 20.0]
+    with pytest.raises(Exception, match="vision_colour_after_epochs >= 0"):
+        build(vision_colour_after_epochs=-1)
 
 
 def test_a_batch_of_intentions_equals_one_rollout_per_intention():

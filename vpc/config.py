@@ -76,11 +76,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     #              head_hidden, encoder_channels, encoder_hidden, batch_size
     "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10, **CONV_ENCODER),
     "cpu": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER),
-    # the shipped model's recipe in one run: the cpu row with the block pixels weighted in the
-    # vision loss (and the background memory starting from the first observed frame, the
-    # default) from the first epoch, instead of a chain of branches
+    # the shipped model's recipe in one run instead of a chain of branches: the cpu row (the
+    # background memory starting from the first observed frame, the default) with the block
+    # pixels weighted in the vision loss after 130 epochs of the unweighted loss (weighted from
+    # the first epoch, the grasp error stalls at ~3.7 cm: docs/training.md)
     "shipped": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER,
-                    vision_colour_weight=20.0, memory_init="observed"),
+                    vision_colour_weight=20.0, vision_colour_after_epochs=130, memory_init="observed"),
     "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10, **CONV_ENCODER),
 }
 
@@ -134,6 +135,7 @@ RANGES: dict[str, Range] = {
     "grad_clip": Range(0, open_lo=True, hint="the gradient-norm clip; 0 would stop every update"),
     "motor_weight": _POSITIVE,
     "vision_colour_weight": Range(0, hint="0: the paper's unweighted vision loss"),
+    "vision_colour_after_epochs": _NON_NEGATIVE,
     "layout_weight": Range(0, hint="0: no layout read-out"),
     "layout_pretrain_steps": _NON_NEGATIVE,
     "layout_pretrain_lr": _POSITIVE,
@@ -279,6 +281,11 @@ class Recipe:
             L_v (:mod:`vpc.model.pixel_weight`; 0 = the paper's unweighted sum). The blocks cover
             ~1.4 % of a frame, so unweighted a dark blob of the mean colour costs almost nothing.
             The reported vision loss stays unweighted.
+        vision_colour_after_epochs: the number of epochs trained on the unweighted vision loss
+            before ``vision_colour_weight`` applies (0: from the first epoch). Weighted from the
+            start, the block pixels' gradient shares the clipped update with the motor term while
+            the motor pathway is still learning where to reach (docs/training.md, the one-command
+            recipe); after it, the weight buys the mental simulation's colours.
         layout_weight: weight of an auxiliary loss that reads the goal-ordered initial block
             positions (base, middle, top; xy, standardised) linearly off the intention's mean
             (:class:`vpc.model.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
@@ -315,6 +322,7 @@ class Recipe:
     # training levers (docs/training.md; see PAPER_TRAINING)
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
+    vision_colour_after_epochs: int = 0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]
     layout_pretrain_lr: float = _DEFAULT_ROW["layout_pretrain_lr"]
@@ -448,6 +456,11 @@ class VPCConfig:
         f = min(1.0, epoch / self.teacher_anneal_epochs)
         return self.teacher_weight_start + f * (self.teacher_weight - self.teacher_weight_start)
 
+    def colour_weight_at(self, epoch: int) -> float:
+        """The block pixels' extra weight in the vision loss in (0-based) ``epoch``: 0 for the
+        first ``vision_colour_after_epochs`` epochs, ``vision_colour_weight`` from then on."""
+        return self.vision_colour_weight if epoch >= self.vision_colour_after_epochs else 0.0
+
     def fields(self) -> dict[str, Any]:
         """Every field's value, flat (``preset`` and each part's fields), as stored."""
         return {"preset": self.preset, **{f.name: getattr(self, f.name) for f in FIELDS}}
@@ -561,6 +574,7 @@ PAPER_TRAINING: dict[str, Any] = dict(
     lr_encoder=0.0,
     motor_weight=1.0,
     vision_colour_weight=0.0,
+    vision_colour_after_epochs=0,
     layout_weight=0.0,
     layout_pretrain_steps=0,
     layout_pretrain_lr=2e-3,

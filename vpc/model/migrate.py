@@ -19,6 +19,8 @@ The versions:
    the goal frame, what ``role_cues="goal"`` did), and every parameter group has ``base_lr``.
 3. The config has ``periphery_factor`` (absent before: the peripheral image at the view's
    resolution, ``periphery_factor = 1``).
+4. The config has ``vision_colour_after_epochs`` (absent before: the colour weight from the
+   first epoch, ``0``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -33,7 +35,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -97,11 +99,20 @@ def _v2_to_v3_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
     return {**ck, "config": _v2_to_v3_config(ck["config"], source)}
 
 
+def _v3_to_v4_config(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """The colour weight from the first epoch, as every run before the field had it."""
+    return {"vision_colour_after_epochs": 0, **d}
+
+
+def _v3_to_v4_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
+    return {**ck, "config": _v3_to_v4_config(ck["config"], source)}
+
+
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
 _CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_config, 2: _v2_to_v3_config}
+    1: _v1_to_v2_config, 2: _v2_to_v3_config, 3: _v3_to_v4_config}
 _CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint}
+    1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint, 3: _v3_to_v4_checkpoint}
 
 
 def _check_version(version: Any, source: str) -> int:

@@ -365,7 +365,8 @@ class VPCNetwork(nn.Module):
         return self.intention.posterior(index, frames[:, Tg - 1], frames[:, -1], motor[:, :Tg])
 
     def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None,
-                layout_xy: Tensor | None = None, teacher_weight: float | None = None) -> Losses:
+                layout_xy: Tensor | None = None, teacher_weight: float | None = None,
+                colour_weight: float | None = None) -> Losses:
         """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b].
 
         Args:
@@ -375,6 +376,8 @@ class VPCNetwork(nn.Module):
                 :func:`vpc.model.layout.role_targets`) for the layout read-out; needed when
                 ``config.layout_weight > 0``.
             teacher_weight: the closed-loop blend's target weight (default: the config's).
+            colour_weight: the block pixels' extra weight lambda_c in L_v (default: the config's
+                ``vision_colour_weight``; training passes :meth:`VPCConfig.colour_weight_at`).
         """
         cfg = self.config
         q = self.posterior(frames, motor, index)
@@ -386,8 +389,9 @@ class VPCNetwork(nn.Module):
         lm = self.motor_kl(ro, motor)[:, k:].float().sum(1).mean()
         kl = self.intention.kl(q).mean()
         lv_objective = lv
-        if cfg.vision_colour_weight > 0:  # the reported L_v stays unweighted, comparable across recipes
-            w = colour_weights(frames[:, k:], cfg.vision_colour_weight)
+        colour = cfg.vision_colour_weight if colour_weight is None else colour_weight
+        if colour > 0:  # the reported L_v stays unweighted, comparable across recipes
+            w = colour_weights(frames[:, k:], colour)
             lv_objective = (w * err).sum((1, 2, 3, 4)).mean()
         loss = lv_objective + cfg.motor_weight * lm + cfg.beta * kl
         lb = None

@@ -541,7 +541,7 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
     torch.manual_seed(_epoch_seed(run.seed, epoch, d.rank))  # the intention's noise
     sums = torch.zeros(6, dtype=torch.float64)  # loss, vision, motor, kl, sequences, layout
     t0 = time.perf_counter()
-    teacher = cfg.teacher_weight_at(epoch)
+    teacher, colour = cfg.teacher_weight_at(epoch), cfg.colour_weight_at(epoch)
     batches = math.ceil(N / B)
     lr_factor = 1.0
     bar.set_description(f"epoch {epoch + 1}/{epochs}")
@@ -554,7 +554,7 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
             batch = batch[d.rank :: d.world]
         idx = batch.sort().values
         lr_factor = set_learning_rate(run.optimizer, cfg, epoch * batches + b)
-        losses = _train_step(run, idx, motor_all, teacher, f"epoch {epoch + 1}, batch {b + 1}")
+        losses = _train_step(run, idx, motor_all, teacher, colour, f"epoch {epoch + 1}, batch {b + 1}")
         n = len(idx)
         lb = 0.0 if losses.layout is None else losses.layout.item()
         sums += torch.tensor([losses.loss.item() * n, losses.vision.item() * n, losses.motor.item() * n,
@@ -581,6 +581,7 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
         "processes": d.world,
         "updates": (epoch + 1) * batches,
         "teacher_weight": teacher,
+        "colour_weight": colour,
         "lr_factor": lr_factor,
     }
     if run.layout_all is not None:
@@ -588,7 +589,8 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
     return row
 
 
-def _train_step(run: _Run, idx: torch.Tensor, motor_all: torch.Tensor, teacher: float, where: str) -> Losses:
+def _train_step(run: _Run, idx: torch.Tensor, motor_all: torch.Tensor, teacher: float, colour: float,
+                where: str) -> Losses:
     """One update on the sequences ``idx``: the loss, its backward pass, the gradient-norm clip
     and the optimiser step; a non-finite loss or gradient (on any process) stops it first."""
     cfg, dev = run.cfg, run.dev
@@ -596,7 +598,7 @@ def _train_step(run: _Run, idx: torch.Tensor, motor_all: torch.Tensor, teacher: 
     motor = motor_all[idx].to(dev, non_blocking=True)
     layout = None if run.layout_all is None else run.layout_all[idx].to(dev)
     with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.autocast_bf16):
-        losses = run.net(frames, motor, idx.to(dev), layout, teacher)
+        losses = run.net(frames, motor, idx.to(dev), layout, teacher, colour)
     run.optimizer.zero_grad(set_to_none=True)
     losses.loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), cfg.grad_clip)
