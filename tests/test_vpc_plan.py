@@ -391,6 +391,22 @@ def cli(*argv):
     return args.func(args)
 
 
+@pytest.mark.parametrize("flag, value, says", [
+    ("--colour-weight", "-3", "must be >= 0 (0: the paper's unweighted vision loss), not -3"),
+    ("--samples", "0", "must be >= 1, not 0"),
+    ("--restarts", "-1", "must be >= 1, not -1"),
+    ("--plan-epochs", "-5", "must be >= 0 (0: the intention's start), not -5"),
+    ("--patience", "x", "expected an integer, not 'x'"),
+])
+def test_a_search_flag_out_of_range_is_one_line_naming_the_flag(flag, value, says, capsys):
+    """Refused while the command line is read (before any model loads), naming the flag."""
+    with pytest.raises(SystemExit) as e:
+        parser().parse_args(["plan", "--run", "r", "--data", "d.h5", "--episode", "0", "--out", "p.npz",
+                             flag, value])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and err[-1] == f"vpc-stack plan: error: argument {flag}: {says}"
+
+
 def test_plan_cli_writes_the_plan_and_figures(trained, tmp_path, capsys):
     out = tmp_path / "plan.npz"
     assert cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", 2, "--out", out,

@@ -112,6 +112,24 @@ def add_progress_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", dest="no_progress", action="store_true", help=argparse.SUPPRESS)
 
 
+def at_least(low: float, kind: type = int, why: str = "") -> Callable[[str], Any]:
+    """An argparse ``type``: the flag's value as ``kind``, refused below ``low`` (argparse then
+    names the flag: ``argument --samples: must be >= 1, not 0``)."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"not {text!r}") from None
+        if not value >= low:
+            raise argparse.ArgumentTypeError(f"must be >= {low:g}{why}, not {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse's "invalid <name> value" wording
+    return parse
+
+
 def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
     """The error-regression flags of every subcommand that plans (plan, eval, run, demo,
     probe): ``--plan-epochs`` (``--epochs`` is a hidden alias where it is not the training
@@ -127,21 +145,25 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
 
     protocol = ("0 = the amortised encoder's intention as it is, 50 for free posteriors, 500 "
                 "deterministic" if base.epochs is None else "0: the encoder's intention as it is, no search")
-    p.add_argument("--plan-epochs", dest="plan_epochs", type=int, default=base.epochs, metavar="E",
+    p.add_argument("--plan-epochs", dest="plan_epochs", type=at_least(0, why=" (0: the intention's start)"),
+                   default=base.epochs, metavar="E",
                    help=f"error-regression epochs ({default(base.epochs, PAPER_EPOCHS)}; {protocol})")
-    p.add_argument("--epochs", dest="plan_epochs", type=int, default=base.epochs, help=argparse.SUPPRESS)
-    p.add_argument("--samples", type=int, default=base.samples,
+    p.add_argument("--epochs", dest="plan_epochs", type=at_least(0, why=" (0: the intention's start)"),
+                   default=base.epochs, help=argparse.SUPPRESS)
+    p.add_argument("--samples", type=at_least(1), default=base.samples,
                    help=f"samples of s0 per restart and epoch ({default(base.samples, Protocol.samples)})")
-    p.add_argument("--restarts", type=int, default=base.restarts,
+    p.add_argument("--restarts", type=at_least(1), default=base.restarts,
                    help=f"independent restarts ({default(base.restarts, Protocol.restarts)})")
-    p.add_argument("--patience", type=int, default=base.patience, metavar="E",
+    p.add_argument("--patience", type=at_least(0, why=" (0: no early stopping)"), default=base.patience,
+                   metavar="E",
                    help=f"early stopping: a restart stops once its best loss has not fallen by "
                         f"{Protocol.min_improvement:g} (relative) for E epochs, the search when all have "
                         f"(default {base.patience}: off, the paper's fixed epochs)")
     p.add_argument("--precision", choices=PRECISIONS, default=base.precision,
                    help=f"arithmetic of the rollouts (default {base.precision}); bfloat16 autocast pays only "
                         "on AMX / AVX512-BF16 CPUs and GPUs, elsewhere it is emulated and slower")
-    p.add_argument("--colour-weight", dest="colour_weight", type=float, default=base.colour_weight,
+    p.add_argument("--colour-weight", dest="colour_weight",
+                   type=at_least(0, float, " (0: the paper's unweighted vision loss)"), default=base.colour_weight,
                    metavar="W", help="weight of the block pixels in the planning loss's vision terms "
                                      "(default: the model's training vision_colour_weight; paper: 0)")
     p.add_argument("--threads", type=int, default=None,
