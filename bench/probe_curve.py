@@ -1,11 +1,12 @@
-"""Two runs' planning-probe curves side by side, epoch by epoch (validation rows of probe.jsonl).
+"""Runs' planning-probe curves side by side, epoch by epoch (validation rows of probe.jsonl).
 
 For the one-command recipe against the run chain it replaces (``runs/goal_colour/probe.jsonl``
 holds the chain's whole history: ``goal_roles`` to epoch 130, ``goal_memory`` to 188, then
-``goal_colour``): the encoder's intention on the validation episodes, order right, grasp xy
-error, colours kept in the closed-loop frames, and the encoder swap.
+``goal_colour``): the encoder's intention on the validation episodes, order right (all, and on
+the unseen orders), grasp xy error, colours kept in the closed-loop frames, and the encoder
+swap. The epochs are the first run's; each cell lists the runs in the order given.
 
-    python bench/probe_curve.py runs/recipe_shipped runs/goal_colour
+    python bench/probe_curve.py runs/recipe_grey runs/recipe_observed runs/goal_colour
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import argparse
 import json
 from pathlib import Path
 
-KEYS = (("val_start_order", "order", 100, "{:.0f} %"), ("val_start_grasp_xy_cm", "grasp xy", 1, "{:.2f} cm"),
+KEYS = (("val_start_order", "order", 100, "{:.0f} %"),
+        ("val_start_order_unseen", "unseen orders", 100, "{:.0f} %"),
+        ("val_start_grasp_xy_cm", "grasp xy", 1, "{:.2f} cm"),
         ("val_start_colour_kept", "colours kept", 1, "{:.2f}"), ("swap_encoder_follows", "encoder swap", 100, "{:.0f} %"))
 
 
@@ -25,21 +28,27 @@ def rows(run: str) -> dict[int, dict]:
     return {r["epoch"]: r for r in map(json.loads, path.read_text().splitlines())}
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run")
-    ap.add_argument("against")
-    a = ap.parse_args(argv)
-    mine, theirs = rows(a.run), rows(a.against)
-    names = (Path(a.run).name, Path(a.against).name)
-    print("epoch | " + " | ".join(f"{n}: {names[0]} / {names[1]}" for _, n, _, _ in KEYS))
-    print("--- |" + " --- |" * len(KEYS))
-    for e in sorted(mine):
+def table(runs: list[str]) -> list[str]:
+    """The markdown lines: a header naming the runs, then one row per epoch of the first run."""
+    curves = [rows(r) for r in runs]
+    names = " / ".join(Path(r).name for r in runs)
+    lines = ["epoch | " + " | ".join(f"{n}: {names}" for _, n, _, _ in KEYS), "--- |" + " --- |" * len(KEYS)]
+    for e in sorted(curves[0]):
         cells = []
         for key, _, scale, fmt in KEYS:
-            x, y = mine[e].get(key), theirs.get(e, {}).get(key)
-            cells.append(" / ".join("-" if v is None else fmt.format(scale * v) for v in (x, y)))
-        print(f"{e} | " + " | ".join(cells))
+            values = [c.get(e, {}).get(key) for c in curves]
+            cells.append(" / ".join("-" if v is None else fmt.format(scale * v) for v in values))
+        lines.append(f"{e} | " + " | ".join(cells))
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", metavar="RUN", help="run directories with a probe.jsonl (two or more)")
+    a = ap.parse_args(argv)
+    if len(a.runs) < 2:
+        ap.error("give two or more runs to compare")
+    print("\n".join(table(a.runs)))
     return 0
 
 
