@@ -126,7 +126,6 @@ def at_least(low: float, kind: type = int, why: str = "") -> Callable[[str], Any
             raise argparse.ArgumentTypeError(f"must be >= {low:g}{why}, not {text}")
         return value
 
-    parse.__name__ = kind.__name__  # argparse's "invalid <name> value" wording
     return parse
 
 
@@ -145,11 +144,10 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
 
     protocol = ("0 = the amortised encoder's intention as it is, 50 for free posteriors, 500 "
                 "deterministic" if base.epochs is None else "0: the encoder's intention as it is, no search")
-    p.add_argument("--plan-epochs", dest="plan_epochs", type=at_least(0, why=" (0: the intention's start)"),
-                   default=base.epochs, metavar="E",
+    epochs = at_least(0, why=" (0: the intention's start)")
+    p.add_argument("--plan-epochs", dest="plan_epochs", type=epochs, default=base.epochs, metavar="E",
                    help=f"error-regression epochs ({default(base.epochs, PAPER_EPOCHS)}; {protocol})")
-    p.add_argument("--epochs", dest="plan_epochs", type=at_least(0, why=" (0: the intention's start)"),
-                   default=base.epochs, help=argparse.SUPPRESS)
+    p.add_argument("--epochs", dest="plan_epochs", type=epochs, default=base.epochs, help=argparse.SUPPRESS)
     p.add_argument("--samples", type=at_least(1), default=base.samples,
                    help=f"samples of s0 per restart and epoch ({default(base.samples, Protocol.samples)})")
     p.add_argument("--restarts", type=at_least(1), default=base.restarts,

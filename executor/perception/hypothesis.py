@@ -120,6 +120,7 @@ class HypothesisRenderer:
         m, d = self.env.model, self.env.data
         _, _, rows, cols = window = self.full() if window is None else window
         across, down = self._side // cols, self._side // rows
+        narrow = window != self.full()
         images = []
         for start in range(0, len(centres), across * down):
             chunk = centres[start:start + across * down]
@@ -127,7 +128,7 @@ class HypothesisRenderer:
                 self.env.set_blocks(self._pose(block, c, yaw))
                 mujoco.mjv_updateScene(m, d, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL,
                                        self._scene)
-                if window != self.full():
+                if narrow:
                     self._narrow(window)
                 mujoco.mjr_render(mujoco.MjrRect((i % across) * cols, (i // across) * rows, cols, rows),
                                   self._scene, self._ctx)
