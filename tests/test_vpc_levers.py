@@ -379,3 +379,52 @@ def test_the_shipped_recipe_trains_as_each_paper_ablation(data, ablation):
     else:
         q = model.intention_start(f[:, :5], m[:, :5], f[:, -1])
         assert not model.intention.stochastic and torch.equal(model.intention.sample(q), q.mu)
+
+
+def test_permute_colours_reorders_each_sequences_channels():
+    """out[b, c] = frames[b, perm[b, c]]: the identity keeps a frame, a permutation maps a red
+    block to the channel it names, and a wrong shape is one error naming both shapes."""
+    from vpc.training.augment import PERMUTATIONS, permute_colours, random_permutations
+
+    assert PERMUTATIONS.shape == (6, 3) and len({tuple(p.tolist()) for p in PERMUTATIONS}) == 6
+    frames = torch.zeros(2, 3, 4, 4)
+    frames[:, 0, 1, 1] = 1.0  # a red pixel
+    out = permute_colours(frames, torch.tensor([[0, 1, 2], [2, 0, 1]]))
+    assert torch.equal(out[0], frames[0])
+    assert out[1, 1, 1, 1] == 1.0 and out[1].sum() == 1.0  # red went to green: out[1, 1] = frames[1, 0]
+    draws = random_permutations(600, torch.Generator().manual_seed(0))
+    counts = torch.stack([(draws == p).all(1).sum() for p in PERMUTATIONS])
+    assert counts.sum() == 600 and counts.min() > 60  # every order, about 1/6 each
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\).*\(B, 3\)"):
+        permute_colours(frames, torch.tensor([0, 1, 2]))
+
+
+@pytest.mark.parametrize("permute", [False, True])
+def test_the_warm_start_permutes_both_frames_of_a_sequence_alike(data, monkeypatch, permute):
+    """With layout_pretrain_permute the encoder reads each sequence's last observed frame and
+    goal frame under one colour order (the role targets, places in the goal's tower, are those of
+    the frames as recorded), different orders across the steps; without it, the frames as
+    recorded."""
+    from vpc.model.role_encoder import RoleEncoder
+    from vpc.training.augment import PERMUTATIONS
+    from vpc.training.loop import pretrain_layout
+
+    model = _model(data, encoder="roles", encoder_channels=(4, 4), layout_weight=1.0,
+                   layout_pretrain_permute=permute)
+    lay = layout_targets(model, data)
+    model.layout.fit(lay)
+    Tg = model.config.prefix_len
+    last, goal = vpc.frames_to_tensor(data.images[:, Tg - 1]), vpc.frames_to_tensor(data.images[:, -1])
+    seen = []
+    forward = RoleEncoder.forward
+    monkeypatch.setattr(RoleEncoder, "forward", lambda self, lf, gf, m: seen.append((lf, gf)) or forward(self, lf, gf, m))
+    pretrain_layout(model, data, lay, steps=12, lr=1e-3, seed=0, progress=False)
+    orders = set()
+    for lf, gf in seen:
+        for lb, gb in zip(lf, gf):
+            # the recorded sequence and the colour order that maps it to what the encoder read
+            match = [(i, tuple(p.tolist())) for i in range(len(data)) for p in PERMUTATIONS
+                     if torch.equal(last[i][p], lb) and torch.equal(goal[i][p], gb)]
+            assert match, "a frame pair that is no colour permutation of one recorded sequence"
+            orders |= {p for _, p in match}
+    assert (orders == {(0, 1, 2)}) if not permute else len(orders) >= 4

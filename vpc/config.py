@@ -45,20 +45,23 @@ SIZE_FIELDS = (
 )
 
 #: The encoder recipe's fields, which every preset sets too.
-ENCODER_FIELDS = ("encoder", "layout_pretrain_steps", "layout_pretrain_lr", "lr_encoder")
+ENCODER_FIELDS = ("encoder", "layout_pretrain_steps", "layout_pretrain_lr", "layout_pretrain_permute", "lr_encoder")
 
 #: Fields filled from the training data by :meth:`VPCConfig.with_data`.
 DATA_FIELDS = ("n_sequences", "seq_len", "motor_range", "motor_sigma")
 
 #: The encoder recipe of the shipped model (docs/training.md, finding 7), part of the ``cpu``
-#: preset: the role encoder, warm-started on the layout read-out for 2,000 steps, then frozen
-#: (a tiny lr keeps it the layout reader it was warm-started as).
+#: preset: the role encoder, warm-started on the layout read-out for 2,000 steps on frames whose
+#: colour channels are permuted at random (so that every colour plays every role, also the orders
+#: the demonstrations lack), then frozen (a tiny lr keeps it the layout reader it was warm-started as).
 SHIPPED_ENCODER: dict[str, Any] = dict(
-    encoder="roles", layout_pretrain_steps=2000, layout_pretrain_lr=5e-3, lr_encoder=1e-6,
+    encoder="roles", layout_pretrain_steps=2000, layout_pretrain_lr=5e-3, layout_pretrain_permute=True,
+    lr_encoder=1e-6,
 )
 #: The plain convolutional encoder, trained with the network (no warm start): the ``paper`` and
 #: ``tiny`` presets' (``tiny`` for the tests' speed).
-CONV_ENCODER: dict[str, Any] = dict(encoder="conv", layout_pretrain_steps=0, layout_pretrain_lr=2e-3, lr_encoder=0.0)
+CONV_ENCODER: dict[str, Any] = dict(encoder="conv", layout_pretrain_steps=0, layout_pretrain_lr=2e-3,
+                                     layout_pretrain_permute=False, lr_encoder=0.0)
 
 
 def _row(*sizes: Any, **recipe: Any) -> dict[str, Any]:
@@ -78,10 +81,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER),
     # the shipped model's recipe in one run instead of a chain of branches: the cpu row (the
     # background memory starting from the first observed frame, the default) with the block
-    # pixels weighted in the vision loss after 130 epochs of the unweighted loss (weighted from
-    # the first epoch, the grasp error stalls at ~3.7 cm: docs/training.md)
+    # pixels weighted in the vision loss, all from the first epoch (docs/training.md)
     "shipped": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER,
-                    vision_colour_weight=20.0, vision_colour_after_epochs=130, memory_init="observed"),
+                    vision_colour_weight=20.0, memory_init="observed"),
     "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10, **CONV_ENCODER),
 }
 
@@ -296,6 +298,12 @@ class Recipe:
             layout reader it was warm-started as (joint training otherwise turns it back into a
             per-episode code: docs/training.md). Nothing to warm (skipped) with free posteriors or
             ``layout_weight=0``.
+        layout_pretrain_permute: in the warm start, permute each sequence's colour channels (both
+            frames, the same one of the 3! orders, drawn at random) before the encoder reads them.
+            L_b's targets are the blocks' places in role order, which a colour permutation leaves
+            unchanged: the warm start then sees every colour in every role. Without it the
+            demonstrations' four goal orders never put blue at the base, and in 4 of 4 warm-start
+            seeds the encoder misread the two orders it never saw (docs/training.md).
         optimizer: ``"adam"`` (paper: Adam with L2 weight decay in the gradient) or ``"adamw"``
             (decoupled weight decay, which clipping cannot inflate relative to the gradient).
         warmup_updates: linear learning-rate warm-up over this many updates (0: none).
@@ -326,6 +334,7 @@ class Recipe:
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]
     layout_pretrain_lr: float = _DEFAULT_ROW["layout_pretrain_lr"]
+    layout_pretrain_permute: bool = _DEFAULT_ROW["layout_pretrain_permute"]
     optimizer: str = "adamw"
     warmup_updates: int = 40
     feedback_grad: bool = True
@@ -578,6 +587,7 @@ PAPER_TRAINING: dict[str, Any] = dict(
     layout_weight=0.0,
     layout_pretrain_steps=0,
     layout_pretrain_lr=2e-3,
+    layout_pretrain_permute=False,
     optimizer="adam",
     warmup_updates=0,
     feedback_grad=True,

@@ -21,6 +21,8 @@ The versions:
    resolution, ``periphery_factor = 1``).
 4. The config has ``vision_colour_after_epochs`` (absent before: the colour weight from the
    first epoch, ``0``).
+5. The config has ``layout_pretrain_permute`` (absent before: the encoder's warm start on the
+   frames as recorded, ``False``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -35,7 +37,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -108,11 +110,21 @@ def _v3_to_v4_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
     return {**ck, "config": _v3_to_v4_config(ck["config"], source)}
 
 
+def _v4_to_v5_config(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """The warm start on the frames as recorded, as every run before the field had it."""
+    return {"layout_pretrain_permute": False, **d}
+
+
+def _v4_to_v5_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
+    return {**ck, "config": _v4_to_v5_config(ck["config"], source)}
+
+
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
 _CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_config, 2: _v2_to_v3_config, 3: _v3_to_v4_config}
+    1: _v1_to_v2_config, 2: _v2_to_v3_config, 3: _v3_to_v4_config, 4: _v4_to_v5_config}
 _CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint, 3: _v3_to_v4_checkpoint}
+    1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint, 3: _v3_to_v4_checkpoint,
+    4: _v4_to_v5_checkpoint}
 
 
 def _check_version(version: Any, source: str) -> int:

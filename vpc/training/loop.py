@@ -46,6 +46,7 @@ from ..model.layout import role_targets
 from ..model.migrate import config_file_dict, read_config_file
 from ..model.motor import encoding_from_data
 from ..model.network import Losses, VPCNetwork
+from .augment import permute_colours, random_permutations
 
 METRICS_NAME = "metrics.jsonl"
 PROBE_NAME = "probe.jsonl"
@@ -110,7 +111,9 @@ def pretrain_layout(
 
     Minimises only L_b (:mod:`vpc.model.layout`) over random batches of the training set with its
     own AdamW, before the joint training starts, so that the intention already holds the block
-    places when the motor pathway starts learning from it. Returns the last batch's L_b.
+    places when the motor pathway starts learning from it. With ``layout_pretrain_permute`` each
+    sequence's frames are colour-permuted (:mod:`vpc.training.augment`), which leaves L_b's
+    role-ordered targets unchanged. Returns the last batch's L_b.
     """
     enc, head = model.intention.encoder, model.layout
     if enc is None or head is None:
@@ -125,11 +128,16 @@ def pretrain_layout(
     gen = torch.Generator().manual_seed(_epoch_seed(seed, -1))
     loss = torch.zeros(())
     stage = getattr(enc, "warm_start_stage", None)  # an encoder whose cues change during the warm start
+    permute = model.config.layout_pretrain_permute
     for step in tqdm(range(steps), desc="layout warm start", unit="step", disable=not progress, dynamic_ncols=True):
         if stage is not None:
             stage(step / steps)
         idx = torch.randint(0, len(data), (model.config.batch_size,), generator=gen).to(dev)
-        mu, _ = enc(last[idx], goal[idx], motor[idx])
+        lf, gf = last[idx], goal[idx]
+        if permute:  # the same colours' order for both frames of a sequence: the targets stay
+            perm = random_permutations(len(idx), gen)
+            lf, gf = permute_colours(lf, perm), permute_colours(gf, perm)
+        mu, _ = enc(lf, gf, motor[idx])
         loss = head.loss(mu, layout_all[idx].to(dev)).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
