@@ -73,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default="data/train.h5", help="the training split")
     ap.add_argument("--val", default="data/val.h5", help="the validation split")
     ap.add_argument("--recipe", default="shipped", help="the preset whose warm start is measured")
+    ap.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE", default=[],
+                    help="a config field on top of the recipe, as train's --set (e.g. encoder=keypoints)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     ap.add_argument("--steps", type=int, help="warm-start steps (default: the recipe's layout_pretrain_steps)")
     ap.add_argument("--threads", type=int, default=2)
@@ -82,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from tqdm import tqdm
 
-    from vpc.config import VPCConfig
+    from vpc.config import VPCConfig, parse_overrides
     from vpc.data import read_dataset
     from vpc.training.loop import config_for_data
 
@@ -102,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = [] if args.runs else [(p, s) for p in (False, True) for s in args.seeds]
     for permute, seed in tqdm(runs, desc="warm starts", unit="run"):
         steps = {} if args.steps is None else {"layout_pretrain_steps": args.steps}
-        cfg = config_for_data(VPCConfig.from_preset(args.recipe, layout_pretrain_permute=permute, **steps), ds)
+        fields = {**parse_overrides(args.overrides), **steps, "layout_pretrain_permute": permute}
+        cfg = config_for_data(VPCConfig.from_preset(args.recipe, **fields), ds)
         t0 = time.perf_counter()
         model = warm_start(cfg, ds, seed)
         seconds = time.perf_counter() - t0
@@ -110,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append({"permute": permute, "seed": seed, "seconds": round(seconds, 1),
                      "train": summarise(read_out_cm(model, ds)), "val_seen": summarise(ev[~unseen]),
                      "val_unseen": summarise(ev[unseen])})
-    print(f"training orders {', '.join(sorted(seen_orders))}; validation: "
+    print(f"recipe {args.recipe}{''.join(' --set ' + o for o in args.overrides)}; training orders {', '.join(sorted(seen_orders))}; validation: "
           f"{int((~unseen).sum())} episodes of them, {int(unseen.sum())} of {', '.join(sorted({str(g) for g, u in zip(val.goals, unseen) if u}))}")
     print("run | permute | seed | train RMS | val seen RMS (base / middle / top) | val unseen RMS (base / middle / top) "
           f"| val episodes misread (> {BAD_CM:g} cm): seen, unseen | s")
