@@ -35,3 +35,18 @@ def test_one_run_or_a_run_without_probe_rows_is_one_error(tmp_path):
         probe_curve.main([a])
     with pytest.raises(SystemExit, match="probe.jsonl does not exist: train the run with --probe-every"):
         probe_curve.main([a, str(tmp_path / "none")])
+
+
+def test_the_unseen_orders_layout_is_the_rows_own_or_follows_from_all_and_seen(tmp_path, capsys):
+    """A row with val_start_layout_cm_unseen shows it; an older row gets it from the RMS over all
+    and over the seen episodes (N a^2 = n_s s^2 + n_u u^2); a row without the read-out shows -."""
+    assert probe_curve.unseen_layout_cm({"val_start_layout_cm_unseen": 1.5}) == 1.5
+    # 14 seen at 1 cm, 6 unseen at 3 cm: all = sqrt((14 + 54) / 20)
+    row = {"val_start_layout_cm": ((14 * 1 + 6 * 9) / 20) ** 0.5, "val_start_layout_cm_seen": 1.0,
+           "val_start_n": 20, "val_start_n_seen": 14, "val_start_n_unseen": 6}
+    assert probe_curve.unseen_layout_cm(row) == pytest.approx(3.0)
+    assert probe_curve.unseen_layout_cm({"val_start_order": 1.0}) is None
+    a = _run(tmp_path, "a", [{"epoch": 10, **row}])
+    b = _run(tmp_path, "b", [{"epoch": 10, "val_start_order": 1.0}])
+    assert probe_curve.main([a, b]) == 0
+    assert capsys.readouterr().out.splitlines()[2].endswith("| 3.00 cm / -")

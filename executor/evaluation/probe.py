@@ -24,7 +24,8 @@ loss falls can still plan at chance). One probe row holds:
   centre): the attention window's mean distance to the projected TCP in the same rollouts,
   the paper's smooth pursuit of the hand measured across training;
 - ``*_layout_cm`` (models with the layout read-out, :mod:`vpc.model.layout`): the RMS distance
-  between the block places read off the intention and the true ones;
+  between the block places read off the intention and the true ones (on validation also
+  ``_seen`` and ``_unseen``: the goal orders the training episodes have, and the others);
 - ``val_er``: a cheap error-regression protocol (``vpc.plan_batch``, default 1 restart x 8
   samples x 10 epochs) from the 5 observed frames and the goal image.
 
@@ -322,6 +323,7 @@ def probe(
         if model.layout is not None:
             row["val_start_layout_cm"] = _layout_cm(model, start, val)
             row["val_start_layout_cm_seen"] = _layout_cm(model, start, val, seen)
+            row["val_start_layout_cm_unseen"] = _layout_cm(model, start, val, [not s for s in seen])
         qv, _, row["val_start_colour_kept"], (row["val_start_attention_px"], row["val_start_centre_px"]) = (
             _rollout_joints(model, start, val.images, val.joints, colours=True))
         rows, dtws = _score(qv, val)
