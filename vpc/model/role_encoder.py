@@ -7,7 +7,12 @@ block's (:mod:`vpc.model.layout`). The training split shows only four of the six
 four rows and cannot fill in the other two (the keypoint encoder reads the unseen orders' places
 no better than guessing; docs/training.md). This encoder gives every feature channel the same
 treatment: a channel that finds the blue block is scored exactly like one that finds the red
-block, so blue can be read as the base although it never was one in training.
+block, so blue can be read as the base although it never was one in training. *Can*, not
+*will*: the colour detectors are learnt, and on the demonstrations alone nothing asks a blue
+detector to find a blue cube at the bottom of a tower, where the two cubes on it hide most of
+it. So the warm start shows every colour in every role, by permuting the frames' colour
+channels (``layout_pretrain_permute``, :mod:`vpc.training.augment`; docs/training.md, "The
+shipped recipe in one command").
 
 **Points.** Both frames (the last observed prefix frame and the goal frame), with the frame's mean
 colour subtracted (the table -> 0), pass through two 1x1 convolutions (a per-pixel colour
