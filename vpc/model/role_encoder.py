@@ -9,8 +9,8 @@ no better than guessing; docs/training.md). This encoder gives every feature cha
 treatment: a channel that finds the blue block is scored exactly like one that finds the red
 block, so blue can be read as the base although it never was one in training. *Can*, not
 *will*: the colour detectors are learnt, and on the demonstrations alone nothing asks a blue
-detector to find a blue cube at the bottom of a tower, where the two cubes on it hide most of
-it. So the warm start shows every colour in every role, by permuting the frames' colour
+detector to serve the base's or the middle's rule. So the warm start shows every colour in
+every role, by permuting the frames' colour
 channels (``layout_pretrain_permute``, :mod:`vpc.training.augment`; docs/training.md, "The
 shipped recipe in one command").
 
