@@ -301,9 +301,9 @@ class Recipe:
         layout_pretrain_permute: in the warm start, permute each sequence's colour channels (both
             frames, the same one of the 3! orders, drawn at random) before the encoder reads them.
             L_b's targets are the blocks' places in role order, which a colour permutation leaves
-            unchanged: the warm start then sees every colour in every role. Without it the
-            demonstrations' four goal orders never put blue at the base, and in 4 of 4 warm-start
-            seeds the encoder misread the two orders it never saw (docs/training.md).
+            unchanged: the warm start then sees every colour in every role, also in the goal
+            orders the demonstrations lack, which the encoder may misread without it
+            (docs/training.md, "The shipped recipe in one command").
         optimizer: ``"adam"`` (paper: Adam with L2 weight decay in the gradient) or ``"adamw"``
             (decoupled weight decay, which clipping cannot inflate relative to the gradient).
         warmup_updates: linear learning-rate warm-up over this many updates (0: none).

@@ -10,9 +10,8 @@ treatment: a channel that finds the blue block is scored exactly like one that f
 block, so blue can be read as the base although it never was one in training. *Can*, not
 *will*: the colour detectors are learnt, and on the demonstrations alone nothing asks a blue
 detector to serve the base's or the middle's rule. So the warm start shows every colour in
-every role, by permuting the frames' colour
-channels (``layout_pretrain_permute``, :mod:`vpc.training.augment`; docs/training.md, "The
-shipped recipe in one command").
+every role, by permuting the frames' colour channels (``layout_pretrain_permute``,
+:mod:`vpc.training.augment`; docs/training.md, "The shipped recipe in one command").
 
 **Points.** Both frames (the last observed prefix frame and the goal frame), with the frame's mean
 colour subtracted (the table -> 0), pass through two 1x1 convolutions (a per-pixel colour

@@ -6,9 +6,9 @@ A frame's colour channels are permuted, ``x'[c] = x[pi(c)]`` for one of the 3! p
 place in the goal's tower, so a permutation that recolours the blocks of both frames alike maps
 an episode of goal order ``o`` to one of order ``pi(o)`` with the *same* targets. Demonstrations
 cover only some of the orders (the training split lacks every order with blue at the base); the
-permuted frames show every colour in every role. The table and the robot change colour too, which
-the role encoder's detectors do not read (:meth:`vpc.model.role_encoder.RoleEncoder.points`
-subtracts each channel's mean).
+permuted frames show every colour in every role. The table changes colour too; the role encoder
+subtracts each channel's mean (:meth:`vpc.model.role_encoder.RoleEncoder.points`), so the table
+reads as 0 in every order.
 """
 
 from __future__ import annotations
