@@ -25,6 +25,14 @@ from the encoder's (or the prior's) intention, teacher-forced as in training:
   is left for a glimpse to add.
 
     MUJOCO_GL=egl python bench/attention.py runs/shipped [RUN ...] --data data/val.h5 --episodes 20
+
+``--detail`` measures the recorded frames alone, no model: for each periphery resolution (the
+view's size over ``periphery_factor``) the error of the frames downsampled to it and upsampled
+back, over the frames' energy against grey, on all pixels, on the block pixels and on the
+pixels that differ from the episode's first frame (the arm and the carried cube): what a glimpse
+at the view's resolution could add where, before a run is trained with that factor.
+
+    python bench/attention.py --detail --data data/val.h5 --episodes 20
 """
 
 from __future__ import annotations
@@ -91,6 +99,34 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
             "ventral_share_blocks": share_blocks, "peripheral_detail": detail}
 
 
+def detail(ds, episodes: list[int], view: int, factors: tuple[int, ...] = (1, 2, 4), prefix: int = 5) -> list[dict]:
+    """The ``--detail`` rows: per periphery factor f, the residual of the frames (after the
+    prefix) at ``view / f`` px, over the energy against grey, on all / block / moving pixels."""
+    import torch
+
+    import vpc
+    from executor.perception.localise import colour_masks
+    from vpc.model.resample import downsample, upsample
+
+    images = ds.images[episodes, prefix:]
+    x = vpc.frames_to_tensor(images).flatten(0, 1)
+    size = x.shape[-1]
+    blocks = torch.as_tensor(np.stack([colour_masks(f).any(0) for ep in images for f in ep]))[:, None].float()
+    first = vpc.frames_to_tensor(ds.images[episodes, 0]).repeat_interleave(images.shape[1], 0)
+    moving = ((x - first).abs().sum(1, keepdim=True) > 0.3).float()  # 0.15 of the [-1, 1] range per channel
+    energy = (x**2).sum(1, keepdim=True)
+    rows = []
+    for f in factors:
+        err = ((upsample(downsample(x, size * f // view), size) - x) ** 2).sum(1, keepdim=True)
+        rows.append({"periphery_factor": f, "periphery_px": view // f,
+                     "residual_all": float(err.sum() / energy.sum()),
+                     "residual_blocks": float((err * blocks).sum() / (energy * blocks).sum()),
+                     "residual_moving": float((err * moving).sum() / (energy * moving).sum()),
+                     "moving_share_of_residual": float((err * moving).sum() / err.sum()),
+                     "moving_pixels": float(moving.mean()), "block_pixels": float(blocks.mean())})
+    return rows
+
+
 def _window_masks(px: np.ndarray, size: int) -> np.ndarray:
     """(K, T, size, size) booleans: the pixels inside each window (centre u, v and half-width)."""
     r = np.arange(size) + 0.5
@@ -100,8 +136,10 @@ def _window_masks(px: np.ndarray, size: int) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="+")
+    ap.add_argument("runs", nargs="*")
     ap.add_argument("--data", required=True)
+    ap.add_argument("--detail", action="store_true", help="the frames' detail per periphery factor (no model)")
+    ap.add_argument("--view", type=int, default=32, help="with --detail: the view's size (px)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", default=None)
@@ -114,7 +152,19 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(a.threads)
     ds = vpc.read_dataset(a.data)
     episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
-    rows = [diagnose(run, ds, episodes) for run in a.runs]
+    if not a.runs and not a.detail:
+        ap.error("give one or more runs, or --detail")
+    rows = detail(ds, episodes, a.view) if a.detail else [diagnose(run, ds, episodes) for run in a.runs]
+    if a.detail:
+        keys = list(rows[0])
+        print(" | ".join(keys))
+        print("---" + " | ---" * (len(keys) - 1))
+        for r in rows:
+            print(" | ".join(f"{r[k]:.3g}" for k in keys))
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"data": a.data, "episodes": episodes, "rows": rows}, f, indent=1)
+        return 0
     keys = [k for k in rows[0] if k not in ("run", "episodes")]
     print("run | " + " | ".join(keys))
     print("--- |" + " --- |" * len(keys))
