@@ -428,3 +428,27 @@ def test_the_warm_start_permutes_both_frames_of_a_sequence_alike(data, monkeypat
             assert match, "a frame pair that is no colour permutation of one recorded sequence"
             orders |= {p for _, p in match}
     assert (orders == {(0, 1, 2)}) if not permute else len(orders) >= 4
+
+
+def test_every_trainable_parameter_of_the_role_encoder_model_gets_a_gradient(data):
+    """Data-parallel training (DDP) refuses a parameter that requires a gradient and gets none.
+    The role encoder's "still" scale is used only in the first half of the warm start, so it
+    requires a gradient exactly then; in the joint training every trainable parameter of the
+    cpu preset's model gets one."""
+    model = _model(data, encoder="roles", encoder_channels=(4, 4), layout_weight=1.0)
+    enc = model.intention.encoder
+    assert not enc.log_still.requires_grad and enc.base_cue == "low"
+    f, m, i = _batch(model, data)
+    lay = layout_targets(model, data)
+    model.layout.fit(lay)
+    model(f, m, i, lay[:2]).loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    assert missing == []
+    enc.warm_start_stage(0.0)
+    assert enc.log_still.requires_grad and enc.base_cue == "still"
+    model.zero_grad()
+    mu, _ = enc(f[:, model.config.prefix_len - 1], f[:, -1], m[:, : model.config.prefix_len])
+    model.layout.loss(mu, lay[:2]).mean().backward()
+    assert enc.log_still.grad is not None
+    enc.warm_start_stage(1.0)
+    assert not enc.log_still.requires_grad

@@ -115,7 +115,9 @@ class RoleEncoder(nn.Module):
         #: the base's cue now: "low" (the lowest of the goal's tower), or "still" (the block that
         #: stays) during the first half of the warm start (:func:`vpc.training.loop.pretrain_layout`)
         self.base_cue = "low"
-        self.log_still = nn.Parameter(torch.tensor(STILL_LOG_SCALE))
+        #: trained only while the "still" cue is in use: every other forward pass leaves it without
+        #: a gradient, which data-parallel training refuses in a parameter that requires one
+        self.log_still = nn.Parameter(torch.tensor(STILL_LOG_SCALE), requires_grad=False)
         self.log_low = nn.Parameter(torch.tensor(LOW_LOG_SCALE))
         n_in = 6  # f_k and r_k
         self.score_top = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, 1))
@@ -134,8 +136,10 @@ class RoleEncoder(nn.Module):
     def warm_start_stage(self, progress: float) -> None:
         """The base's cue at ``progress`` in [0, 1] of the supervised warm start
         (:func:`vpc.training.loop.pretrain_layout`): "the base stays" for the first half, then
-        "the lowest of the tower", which the encoder keeps."""
+        "the lowest of the tower", which the encoder keeps. ``log_still`` requires a gradient
+        exactly while its cue is in use."""
         self.base_cue = "still" if progress < 0.5 else "low"
+        self.log_still.requires_grad_(self.base_cue == "still")
 
     def points(self, frame: Tensor) -> tuple[Tensor, Tensor]:
         """``(B, 3, H, W)`` -> soft-argmax points and spreads, ``(B, K, 2)`` each."""
