@@ -123,7 +123,7 @@ def test_a_config_written_by_format_1_migrates_to_an_equal_config():
     d = json.loads(FIXTURE.read_text())
     assert VERSION_KEY not in d and d["role_cues"] == "goal" and d["preset"] == "shipped"
     cfg = read_config_file(d, FIXTURE)
-    now = VPCConfig.from_preset("shipped", layout_pretrain_permute=False).with_data(d["n_sequences"], d["seq_len"], d["motor_range"],
+    now = VPCConfig.from_preset("shipped", layout_pretrain_permute=False, vision_colour_after_epochs=0).with_data(d["n_sequences"], d["seq_len"], d["motor_range"],
                                                      d["motor_sigma"])
     assert cfg == now and cfg.diff(now) == []
     # role_cues is gone; periphery_factor (added in format 3) is 1, the periphery the run had,

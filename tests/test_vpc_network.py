@@ -154,7 +154,7 @@ def test_the_colour_weight_starts_after_its_epochs(tmp_path):
     cfg = vpc.VPCConfig.from_preset("tiny", vision_colour_weight=20.0, vision_colour_after_epochs=2)
     assert [cfg.colour_weight_at(e) for e in (0, 1, 2, 9)] == [0.0, 0.0, 20.0, 20.0]
     assert vpc.VPCConfig.from_preset("tiny", vision_colour_weight=5.0).colour_weight_at(0) == 5.0
-    assert vpc.VPCConfig.from_preset("shipped").colour_weight_at(0) == 20.0  # the recipe: from the start
+    assert vpc.VPCConfig.from_preset("shipped").colour_weight_at(129) == 0.0
     data = write_synthetic_dataset(tmp_path / "d.h5", n_episodes=2, T=8, image_size=32, seed=0)
     r = vpc.train(data, tmp_path / "run", cfg.replace(image_size=32, view_size=16, batch_size=2), 3,
                   progress=False)

@@ -80,10 +80,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": _row((16, 32, 64), 5, (512, 256, 128), 512, 256, (32, 64), 256, 10, **CONV_ENCODER),
     "cpu": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER),
     # the shipped model's recipe in one run instead of a chain of branches: the cpu row (the
-    # background memory starting from the first observed frame, the default) with the block
-    # pixels weighted in the vision loss, all from the first epoch (docs/training.md)
+    # permuted warm start; the background memory starting from the first observed frame, the
+    # default) with the block pixels weighted in the vision loss after 130 epochs of the
+    # unweighted loss (weighted from the first epoch, the grasp error learns more slowly:
+    # docs/training.md)
     "shipped": _row((4, 8, 16), 3, (64, 32, 32), 64, 64, (16, 16), 64, 20, **SHIPPED_ENCODER,
-                    vision_colour_weight=20.0, memory_init="observed"),
+                    vision_colour_weight=20.0, vision_colour_after_epochs=130, memory_init="observed"),
     "tiny": _row((4, 4, 8), 3, (16, 16, 16), 16, 16, (4, 4), 16, 10, **CONV_ENCODER),
 }
 
