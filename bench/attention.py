@@ -155,21 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     if not a.runs and not a.detail:
         ap.error("give one or more runs, or --detail")
     rows = detail(ds, episodes, a.view) if a.detail else [diagnose(run, ds, episodes) for run in a.runs]
-    if a.detail:
-        keys = list(rows[0])
-        print(" | ".join(keys))
-        print("---" + " | ---" * (len(keys) - 1))
-        for r in rows:
-            print(" | ".join(f"{r[k]:.3g}" for k in keys))
-        if a.json:
-            with open(a.json, "w") as f:
-                json.dump({"data": a.data, "episodes": episodes, "rows": rows}, f, indent=1)
-        return 0
     keys = [k for k in rows[0] if k not in ("run", "episodes")]
-    print("run | " + " | ".join(keys))
-    print("--- |" + " --- |" * len(keys))
+    named = "run" in rows[0]  # the --detail rows are the frames', not a run's
+    print(("run | " if named else "") + " | ".join(keys))
+    print(("--- | " if named else "") + " | ".join("---" for _ in keys))
     for r in rows:
-        print(f"{r['run']} | " + " | ".join(f"{r[k]:.3g}" for k in keys))
+        print((f"{r['run']} | " if named else "") + " | ".join(f"{r[k]:.3g}" for k in keys))
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"data": a.data, "episodes": episodes, "rows": rows}, f, indent=1)

@@ -68,6 +68,13 @@ def summarise(err: np.ndarray) -> dict:
             "misread": int((err.max(1) > BAD_CM).sum())}
 
 
+def read_outs(model, ds, val, unseen: np.ndarray) -> dict:
+    """A row's read-outs: the training split, and the validation split's seen and unseen orders."""
+    ev = read_out_cm(model, val)
+    return {"train": summarise(read_out_cm(model, ds)), "val_seen": summarise(ev[~unseen]),
+            "val_unseen": summarise(ev[unseen])}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default="data/train.h5", help="the training split")
@@ -97,10 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         import vpc
 
         model = vpc.load(run, data=args.data).model
-        ev = read_out_cm(model, val)
         rows.append({"run": run, "permute": model.config.layout_pretrain_permute, "seed": None, "seconds": 0.0,
-                     "train": summarise(read_out_cm(model, ds)), "val_seen": summarise(ev[~unseen]),
-                     "val_unseen": summarise(ev[unseen])})
+                     **read_outs(model, ds, val, unseen)})
     runs = [] if args.runs else [(p, s) for p in (False, True) for s in args.seeds]
     for permute, seed in tqdm(runs, desc="warm starts", unit="run"):
         steps = {} if args.steps is None else {"layout_pretrain_steps": args.steps}
@@ -109,10 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         model = warm_start(cfg, ds, seed)
         seconds = time.perf_counter() - t0
-        ev = read_out_cm(model, val)
         rows.append({"permute": permute, "seed": seed, "seconds": round(seconds, 1),
-                     "train": summarise(read_out_cm(model, ds)), "val_seen": summarise(ev[~unseen]),
-                     "val_unseen": summarise(ev[unseen])})
+                     **read_outs(model, ds, val, unseen)})
     print(f"recipe {args.recipe}{''.join(' --set ' + o for o in args.overrides)}; training orders {', '.join(sorted(seen_orders))}; validation: "
           f"{int((~unseen).sum())} episodes of them, {int(unseen.sum())} of {', '.join(sorted({str(g) for g, u in zip(val.goals, unseen) if u}))}")
     print("run | permute | seed | train RMS | val seen RMS (base / middle / top) | val unseen RMS (base / middle / top) "
