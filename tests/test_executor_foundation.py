@@ -112,9 +112,14 @@ def read_split(path):
 @pytest.fixture(scope="module")
 def small_split(tmp_path_factory):
     d = tmp_path_factory.mktemp("data")
-    out = d / "t.h5"
+    out = d / "new" / "t.h5"  # a directory that does not exist yet, as data/ in a fresh clone
     stats = collect("test", 3, 7, out, T=20, workers=1, progress=False)
     return out, stats
+
+
+def test_collect_creates_a_missing_output_directory(small_split):
+    out, stats = small_split
+    assert out.is_file() and stats["episodes"] == 3
 
 
 def test_dataset_schema(small_split):
@@ -191,7 +196,7 @@ def test_collect_cli_bad_input(tmp_path, small_split):
         (["--split", "val", "--episodes", "2", "--out", str(tmp_path / "a.h5")], "unknown split"),
         (["--split", "test", "--episodes", "0", "--out", str(tmp_path / "a.h5")], "at least 1"),
         (["--split", "test", "--episodes", "2", "--out", str(out)], "--resume"),
-        (["--split", "test", "--episodes", "2", "--out", str(tmp_path / "no" / "a.h5")], "does not exist"),
+        (["--split", "test", "--episodes", "2", "--out", str(out / "no" / "a.h5")], "is not a directory"),
     ]
     if os.geteuid() != 0:
         ro = tmp_path / "ro"

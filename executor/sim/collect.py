@@ -107,9 +107,11 @@ def root_attrs(split: str, seed: int, T: int) -> dict:
 
 
 def check_target(out: Path) -> None:
-    """``out`` must be a file path in an existing directory in which a file can be created
-    (:func:`vpc.files.probe_writable`), its name and those of ``<out>.parts``/``<out>.lock``
-    within the system's limit (checked before any work)."""
+    """``out`` must be a file path whose nearest existing ancestor is a directory in which a
+    file can be created (:func:`vpc.files.probe_writable`; missing directories are created when
+    the collection starts, as the README's ``--out data/train.h5`` in a fresh clone needs), its
+    name and those of ``<out>.parts``/``<out>.lock`` within the system's limit (checked before
+    any work)."""
 
     try:
         check_name(out, "--out")
@@ -123,8 +125,10 @@ def check_target(out: Path) -> None:
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give a file path such as {out / 'train.h5'}")
     parent = out.parent if str(out.parent) else Path(".")
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
     if not parent.is_dir():
-        raise CollectError(f"cannot write {out}: directory {parent} does not exist")
+        raise CollectError(f"cannot write {out}: {parent} is not a directory; choose another --out")
     try:
         probe_writable(parent, "--out", out)
     except VPCError as e:
@@ -268,6 +272,7 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
         raise CollectError(f"--seed must be an integer >= 0 (it seeds numpy's generator), not {seed!r}")
     out = Path(out)
     check_output(out, resume, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
     try:
         with exclusive_lock(Path(str(out) + ".lock"),
                             f"{out} is being written by another collect; wait for it or choose another --out"):
