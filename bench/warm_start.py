@@ -49,13 +49,11 @@ def read_out_cm(model, ds) -> np.ndarray:
 def warm_start(config, ds, seed: int):
     """The model after the warm start ``train`` runs for ``seed`` (before its first epoch)."""
     from vpc.model.network import VPCNetwork
-    from vpc.training.loop import layout_targets, pretrain_layout
+    from vpc.training.loop import layout_start
 
     torch.manual_seed(seed)
     model = VPCNetwork(config)
-    targets = layout_targets(model, ds)
-    model.layout.fit(targets)
-    pretrain_layout(model, ds, targets, config.layout_pretrain_steps, config.layout_pretrain_lr, seed, False)
+    layout_start(model, ds, warm_start=True, seed=seed, progress=False)
     return model.eval()
 
 

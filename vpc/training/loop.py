@@ -360,7 +360,9 @@ def train(
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
-    layout_all = _layout_start(model, ds, d, warm_start=ck is None, seed=seed, progress=progress and d.main)
+    if d.world > 1 and warm_starts(model):
+        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
+    layout_all = layout_start(model, ds, warm_start=ck is None, seed=seed, progress=progress and d.main)
     run = _Run(out, cfg, ds, model, model, make_optimizer(model, cfg), layout_all, d, dev, seed)
     start = _restore(run, ck, source)
     if d.main:
@@ -447,18 +449,24 @@ def _starting_checkpoint(out: Path, source: Path | None, cfg: VPCConfig, fingerp
     return _check_run_dir(source, cfg, fingerprint, True, epochs, branch=True)
 
 
-def _layout_start(model: VPCNetwork, ds: EpisodeSet, d: _Dist, warm_start: bool, seed: int,
-                  progress: bool) -> torch.Tensor | None:
+def warm_starts(model: VPCNetwork) -> bool:
+    """Whether the model's config asks for the encoder's supervised warm start (an encoder, a
+    layout read-out and ``layout_pretrain_steps > 0``)."""
+    return (model.config.layout_pretrain_steps > 0 and model.intention.encoder is not None
+            and model.layout is not None)
+
+
+def layout_start(model: VPCNetwork, ds: EpisodeSet, warm_start: bool, seed: int,
+                 progress: bool) -> torch.Tensor | None:
     """The layout read-out's targets (None when it is off), with the read-out fitted to them;
-    the encoder's supervised warm start where the config asks for one and ``warm_start``."""
+    the encoder's supervised warm start where the config asks for one (:func:`warm_starts`)
+    and ``warm_start`` (a fresh run, not a resumed one). One process: what ``train`` runs
+    before its first epoch, and what ``bench/warm_start.py`` measures."""
     cfg = model.config
     layout_all = layout_targets(model, ds)
     if layout_all is not None:
         model.layout.fit(layout_all)
-    warm = cfg.layout_pretrain_steps > 0 and model.intention.encoder is not None and model.layout is not None
-    if warm and d.world > 1:
-        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
-    if warm and warm_start:
+    if warm_starts(model) and warm_start:
         pretrain_layout(model, ds, layout_all, cfg.layout_pretrain_steps, cfg.layout_pretrain_lr, seed, progress)
     return layout_all
 
