@@ -19,12 +19,26 @@ from the encoder's (or the prior's) intention, teacher-forced as in training:
   ``ventral_share_of_lv``: the same over the whole vision loss (whose second term, the
   periphery's own error, the glimpse cannot lower);
   ``ventral_share_blocks``: the same on the block pixels (the colour-weighted part);
+  ``ventral_share_moving``: the same on the pixels that differ from the episode's first frame
+  (the arm and the carried cube: what neither the periphery's blur nor a memory of the first
+  frame holds, and where a glimpse that follows the hand would pay);
+- ``window_step_px`` / ``tcp_step_px``: the mean distance the window centre and the projected
+  TCP move from one step to the next; ``pursuit``: the correlation of the two motions (the
+  per-step displacement vectors, u and v pooled; 1 for a window that moves with the hand, 0 for
+  one that moves on its own or not at all);
+- ``tcp_inside`` / ``tcp_inside_centred``: the share of steps whose projected TCP lies inside
+  the window, and inside a window of the same size fixed at the image centre;
+- ``moving_centroid_px`` / ``moving_centroid_centre_px``: the window centre's and the image
+  centre's mean distance to the centroid of the moving pixels (those that differ from the
+  episode's first frame, as ``ventral_share_moving``; frames with > 20 of them): whether the
+  window follows what moves in the image, whichever part of the arm that is;
 - ``peripheral_detail``: the vision loss of the frame upsampled from the periphery's own
   resolution (the image downsampled to the view size and back) over the loss of a constant grey
   frame: how much a periphery at the view resolution already explains, i.e. how little detail
   is left for a glimpse to add.
 
-    MUJOCO_GL=egl python bench/attention.py runs/shipped [RUN ...] --data data/val.h5 --episodes 20
+    MUJOCO_GL=egl python bench/attention.py runs/shipped [RUN ...] --data data/val.h5 --episodes 20 \
+        [--figure docs/attention_window.png]
 
 ``--detail`` measures the recorded frames alone, no model: for each periphery resolution (the
 view's size over ``periphery_factor``) the error of the frames downsampled to it and upsampled
@@ -53,7 +67,7 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
     import torch
 
     import vpc
-    from executor.execution.reading import attention_vs_tcp
+    from executor.execution.reading import attention_vs_tcp, tcp_pixels
     from executor.perception.localise import colour_masks
     from vpc.model.resample import downsample, upsample
     from vpc.model.stn import window_pixels
@@ -85,8 +99,11 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
         share = float((err_plain.sum() - err.sum()) / err.sum())
         share_lv = float((err_plain.sum() - err.sum()) / (err.sum() + err_periphery))
         share_blocks = float(((err_plain - err) * blocks).sum() / (err * blocks).sum().clamp_min(1e-9))
+        moving = ((target - frames[:, :1]).abs().sum(2, keepdim=True) > 0.3).float()  # as --detail's
+        share_moving = float(((err_plain - err) * moving).sum() / (err * moving).sum().clamp_min(1e-9))
         K, T = frames.shape[:2]
-        low = upsample(downsample(frames.flatten(0, 1), cfg.image_size // cfg.view_size), cfg.image_size)
+        f = cfg.image_size // cfg.view_size * cfg.periphery_factor
+        low = upsample(downsample(frames.flatten(0, 1), f), cfg.image_size)
         detail = float(((low - frames.flatten(0, 1)) ** 2).sum() / (frames ** 2).sum())
         px = window_pixels(ro.attention.flatten(0, 1).float(), cfg.image_size).reshape(K, T, 3).numpy()
         mask = ro.write_mask  # (K, T, 1, H, W): f_w(g_w), zero outside the window
@@ -94,9 +111,73 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
         gate = float((mask[:, :, 0].numpy() * inside).sum() / max(inside.sum(), 1))
     att = [attention_vs_tcp(px[k, :, :2] + 0.5, joints[k]) for k in range(K)]
     a, c = float(np.mean([x["mean_px"] for x in att])), float(np.mean([x["centre_baseline_mean_px"] for x in att]))
+    tcp = np.stack([tcp_pixels(j) for j in joints])[:, k:]
+    window, half = px[:, k:, :2] + 0.5, px[:, k:, 2:]
+    window_step, tcp_step, pursuit = pursuit_of(window, tcp)
+    inside = float((np.abs(tcp - window) <= half).all(-1).mean())
+    inside_centred = float((np.abs(tcp - cfg.image_size / 2) <= half).all(-1).mean())
+    centroid, seen = moving_centroids(moving[:, :, 0].numpy())
+    to_centroid = float(np.linalg.norm(window - centroid, axis=-1)[seen].mean())
+    centre_to_centroid = float(np.linalg.norm(cfg.image_size / 2 - centroid, axis=-1)[seen].mean())
     return {"run": run, "episodes": len(episodes), "attention_px": a, "centre_px": c, "ratio": a / c,
             "half_px": float(px[..., 2].mean()), "gate_in_window": gate, "ventral_share": share, "ventral_share_of_lv": share_lv,
-            "ventral_share_blocks": share_blocks, "peripheral_detail": detail}
+            "ventral_share_blocks": share_blocks, "ventral_share_moving": share_moving,
+            "window_step_px": window_step, "tcp_step_px": tcp_step, "pursuit": pursuit,
+            "tcp_inside": inside, "tcp_inside_centred": inside_centred, "moving_centroid_px": to_centroid,
+            "moving_centroid_centre_px": centre_to_centroid, "peripheral_detail": detail,
+            "_windows": px, "_tcp": tcp}
+
+
+def moving_centroids(moving: np.ndarray, least: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """``moving``: (K, T, H, W) booleans -> each frame's centroid (u, v) in image pixels
+    ``(K, T, 2)`` and whether it has at least ``least`` moving pixels ``(K, T)``."""
+    r = np.arange(moving.shape[-1]) + 0.5
+    n = np.maximum(moving.sum((2, 3)), 1)
+    u = (moving * r[None, None, None, :]).sum((2, 3)) / n
+    v = (moving * r[None, None, :, None]).sum((2, 3)) / n
+    return np.stack([u, v], -1), moving.sum((2, 3)) >= least
+
+
+def figure(row: dict, ds, episodes: list[int], path: str, columns: int = 10) -> None:
+    """The recorded frames of ``episodes`` (rows) at ``columns`` steps, with the run's window
+    (yellow square, its centre a dot) and the projected TCP (magenta ring)."""
+    from matplotlib.patches import Circle, Rectangle
+
+    from vpc.evaluation.figures import pyplot, save_png, shown_steps
+
+    plt = pyplot()
+    px, tcp = row["_windows"], row["_tcp"]
+    k = ds.images.shape[1] - tcp.shape[1]  # the steps before the loss's first one
+    steps = [t for t in shown_steps(ds.images.shape[1], columns) if t >= k]
+    fig, axes = plt.subplots(len(episodes), len(steps), figsize=(1.2 * len(steps), 1.3 * len(episodes)),
+                             squeeze=False)
+    for r, i in enumerate(episodes):
+        for c, t in enumerate(steps):
+            ax = axes[r, c]
+            ax.imshow(ds.images[i, t], extent=(0, ds.images.shape[3], ds.images.shape[2], 0))
+            u, v, h = px[r, t] + (0.5, 0.5, 0)
+            ax.add_patch(Rectangle((u - h, v - h), 2 * h, 2 * h, fill=False, ec="yellow", lw=0.8))
+            ax.add_patch(Circle((u, v), 0.8, color="yellow"))
+            ax.add_patch(Circle(tuple(tcp[r, t - k]), 1.6, fill=False, ec="magenta", lw=0.8))
+            ax.set_xticks([]), ax.set_yticks([])
+            if r == 0:
+                ax.set_title(f"t={t}", fontsize=7)
+            if c == 0:
+                ax.set_ylabel(f"ep {i} {ds.goals[i]}", fontsize=7)
+    fig.suptitle(f"{row['run']}: attention window (yellow) and TCP (magenta)", fontsize=8)
+    fig.tight_layout(pad=0.2)
+    save_png(fig, path)
+
+
+def pursuit_of(window: np.ndarray, tcp: np.ndarray) -> tuple[float, float, float]:
+    """Mean step length of the window centres and of the TCP, ``(K, T, 2)`` px each, and the
+    correlation of their per-step displacements (u and v pooled over episodes and steps; nan
+    when either does not move)."""
+    dw, dt = np.diff(window, axis=1).reshape(-1, 2), np.diff(tcp, axis=1).reshape(-1, 2)
+    steps = float(np.linalg.norm(dw, axis=1).mean()), float(np.linalg.norm(dt, axis=1).mean())
+    a, b = dw.ravel() - dw.ravel().mean(), dt.ravel() - dt.ravel().mean()
+    den = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return steps[0], steps[1], float((a * b).sum() / den) if den > 0 else float("nan")
 
 
 def detail(ds, episodes: list[int], view: int, factors: tuple[int, ...] = (1, 2, 4), prefix: int = 5) -> list[dict]:
@@ -143,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--figure", default=None,
+                    help="draw the first run's window and TCP on its first two episodes here (.png)")
     a = ap.parse_args(argv)
     import torch
 
@@ -155,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     if not a.runs and not a.detail:
         ap.error("give one or more runs, or --detail")
     rows = detail(ds, episodes, a.view) if a.detail else [diagnose(run, ds, episodes) for run in a.runs]
+    if a.figure and a.runs:
+        figure(rows[0], ds, episodes[:2], a.figure)
+    rows = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
     keys = [k for k in rows[0] if k not in ("run", "episodes")]
     named = "run" in rows[0]  # the --detail rows are the frames', not a run's
     print(("run | " if named else "") + " | ".join(keys))

@@ -3,6 +3,9 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 import vpc
 from vpc.synthetic import write_synthetic_dataset
 
@@ -21,3 +24,22 @@ def test_a_coarser_periphery_leaves_more_of_the_frames(tmp_path):
     assert rows[0]["residual_all"] < rows[1]["residual_all"] < rows[2]["residual_all"]
     assert 0 < rows[1]["moving_pixels"] < 1 and 0 <= rows[1]["block_pixels"] < 1
     assert 0 <= rows[1]["moving_share_of_residual"] <= 1
+
+
+def test_pursuit_is_one_for_a_window_that_moves_with_the_hand_and_near_zero_for_one_that_does_not():
+    rng = np.random.default_rng(0)
+    tcp = np.cumsum(rng.normal(size=(3, 40, 2)), axis=1) + 32
+    follows = attention.pursuit_of(tcp + (0.0, -13.0), tcp)  # a constant offset: still pursuit
+    assert follows[0] == pytest.approx(follows[1]) and follows[2] == pytest.approx(1.0)
+    own = attention.pursuit_of(np.cumsum(rng.normal(size=(3, 40, 2)), axis=1), tcp)
+    assert abs(own[2]) < 0.2
+    still = attention.pursuit_of(np.full_like(tcp, 32.0), tcp)
+    assert still[0] == 0 and np.isnan(still[2])
+
+
+def test_moving_centroids_are_the_moving_pixels_mean_and_few_pixels_are_not_counted():
+    moving = np.zeros((1, 2, 16, 16), bool)
+    moving[0, 0, 2:6, 10:14] = True  # 16 pixels: rows 2-5 (v), columns 10-13 (u)
+    moving[0, 1, 0, 0] = True
+    centroid, seen = attention.moving_centroids(moving, least=10)
+    assert centroid[0, 0] == pytest.approx([12.0, 4.0]) and seen.tolist() == [[True, False]]
