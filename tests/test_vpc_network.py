@@ -263,3 +263,23 @@ def test_keep_steps_keeps_exactly_those_steps_of_the_full_rollout():
         model.rollout(s0, 8, keep_steps=[8], record=("frame",))
     with pytest.raises(ValueError, match="inputs"):
         model.rollout(s0, 8, keep_steps=[1])  # record=None would include the inputs
+
+
+def test_max_zoom_bounds_the_window_and_a_config_with_it_below_min_zoom_is_refused():
+    """The head maps its raw scale into [min_zoom, max_zoom] (saturated raw outputs reach the
+    bounds, not beyond); it starts centred at min(0.5, the middle of the range)."""
+    from vpc.errors import ConfigError
+    from vpc.model.heads import AttentionHead
+
+    head = AttentionHead(4, 8, min_zoom=0.2, max_zoom=0.3)
+    a = torch.tensor([[-50.0, 50.0, -50.0], [50.0, 0.0, 0.0]])
+    s, tx, ty = head.constrain(a).unbind(-1)
+    assert s.tolist() == pytest.approx([0.2, 0.3]) and tx[0] == pytest.approx(0.8) and ty[0] == pytest.approx(-0.8)
+    with torch.no_grad():  # the output bias: the window before any input moves it
+        start = head.constrain(head.net[-1].bias[None])[0]
+        default = AttentionHead(4, 8, min_zoom=0.25)  # max_zoom 1: as every run before the field
+        start_default = default.constrain(default.net[-1].bias[None])[0]
+    assert start.tolist() == pytest.approx([0.25, 0.0, 0.0], abs=1e-6)
+    assert start_default.tolist() == pytest.approx([0.5, 0.0, 0.0], abs=1e-6)
+    with pytest.raises(ConfigError, match="need min_zoom <= max_zoom"):
+        VPCConfig.from_preset("tiny", min_zoom=0.4, max_zoom=0.3)

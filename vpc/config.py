@@ -129,6 +129,7 @@ RANGES: dict[str, Range] = {
     "periphery_factor": Range(1, hint="the peripheral image is averaged over f x f view pixels; 1: the paper's"),
     "n_refs": Range(2, hint="reference points per joint: the sparse motor encoding needs two at least"),
     "min_zoom": Range(0, 1, open_lo=True, hint="the smallest attention window, a fraction of the image"),
+    "max_zoom": Range(0, 1, open_lo=True, hint="the largest attention window, a fraction of the image"),
     "sigma_floor": _NON_NEGATIVE,
     "posterior_sigma_init": _POSITIVE,
     "beta": Range(0, hint="the KL weight; the paper's is 1e-5"),
@@ -197,6 +198,9 @@ class Architecture:
             paper's central vision is the high-resolution part; docs/attention.md).
         n_joints, n_refs: motor dimensions (7 arm joints + gripper) and reference points per joint (K=10).
         min_zoom: smallest attention scale s; the window's side is ``s * image_size``.
+        max_zoom: largest attention scale (1, the default: the whole image). Below the size of
+            what moves, the window cannot frame the whole arm and has to choose the part of it
+            where the glimpse pays most (docs/attention.md).
 
     Intention (initial state s0 = mu + eps * sigma):
         intention: ``"amortised"`` (default: an encoder from the observed prefix and the last
@@ -247,6 +251,7 @@ class Architecture:
     n_joints: int = 8
     n_refs: int = 10
     min_zoom: float = 0.25
+    max_zoom: float = 1.0
     # intention
     intention: str = "amortised"
     s0_dim: int = 16
@@ -409,6 +414,8 @@ class VPCConfig:
             problems.append("view_size must be a multiple of 8 that divides image_size")
         if not {"view_size", "periphery_factor"} & bad and self.view_size % self.periphery_factor != 0:
             problems.append(f"periphery_factor must divide view_size ({self.view_size}), not {self.periphery_factor}")
+        if not {"min_zoom", "max_zoom"} & bad and not self.min_zoom <= self.max_zoom:
+            problems.append(f"need min_zoom <= max_zoom, not {self.min_zoom:g} > {self.max_zoom:g}")
         if not {"sigma_floor", "posterior_sigma_init"} & bad and not self.sigma_floor < self.posterior_sigma_init:
             problems.append("need sigma_floor < posterior_sigma_init")
         if self.motor_range and len(self.motor_range) != self.n_joints:

@@ -34,23 +34,26 @@ class MLPHead(nn.Module):
 class AttentionHead(MLPHead):
     """MLP -> attention parameters, constrained so that the window stays inside the image:
 
-        s  = s_min + (1 - s_min) sigmoid(a_0)
+        s  = s_min + (s_max - s_min) sigmoid(a_0)
         tx = (1 - s) tanh(a_1),   ty = (1 - s) tanh(a_2)
 
-    The output bias starts at s = 0.5 (the central view at native resolution), centred.
+    The output bias starts at s = min(0.5, (s_min + s_max) / 2) (0.5: the central view at
+    native resolution), centred.
     """
 
-    def __init__(self, in_features: int, hidden: int, min_zoom: float) -> None:
+    def __init__(self, in_features: int, hidden: int, min_zoom: float, max_zoom: float = 1.0) -> None:
         super().__init__(in_features, hidden, 3)
-        self.min_zoom = min_zoom
-        start = min(max((0.5 - min_zoom) / (1 - min_zoom + 1e-9), 1e-3), 1 - 1e-3)
+        self.min_zoom, self.max_zoom = min_zoom, max_zoom
+        span = max_zoom - min_zoom
+        s0 = min(0.5, (min_zoom + max_zoom) / 2)
+        start = min(max((s0 - min_zoom) / span, 1e-3), 1 - 1e-3) if span > 0 else 0.5
         with torch.no_grad():
             self.net[-1].bias.copy_(torch.tensor([math.log(start / (1 - start)), 0.0, 0.0]))
 
     def constrain(self, a: Tensor) -> Tensor:
         """Raw outputs ``(B, 3)`` -> alpha = (s, tx, ty)."""
         a_s, a_t = a.split([1, 2], -1)
-        s = self.min_zoom + (1 - self.min_zoom) * torch.sigmoid(a_s)
+        s = self.min_zoom + (self.max_zoom - self.min_zoom) * torch.sigmoid(a_s)
         return torch.cat([s, (1 - s) * torch.tanh(a_t)], -1)
 
     def forward(self, x: Tensor) -> Tensor:
