@@ -5,7 +5,9 @@ holds the chain's whole history: ``goal_roles`` to epoch 130, ``goal_memory`` to
 ``goal_colour``): the encoder's intention on the validation episodes, order right (all, and on
 the unseen orders), grasp xy error, colours kept in the closed-loop frames, and the encoder
 swap, and the layout read off the encoder's intention on the unseen orders (RMS, cm; a
-frozen encoder that misreads them caps every plan of them). The epochs are the first run's;
+frozen encoder that misreads them caps every plan of them), and the attention window's mean
+distance to the projected TCP over a window fixed at the image centre's (the issue-25 gate is
+<= 0.6; rows written before the probe stored the distances show -). The epochs are the first run's;
 each cell lists the runs in the order given.
 
     python bench/probe_curve.py runs/recipe_grey runs/recipe_observed runs/goal_colour
@@ -21,7 +23,8 @@ KEYS = (("val_start_order", "order", 100, "{:.0f} %"),
         ("val_start_order_unseen", "unseen orders", 100, "{:.0f} %"),
         ("val_start_grasp_xy_cm", "grasp xy", 1, "{:.2f} cm"),
         ("val_start_colour_kept", "colours kept", 1, "{:.2f}"), ("swap_encoder_follows", "encoder swap", 100, "{:.0f} %"),
-        ("val_start_layout_cm_unseen", "layout read, unseen orders", 1, "{:.2f} cm"))
+        ("val_start_layout_cm_unseen", "layout read, unseen orders", 1, "{:.2f} cm"),
+        ("attention_ratio", "window / centre to TCP", 1, "{:.2f}"))
 
 
 def unseen_layout_cm(row: dict) -> float | None:
@@ -43,7 +46,9 @@ def rows(run: str) -> dict[int, dict]:
         raise SystemExit(f"{path} does not exist: train the run with --probe-every N --probe-data VAL.h5")
     out = {}
     for r in map(json.loads, path.read_text().splitlines()):
-        out[r["epoch"]] = {**r, "val_start_layout_cm_unseen": unseen_layout_cm(r)}
+        a, c = r.get("val_start_attention_px"), r.get("val_start_centre_px")
+        out[r["epoch"]] = {**r, "val_start_layout_cm_unseen": unseen_layout_cm(r),
+                           "attention_ratio": a / c if a is not None and c else None}
     return out
 
 

@@ -49,4 +49,12 @@ def test_the_unseen_orders_layout_is_the_rows_own_or_follows_from_all_and_seen(t
     a = _run(tmp_path, "a", [{"epoch": 10, **row}])
     b = _run(tmp_path, "b", [{"epoch": 10, "val_start_order": 1.0}])
     assert probe_curve.main([a, b]) == 0
-    assert capsys.readouterr().out.splitlines()[2].endswith("| 3.00 cm / -")
+    assert capsys.readouterr().out.splitlines()[2].split(" | ")[6] == "3.00 cm / -"
+
+
+def test_the_attention_column_is_the_window_over_the_centre_distance(tmp_path, capsys):
+    a = _run(tmp_path, "a", [{"epoch": 10, "val_start_attention_px": 8.0, "val_start_centre_px": 16.0}])
+    b = _run(tmp_path, "b", [{"epoch": 10, "val_start_order": 1.0}])  # an older row: no distances
+    assert probe_curve.main([a, b]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith("| window / centre to TCP: a / b") and lines[2].endswith("| 0.50 / -")
