@@ -1,5 +1,7 @@
 """The network: the paper's layer sizes, ablation flags, batched intentions, the observed prefix."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -283,3 +285,19 @@ def test_max_zoom_bounds_the_window_and_a_config_with_it_below_min_zoom_is_refus
     assert start_default.tolist() == pytest.approx([0.5, 0.0, 0.0], abs=1e-6)
     with pytest.raises(ConfigError, match="need min_zoom <= max_zoom"):
         VPCConfig.from_preset("tiny", min_zoom=0.4, max_zoom=0.3)
+
+
+def test_a_linear_place_passes_the_raw_output_where_tanh_saturates():
+    """At a raw place of 3 the tanh window sits at the border with ~1 % of the gradient; the
+    linear one moves past it with the full (1 - s) gradient."""
+    from vpc.errors import ConfigError
+    from vpc.model.heads import AttentionHead
+
+    for place, border, grad in (("tanh", 0.5 * math.tanh(3.0), 0.5 * (1 - math.tanh(3.0) ** 2)), ("linear", 1.5, 0.5)):
+        head = AttentionHead(4, 8, min_zoom=0.5, max_zoom=0.5, place=place)
+        a = torch.tensor([[0.0, 3.0, 0.0]], requires_grad=True)
+        alpha = head.constrain(a)
+        alpha[0, 1].backward()
+        assert alpha[0, 1].item() == pytest.approx(border, rel=1e-5) and a.grad[0, 1].item() == pytest.approx(grad, rel=1e-4)
+    with pytest.raises(ConfigError, match="attention_place must be 'tanh' or 'linear'"):
+        VPCConfig.from_preset("tiny", attention_place="sigmoid")

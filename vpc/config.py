@@ -201,6 +201,12 @@ class Architecture:
         max_zoom: largest attention scale (1, the default: the whole image). Below the size of
             what moves, the window cannot frame the whole arm and has to choose the part of it
             where the glimpse pays most (docs/attention.md).
+        attention_place: how the head's raw outputs place the window, ``t = (1 - s) p(a)``:
+            ``"tanh"`` (p = tanh, the default: every run before the field) or ``"linear"``
+            (p = identity, as DRAW places its glimpse). A tanh that saturates at the border
+            passes ~1/50 of the gradient, and the trained windows sit there: at the top border
+            in 80-84 % of the steps (docs/attention.md). A linear place keeps the gradient; a
+            window that strays off the image reads zeros there and loses the glimpse's value.
 
     Intention (initial state s0 = mu + eps * sigma):
         intention: ``"amortised"`` (default: an encoder from the observed prefix and the last
@@ -252,6 +258,7 @@ class Architecture:
     n_refs: int = 10
     min_zoom: float = 0.25
     max_zoom: float = 1.0
+    attention_place: str = "tanh"
     # intention
     intention: str = "amortised"
     s0_dim: int = 16
@@ -426,6 +433,8 @@ class VPCConfig:
             problems.append(f"motor_sigma needs {self.n_joints} values")
         if self.encoder not in ("conv", "keypoints", "roles"):
             problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
+        if self.attention_place not in ("tanh", "linear"):
+            problems.append(f"attention_place must be 'tanh' or 'linear', not {self.attention_place!r}")
         if self.memory_init not in ("grey", "observed"):
             problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
         if self.optimizer not in ("adam", "adamw"):

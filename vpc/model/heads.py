@@ -35,15 +35,20 @@ class AttentionHead(MLPHead):
     """MLP -> attention parameters, constrained so that the window stays inside the image:
 
         s  = s_min + (s_max - s_min) sigmoid(a_0)
-        tx = (1 - s) tanh(a_1),   ty = (1 - s) tanh(a_2)
+        tx = (1 - s) p(a_1),      ty = (1 - s) p(a_2)
+
+    with ``p = tanh`` (``place="tanh"``: the window stays inside the image, and its place's
+    gradient vanishes where tanh saturates at the border) or ``p`` the identity
+    (``place="linear"``: no saturation; for |a| > 1 the window reaches past the border).
 
     The output bias starts at s = min(0.5, (s_min + s_max) / 2) (0.5: the central view at
     native resolution), centred.
     """
 
-    def __init__(self, in_features: int, hidden: int, min_zoom: float, max_zoom: float = 1.0) -> None:
+    def __init__(self, in_features: int, hidden: int, min_zoom: float, max_zoom: float = 1.0,
+                 place: str = "tanh") -> None:
         super().__init__(in_features, hidden, 3)
-        self.min_zoom, self.max_zoom = min_zoom, max_zoom
+        self.min_zoom, self.max_zoom, self.place = min_zoom, max_zoom, place
         span = max_zoom - min_zoom
         s0 = min(0.5, (min_zoom + max_zoom) / 2)
         start = min(max((s0 - min_zoom) / span, 1e-3), 1 - 1e-3) if span > 0 else 0.5
@@ -54,7 +59,7 @@ class AttentionHead(MLPHead):
         """Raw outputs ``(B, 3)`` -> alpha = (s, tx, ty)."""
         a_s, a_t = a.split([1, 2], -1)
         s = self.min_zoom + (self.max_zoom - self.min_zoom) * torch.sigmoid(a_s)
-        return torch.cat([s, (1 - s) * torch.tanh(a_t)], -1)
+        return torch.cat([s, (1 - s) * (torch.tanh(a_t) if self.place == "tanh" else a_t)], -1)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.constrain(self.net(x))

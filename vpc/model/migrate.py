@@ -24,6 +24,8 @@ The versions:
 5. The config has ``layout_pretrain_permute`` (absent before: the encoder's warm start on the
    frames as recorded, ``False``).
 6. The config has ``max_zoom`` (absent before: windows up to the whole image, ``1.0``).
+7. The config has ``attention_place`` (absent before: the window placed through a tanh,
+   ``"tanh"``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -38,7 +40,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 6
+FORMAT_VERSION = 7
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -129,13 +131,22 @@ def _v5_to_v6_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
     return {**ck, "config": _v5_to_v6_config(ck["config"], source)}
 
 
+def _v6_to_v7_config(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """The window placed through a tanh, as every run before the field had it."""
+    return {"attention_place": "tanh", **d}
+
+
+def _v6_to_v7_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
+    return {**ck, "config": _v6_to_v7_config(ck["config"], source)}
+
+
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
 _CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
     1: _v1_to_v2_config, 2: _v2_to_v3_config, 3: _v3_to_v4_config, 4: _v4_to_v5_config,
-    5: _v5_to_v6_config}
+    5: _v5_to_v6_config, 6: _v6_to_v7_config}
 _CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
     1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint, 3: _v3_to_v4_checkpoint,
-    4: _v4_to_v5_checkpoint, 5: _v5_to_v6_checkpoint}
+    4: _v4_to_v5_checkpoint, 5: _v5_to_v6_checkpoint, 6: _v6_to_v7_checkpoint}
 
 
 def _check_version(version: Any, source: str) -> int:

@@ -163,7 +163,8 @@ class VPCNetwork(nn.Module):
             config.visual_channels[2] * sizes[2] ** 2, config.motor_units[2], config.integration_units
         )
         m1 = 2 * config.motor_units[0]
-        self.attention_head = AttentionHead(m1, config.head_hidden, config.min_zoom, config.max_zoom)
+        self.attention_head = AttentionHead(m1, config.head_hidden, config.min_zoom, config.max_zoom,
+                                            config.attention_place)
         self.motor_head = MotorHead(m1, config.head_hidden, config.n_joints, config.n_refs)
         self.prediction = VisualPredictionModule(config.image_size, config.background_memory,
                                                  config.periphery_factor)
