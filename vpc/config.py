@@ -202,11 +202,11 @@ class Architecture:
             what moves, the window cannot frame the whole arm and has to choose the part of it
             where the glimpse pays most (docs/attention.md).
         attention_place: how the head's raw outputs place the window, ``t = (1 - s) p(a)``:
-            ``"tanh"`` (p = tanh, the default: every run before the field) or ``"linear"``
-            (p = identity, as DRAW places its glimpse). A tanh that saturates at the border
-            passes ~1/50 of the gradient, and the trained windows sit there: at the top border
-            in 80-84 % of the steps (docs/attention.md). A linear place keeps the gradient; a
-            window that strays off the image reads zeros there and loses the glimpse's value.
+            ``"tanh"`` (p = tanh, the default: every run before the field; the window stays
+            inside the image, and its place's gradient vanishes where the tanh saturates at
+            the border) or ``"linear"`` (p = identity, as DRAW places its glimpse: no
+            saturation; the window may reach past the border, where it reads zeros). What each
+            does to a trained window: docs/attention.md.
 
     Intention (initial state s0 = mu + eps * sigma):
         intention: ``"amortised"`` (default: an encoder from the observed prefix and the last
