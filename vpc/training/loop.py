@@ -360,9 +360,7 @@ def train(
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
-    if d.world > 1 and warm_starts(model):
-        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
-    layout_all = layout_start(model, ds, warm_start=ck is None, seed=seed, progress=progress and d.main)
+    layout_all = layout_start(model, ds, warm_start=ck is None, seed=seed, progress=progress and d.main, world=d.world)
     run = _Run(out, cfg, ds, model, model, make_optimizer(model, cfg), layout_all, d, dev, seed)
     start = _restore(run, ck, source)
     if d.main:
@@ -457,11 +455,17 @@ def warm_starts(model: VPCNetwork) -> bool:
 
 
 def layout_start(model: VPCNetwork, ds: EpisodeSet, warm_start: bool, seed: int,
-                 progress: bool) -> torch.Tensor | None:
+                 progress: bool, world: int = 1) -> torch.Tensor | None:
     """The layout read-out's targets (None when it is off), with the read-out fitted to them;
     the encoder's supervised warm start where the config asks for one (:func:`warm_starts`)
-    and ``warm_start`` (a fresh run, not a resumed one). One process: what ``train`` runs
-    before its first epoch, and what ``bench/warm_start.py`` measures."""
+    and ``warm_start`` (a fresh run, not a resumed one). What ``train`` runs before its first
+    epoch, and what ``bench/warm_start.py`` measures.
+
+    Raises:
+        ConfigError: a config that warm-starts, in ``world > 1`` processes (it runs in one).
+    """
+    if world > 1 and warm_starts(model):
+        raise ConfigError("layout_pretrain_steps runs in one process; train without torchrun, or set it to 0")
     cfg = model.config
     layout_all = layout_targets(model, ds)
     if layout_all is not None:
