@@ -22,6 +22,10 @@ from the encoder's (or the prior's) intention, teacher-forced as in training:
   ``ventral_share_moving``: the same on the pixels that differ from the episode's first frame
   (the arm and the carried cube: what neither the periphery's blur nor a memory of the first
   frame holds, and where a glimpse that follows the hand would pay);
+- ``central_vs_periphery``: inside the window, at the view's resolution, the error of the
+  central image ``cv`` against the recorded frame's glimpse over the error of the periphery's
+  glimpse ``STN_read(up(pv))``: above 1, the central stream predicts its own window worse
+  than the blurred periphery does (the write gate aside);
 - ``window_step_px`` / ``tcp_step_px``: the mean distance the window centre and the projected
   TCP move from one step to the next; ``pursuit``: the correlation of the two motions (the
   per-step displacement vectors, u and v pooled; 1 for a window that moves with the hand, 0 for
@@ -70,7 +74,7 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
     from executor.execution.reading import attention_vs_tcp, tcp_pixels
     from executor.perception.localise import colour_masks
     from vpc.model.resample import downsample, upsample
-    from vpc.model.stn import window_pixels
+    from vpc.model.stn import stn_read_many, window_pixels
 
     model = vpc.load(run, data=ds).model.eval()
     cfg = model.config
@@ -102,6 +106,10 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
         moving = ((target - frames[:, :1]).abs().sum(2, keepdim=True) > 0.3).float()  # as --detail's
         share_moving = float(((err_plain - err) * moving).sum() / (err * moving).sum().clamp_min(1e-9))
         K, T = frames.shape[:2]
+        glimpses = stn_read_many([target.flatten(0, 1), ro.peripheral[:, k:].flatten(0, 1)],
+                                 ro.attention[:, k:].flatten(0, 1), cfg.view_size)
+        central = ro.central[:, k:].flatten(0, 1)
+        central_vs_periphery = float(((central - glimpses[0]) ** 2).sum() / ((glimpses[1] - glimpses[0]) ** 2).sum())
         f = cfg.image_size // cfg.view_size * cfg.periphery_factor
         low = upsample(downsample(frames.flatten(0, 1), f), cfg.image_size)
         detail = float(((low - frames.flatten(0, 1)) ** 2).sum() / (frames ** 2).sum())
@@ -122,6 +130,7 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
     return {"run": run, "episodes": len(episodes), "attention_px": a, "centre_px": c, "ratio": a / c,
             "half_px": float(px[..., 2].mean()), "gate_in_window": gate, "ventral_share": share, "ventral_share_of_lv": share_lv,
             "ventral_share_blocks": share_blocks, "ventral_share_moving": share_moving,
+            "central_vs_periphery": central_vs_periphery,
             "window_step_px": window_step, "tcp_step_px": tcp_step, "pursuit": pursuit,
             "tcp_inside": inside, "tcp_inside_centred": inside_centred, "moving_centroid_px": to_centroid,
             "moving_centroid_centre_px": centre_to_centroid, "peripheral_detail": detail,

@@ -205,8 +205,9 @@ class Architecture:
             ``"tanh"`` (p = tanh, the default: every run before the field; the window stays
             inside the image, and its place's gradient vanishes where the tanh saturates at
             the border) or ``"linear"`` (p = identity, as DRAW places its glimpse: no
-            saturation; the window may reach past the border, where it reads zeros). What each
-            does to a trained window: docs/attention.md.
+            saturation; the window may reach past the border, where it reads the border's
+            pixels repeated and writes nothing). What each does to a trained window:
+            docs/attention.md.
 
     Intention (initial state s0 = mu + eps * sigma):
         intention: ``"amortised"`` (default: an encoder from the observed prefix and the last
