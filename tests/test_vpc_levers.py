@@ -118,6 +118,13 @@ def test_bf16_autocast_trains_finite(data, tmp_path):
     assert all(np.isfinite(row[k]) for k in ("loss", "vision", "motor", "layout"))
 
 
+def test_the_central_term_is_logged_only_where_it_is_on(data, tmp_path):
+    on = train(data, tmp_path / "on", VPCConfig.from_preset("tiny", central_weight=1.0), 1, progress=False)
+    off = train(data, tmp_path / "off", VPCConfig.from_preset("tiny"), 1, progress=False)
+    assert on.metrics[-1]["central"] > 0 and np.isfinite(on.metrics[-1]["loss"])
+    assert "central" not in off.metrics[-1]
+
+
 def test_bf16_without_native_support_warns(data, tmp_path, monkeypatch):
     import vpc.training.loop as loop
 

@@ -301,3 +301,31 @@ def test_a_linear_place_passes_the_raw_output_where_tanh_saturates():
         assert alpha[0, 1].item() == pytest.approx(border, rel=1e-5) and a.grad[0, 1].item() == pytest.approx(grad, rel=1e-4)
     with pytest.raises(ConfigError, match="attention_place must be 'tanh' or 'linear'"):
         VPCConfig.from_preset("tiny", attention_place="sigmoid")
+
+
+def test_the_central_term_is_the_central_images_error_in_its_window_and_adds_to_the_loss():
+    """L_g is zero for a central image equal to the target's glimpse and the summed squared
+    difference otherwise; with central_weight > 0 the objective is the paper's plus w L_g (the
+    same draw), the reported terms unchanged, and the term trains the ventral stream."""
+    from vpc.model.stn import stn_read
+
+    frames = torch.rand(2, 3, 3, 16, 16, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    alpha = torch.tensor([0.5, 0.2, -0.3]).expand(2, 3, 3)
+    glimpse = stn_read(frames.flatten(0, 1), alpha.flatten(0, 1), 8).reshape(2, 3, 3, 8, 8)
+    assert VPCNetwork.central_errors(glimpse, alpha, frames).abs().max() < 1e-9
+    off = VPCNetwork.central_errors(glimpse + 0.5, alpha, frames)
+    assert off.shape == (2, 3) and torch.allclose(off, torch.full((2, 3), 0.25 * 3 * 64))
+
+    paper, central = build(), build(central_weight=2.0)
+    central.load_state_dict(paper.state_dict())
+    x, m = data(paper)
+    idx = torch.tensor([0, 1])
+    torch.manual_seed(5)
+    a = paper(x, m, idx)
+    torch.manual_seed(5)
+    b = central(x, m, idx)
+    assert a.central is None and b.central is not None and b.central > 0
+    assert torch.allclose(b.loss, a.loss + 2.0 * b.central) and torch.equal(a.vision, b.vision)
+    b.central.backward()
+    grads = [p.grad for p in central.ventral.parameters() if p.grad is not None]
+    assert grads and any(g.abs().sum() > 0 for g in grads)

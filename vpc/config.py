@@ -140,6 +140,7 @@ RANGES: dict[str, Range] = {
     "grad_clip": Range(0, open_lo=True, hint="the gradient-norm clip; 0 would stop every update"),
     "motor_weight": _POSITIVE,
     "vision_colour_weight": Range(0, hint="0: the paper's unweighted vision loss"),
+    "central_weight": Range(0, hint="0: the paper's loss, no term for the central image"),
     "vision_colour_after_epochs": _NON_NEGATIVE,
     "layout_weight": Range(0, hint="0: no layout read-out"),
     "layout_pretrain_steps": _NON_NEGATIVE,
@@ -303,6 +304,11 @@ class Recipe:
             start, the block pixels' gradient shares the clipped update with the motor term while
             the motor pathway is still learning where to reach (docs/training.md, the one-command
             recipe); after it, the weight buys the mental simulation's colours.
+        central_weight: lambda_g, weight of the central image's own error in its window,
+            L_g = sum_t |cv_t - STN_read(v~_t, alpha_t)|^2 at the view's resolution, colour-weighted
+            like L_v (:meth:`vpc.model.network.VPCNetwork.central_errors`; 0 = the paper's loss).
+            The paper trains the periphery with a term of its own and the central image only
+            through the composite frame (docs/attention.md).
         layout_weight: weight of an auxiliary loss that reads the goal-ordered initial block
             positions (base, middle, top; xy, standardised) linearly off the intention's mean
             (:class:`vpc.model.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
@@ -345,6 +351,7 @@ class Recipe:
     # training levers (docs/training.md; see PAPER_TRAINING)
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
+    central_weight: float = 0.0
     vision_colour_after_epochs: int = 0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]

@@ -26,6 +26,7 @@ The versions:
 6. The config has ``max_zoom`` (absent before: windows up to the whole image, ``1.0``).
 7. The config has ``attention_place`` (absent before: the window placed through a tanh,
    ``"tanh"``).
+8. The config has ``central_weight`` (absent before: no term for the central image, ``0.0``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -40,7 +41,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 7
+FORMAT_VERSION = 8
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -140,13 +141,23 @@ def _v6_to_v7_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
     return {**ck, "config": _v6_to_v7_config(ck["config"], source)}
 
 
+def _v7_to_v8_config(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """No term for the central image's own error, as every run before the field had it."""
+    return {"central_weight": 0.0, **d}
+
+
+def _v7_to_v8_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
+    return {**ck, "config": _v7_to_v8_config(ck["config"], source)}
+
+
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
 _CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
     1: _v1_to_v2_config, 2: _v2_to_v3_config, 3: _v3_to_v4_config, 4: _v4_to_v5_config,
-    5: _v5_to_v6_config, 6: _v6_to_v7_config}
+    5: _v5_to_v6_config, 6: _v6_to_v7_config, 7: _v7_to_v8_config}
 _CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
     1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint, 3: _v3_to_v4_checkpoint,
-    4: _v4_to_v5_checkpoint, 5: _v5_to_v6_checkpoint, 6: _v6_to_v7_checkpoint}
+    4: _v4_to_v5_checkpoint, 5: _v5_to_v6_checkpoint, 6: _v6_to_v7_checkpoint,
+    7: _v7_to_v8_checkpoint}
 
 
 def _check_version(version: Any, source: str) -> int:

@@ -47,6 +47,7 @@ from .intention import Gaussian, Intention
 from .layout import LayoutHead
 from .memory import VisualPredictionModule
 from .pixel_weight import colour_weights
+from .stn import stn_read
 from .motor import SparseMotorEncoding, encoding_from_data
 from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
 
@@ -119,11 +120,12 @@ LOSS_FIELDS = ("frame", "peripheral", "motor_logp")
 class Losses(NamedTuple):
     """Batch-mean training terms (per sequence: summed over steps and pixels/joints)."""
 
-    loss: Tensor  # L_v + lambda_m L_m + beta * KL (+ lambda_b L_b)
+    loss: Tensor  # L_v + lambda_m L_m + beta * KL (+ lambda_b L_b) (+ lambda_g L_g)
     vision: Tensor  # L_v
     motor: Tensor  # L_m (unweighted)
     kl: Tensor  # KL(q || p)
     layout: Tensor | None = None  # L_b of the layout read-out (None when it is off or not given)
+    central: Tensor | None = None  # L_g of the central image (None when central_weight is 0)
 
 
 class InitialState(nn.Module):
@@ -340,6 +342,22 @@ class VPCNetwork(nn.Module):
         """``(B, T)`` L_m,t = sum_joints KL(m~_t || m_t)."""
         return (torch.special.xlogy(motor, motor) - motor * rollout.motor_logp).sum((2, 3))
 
+    @staticmethod
+    def central_errors(central: Tensor, attention: Tensor, frames: Tensor, colour_weight: float = 0.0) -> Tensor:
+        """``(B, T)`` L_g,t = sum_view w (cv_t - STN_read(v~_t, alpha_t))^2: the central image's own
+        error in its window, at the view's resolution. ``central`` ``(B, T, 3, V, V)`` and
+        ``attention`` ``(B, T, 3)`` of a rollout, ``frames`` the targets ``(B, T, 3, H, W)``.
+        The paper's L_v gives the periphery a term of its own, (up(pv) - v~)^2, and the central
+        image none; this is that term for the ventral stream (``central_weight``). ``w``: the
+        colour weights of the target glimpse (1 everywhere for ``colour_weight = 0``)."""
+        B, T = central.shape[:2]
+        cv = central.flatten(0, 1)
+        glimpse = stn_read(frames.flatten(0, 1), attention.flatten(0, 1), cv.shape[-1])
+        err = (cv - glimpse) ** 2
+        if colour_weight > 0:
+            err = colour_weights(glimpse, colour_weight) * err
+        return err.sum((1, 2, 3)).reshape(B, T)
+
     @property
     def loss_start(self) -> int:
         """First step in the training loss: 0 (paper: v_0 is generated from s0) or 1 with
@@ -368,7 +386,8 @@ class VPCNetwork(nn.Module):
     def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None,
                 layout_xy: Tensor | None = None, teacher_weight: float | None = None,
                 colour_weight: float | None = None) -> Losses:
-        """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b].
+        """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b] [+ lambda_g L_g]
+        (L_g: :meth:`central_errors`, weighted like L_v's colours, where ``central_weight > 0``).
 
         Args:
             frames: ``(B, T, 3, H, W)`` in [-1, 1]; motor: ``(B, T, J, K)`` target codes;
@@ -383,7 +402,8 @@ class VPCNetwork(nn.Module):
         cfg = self.config
         q = self.posterior(frames, motor, index)
         s0 = self.intention.sample(q)
-        ro = self.training_rollout(s0, frames, motor, record=LOSS_FIELDS, teacher_weight=teacher_weight)
+        record = LOSS_FIELDS + (("central", "attention") if cfg.central_weight > 0 else ())
+        ro = self.training_rollout(s0, frames, motor, record=record, teacher_weight=teacher_weight)
         k = self.loss_start
         err = self.pixel_errors(ro, frames)[:, k:].float()  # the terms of step_losses, computed once
         lv = err.sum((1, 2, 3, 4)).mean()
@@ -395,13 +415,17 @@ class VPCNetwork(nn.Module):
             w = colour_weights(frames[:, k:], colour)
             lv_objective = (w * err).sum((1, 2, 3, 4)).mean()
         loss = lv_objective + cfg.motor_weight * lm + cfg.beta * kl
+        lc = None
+        if cfg.central_weight > 0:
+            lc = self.central_errors(ro.central[:, k:], ro.attention[:, k:], frames[:, k:], colour).float().sum(1).mean()
+            loss = loss + cfg.central_weight * lc
         lb = None
         if self.layout is not None:
             if layout_xy is None:
                 raise ModelInputError("layout_weight > 0 needs layout_xy (the role-ordered initial block positions)")
             lb = self.layout.loss(q.mu.float(), layout_xy).mean()
             loss = loss + cfg.layout_weight * lb
-        return Losses(loss, lv, lm, kl, lb)
+        return Losses(loss, lv, lm, kl, lb, lc)
 
     # ------------------------------------------------------------------ conversions
     def encode_joints(self, joints: Tensor) -> Tensor:

@@ -559,7 +559,7 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
     N, T, B = len(ds), ds.T, cfg.batch_size
     perm = torch.randperm(N, generator=torch.Generator().manual_seed(_epoch_seed(run.seed, epoch)))
     torch.manual_seed(_epoch_seed(run.seed, epoch, d.rank))  # the intention's noise
-    sums = torch.zeros(6, dtype=torch.float64)  # loss, vision, motor, kl, sequences, layout
+    sums = torch.zeros(7, dtype=torch.float64)  # loss, vision, motor, kl, sequences, layout, central
     t0 = time.perf_counter()
     teacher, colour = cfg.teacher_weight_at(epoch), cfg.colour_weight_at(epoch)
     batches = math.ceil(N / B)
@@ -577,8 +577,9 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
         losses = _train_step(run, idx, motor_all, teacher, colour, f"epoch {epoch + 1}, batch {b + 1}")
         n = len(idx)
         lb = 0.0 if losses.layout is None else losses.layout.item()
+        lg = 0.0 if losses.central is None else losses.central.item()
         sums += torch.tensor([losses.loss.item() * n, losses.vision.item() * n, losses.motor.item() * n,
-                              losses.kl.item() * n, n, lb * n], dtype=torch.float64)
+                              losses.kl.item() * n, n, lb * n, lg * n], dtype=torch.float64)
         elapsed = time.perf_counter() - t0
         bar.update(1)
         bar.set_postfix(loss=f"{sums[0].item() / sums[4].item():.4g}",
@@ -606,6 +607,8 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
     }
     if run.layout_all is not None:
         row["layout"] = sums[5].item() / n
+    if cfg.central_weight > 0:
+        row["central"] = sums[6].item() / n
     return row
 
 
