@@ -32,7 +32,7 @@ class MLPHead(nn.Module):
 
 
 class AttentionHead(MLPHead):
-    """MLP -> attention parameters, constrained so that the window stays inside the image:
+    """MLP -> attention parameters (the scale within [s_min, s_max], the place through p):
 
         s  = s_min + (s_max - s_min) sigmoid(a_0)
         tx = (1 - s) p(a_1),      ty = (1 - s) p(a_2)

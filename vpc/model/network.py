@@ -47,8 +47,8 @@ from .intention import Gaussian, Intention
 from .layout import LayoutHead
 from .memory import VisualPredictionModule
 from .pixel_weight import colour_weights
-from .stn import stn_read
 from .motor import SparseMotorEncoding, encoding_from_data
+from .stn import stn_read
 from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
 
 
