@@ -96,68 +96,30 @@ def _v1_to_v2_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
     return ck
 
 
-def _v2_to_v3_config(d: dict[str, Any], source: str) -> dict[str, Any]:
-    """The peripheral image at the view's resolution, as every run before the field had it."""
-    return {"periphery_factor": 1, **d}
+#: ``version -> (field, value)``: the field each later step adds, with the value that reproduces
+#: every run saved before it (the behaviour it had; the versions 3-8 of the module docstring).
+ADDED_FIELD: dict[int, tuple[str, Any]] = {
+    2: ("periphery_factor", 1), 3: ("vision_colour_after_epochs", 0), 4: ("layout_pretrain_permute", False),
+    5: ("max_zoom", 1.0), 6: ("attention_place", "tanh"), 7: ("central_weight", 0.0)}
 
 
-def _v2_to_v3_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
-    return {**ck, "config": _v2_to_v3_config(ck["config"], source)}
+def _adds_field(version: int) -> Callable[[dict[str, Any], str], dict[str, Any]]:
+    """The config step ``version -> version + 1``: :data:`ADDED_FIELD`'s field with its value."""
+    field, value = ADDED_FIELD[version]
+    return lambda d, source: {field: value, **d}
 
 
-def _v3_to_v4_config(d: dict[str, Any], source: str) -> dict[str, Any]:
-    """The colour weight from the first epoch, as every run before the field had it."""
-    return {"vision_colour_after_epochs": 0, **d}
-
-
-def _v3_to_v4_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
-    return {**ck, "config": _v3_to_v4_config(ck["config"], source)}
-
-
-def _v4_to_v5_config(d: dict[str, Any], source: str) -> dict[str, Any]:
-    """The warm start on the frames as recorded, as every run before the field had it."""
-    return {"layout_pretrain_permute": False, **d}
-
-
-def _v4_to_v5_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
-    return {**ck, "config": _v4_to_v5_config(ck["config"], source)}
-
-
-def _v5_to_v6_config(d: dict[str, Any], source: str) -> dict[str, Any]:
-    """Windows up to the whole image, as every run before the field had them."""
-    return {"max_zoom": 1.0, **d}
-
-
-def _v5_to_v6_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
-    return {**ck, "config": _v5_to_v6_config(ck["config"], source)}
-
-
-def _v6_to_v7_config(d: dict[str, Any], source: str) -> dict[str, Any]:
-    """The window placed through a tanh, as every run before the field had it."""
-    return {"attention_place": "tanh", **d}
-
-
-def _v6_to_v7_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
-    return {**ck, "config": _v6_to_v7_config(ck["config"], source)}
-
-
-def _v7_to_v8_config(d: dict[str, Any], source: str) -> dict[str, Any]:
-    """No term for the central image's own error, as every run before the field had it."""
-    return {"central_weight": 0.0, **d}
-
-
-def _v7_to_v8_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
-    return {**ck, "config": _v7_to_v8_config(ck["config"], source)}
+def _config_in_checkpoint(step: Callable[[dict[str, Any], str], dict[str, Any]]
+                          ) -> Callable[[dict[str, Any], str], dict[str, Any]]:
+    """A checkpoint step that applies a config step to the checkpoint's config."""
+    return lambda ck, source: {**ck, "config": step(ck["config"], source)}
 
 
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
 _CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_config, 2: _v2_to_v3_config, 3: _v3_to_v4_config, 4: _v4_to_v5_config,
-    5: _v5_to_v6_config, 6: _v6_to_v7_config, 7: _v7_to_v8_config}
+    1: _v1_to_v2_config, **{v: _adds_field(v) for v in ADDED_FIELD}}
 _CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_checkpoint, 2: _v2_to_v3_checkpoint, 3: _v3_to_v4_checkpoint,
-    4: _v4_to_v5_checkpoint, 5: _v5_to_v6_checkpoint, 6: _v6_to_v7_checkpoint,
-    7: _v7_to_v8_checkpoint}
+    1: _v1_to_v2_checkpoint, **{v: _config_in_checkpoint(_CONFIG_STEPS[v]) for v in ADDED_FIELD}}
 
 
 def _check_version(version: Any, source: str) -> int:
