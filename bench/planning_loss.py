@@ -26,6 +26,13 @@ prefix: then the prefix constrains s0) and ``goal_pool4`` / ``goal_pool8`` (the 
 instead of saturating once it no longer overlaps). All are the network's own predictions against
 the observed and goal images; nothing reads the simulator.
 
+Two *oracle* terms, which no planner can have, bound what any vision loss could do:
+``oracle_frames`` / ``oracle_frames_blocks`` (the imagined frames after the prefix against the
+demonstration's own recorded frames, all pixels / the block pixels of the recorded frames) and
+``oracle_motor`` (the mean squared joint distance of the plan to the demonstration's). If even
+``oracle_frames`` does not rank the grasp near the encoder, the mental simulation does not show
+the grasp finely enough for a vision loss to steer it, whatever the goal term.
+
 The rank correlation of each term, and of each candidate loss (a weighted sum of terms), with
 the plan error is Spearman's rho *pooled within episodes*: each episode's values are ranked
 among that episode's intentions, and the ranks of all episodes are pooled (Pearson of the
@@ -171,6 +178,7 @@ def measure(model, ps, a) -> list[dict]:
                 terms[f"goal_pool{f}"] = (((pool(ro.frame[:, -1]) - pool(goal)) ** 2).sum((1, 2, 3))
                                           + ((pool(ro.peripheral[:, -1]) - pool(goal)) ** 2).sum((1, 2, 3))) * f * f
             terms.update(closed_prefix_terms(model, s0, pb, ep))
+            terms.update(oracle_terms(ro, ps.images[n], ps.joints[n], model, Tg))
             # the goal error on the pixels where a block stood in the first observed frame (a
             # moved block must have left them), and two terms of the intention alone
             err = (ro.frame[:, -1] - goal) ** 2 + (ro.peripheral[:, -1] - goal) ** 2
@@ -201,6 +209,25 @@ def measure(model, ps, a) -> list[dict]:
                 "motor_tower": motor_tower(m), "imagined_tower": imagined_tower(last[b]),
             })
     return rows
+
+
+def oracle_terms(ro, images, joints, model, Tg: int) -> dict:
+    """The imagined frames and the plan's joints after the prefix against the demonstration's
+    recorded ones (module docstring: oracles, not planning terms)."""
+    import torch
+
+    import vpc
+    from vpc.model.pixel_weight import colour_weights
+
+    rec = vpc.frames_to_tensor(images)[None, Tg:]  # (1, T - Tg, 3, H, W)
+    n = min(rec.shape[1], ro.frame.shape[1] - Tg)
+    rec = rec[:, :n]
+    err = (ro.frame[:, Tg:Tg + n] - rec) ** 2 + (ro.peripheral[:, Tg:Tg + n] - rec) ** 2
+    ramp = colour_weights(rec.flatten(0, 1), 1.0).reshape(1, n, 1, *rec.shape[-2:]) - 1
+    plan = model.decode_motor(ro.motor_logp[:, Tg:Tg + n].exp())
+    dq = plan - torch.as_tensor(joints[Tg:Tg + n], dtype=plan.dtype)[None]
+    return {"oracle_frames": err.sum((1, 2, 3, 4)), "oracle_frames_blocks": (ramp * err).sum((1, 2, 3, 4)),
+            "oracle_motor": (dq ** 2).mean((1, 2))}
 
 
 def motor_tower(m: dict) -> str | None:
