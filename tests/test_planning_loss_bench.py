@@ -1,0 +1,40 @@
+"""bench/planning_loss.py's oracle terms: the mental simulation against the recorded episode."""
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+import vpc
+from vpc.synthetic import write_synthetic_dataset
+
+BENCH = Path(__file__).parents[1] / "bench"
+sys.path.insert(0, str(BENCH))  # the script imports bench/_episodes.py, beside it
+spec = importlib.util.spec_from_file_location("planning_loss_bench", BENCH / "planning_loss.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+
+def test_the_oracle_terms_vanish_on_the_recorded_episode_and_grow_with_a_wrong_one(tmp_path):
+    """A rollout that imagines the recorded frames and plans the recorded joints scores ~0 on
+    every oracle term; the same rollout judged against another episode scores more on each."""
+    ds = vpc.read_dataset(write_synthetic_dataset(tmp_path / "d.h5", n_episodes=2, T=8, image_size=32, seed=1))
+    cfg = vpc.VPCConfig.from_preset("tiny", image_size=32, view_size=16, intention="free")
+    model = vpc.VPCNetwork.for_data(cfg, ds.joints).eval()
+    Tg = 3
+    frames = vpc.frames_to_tensor(ds.images[0])[None]
+    with torch.no_grad():
+        logp = torch.log(model.encode_joints(torch.as_tensor(ds.joints[0], dtype=torch.float32))[None] + 1e-12)
+    ro = SimpleNamespace(frame=frames, peripheral=frames, motor_logp=logp)
+    with torch.no_grad():
+        own = bench.oracle_terms(ro, ds.images[0], ds.joints[0], model, Tg)
+        other = bench.oracle_terms(ro, ds.images[1], ds.joints[1], model, Tg)
+    assert set(own) == {"oracle_frames", "oracle_frames_blocks", "oracle_motor"}
+    assert float(own["oracle_frames"]) == pytest.approx(0.0, abs=1e-6)
+    assert float(own["oracle_frames_blocks"]) == pytest.approx(0.0, abs=1e-6)
+    assert float(own["oracle_motor"]) < 1e-4  # the softmax code decodes back to within its refs' resolution
+    for k in own:
+        assert float(other[k]) > float(own[k]) + 1e-6, k
