@@ -273,3 +273,33 @@ def test_train_command_prints_one_error_line(dataset, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("vpc-stack train: error: dataset")
     assert "lacks root attribute(s) T" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_a_branch_can_start_a_head_afresh_and_keeps_the_rest(dataset, tmp_path):
+    """--reinit attention_head: the branch's attention head is a fresh initialisation (the
+    window centred at its starting size), its AdamW moments are gone, every other weight and
+    moment is the source's; branch.json says so. An unknown part, or --reinit without
+    --branch-from, is one error that names the fix, and nothing is written."""
+    src, br = tmp_path / "src", tmp_path / "br"
+    cli("--data", dataset, "--preset", "tiny", "--epochs", 2, "--out", src, "--batch-size", 2)
+    cli("--data", dataset, "--epochs", 2, "--out", br, "--branch-from", src, "--reinit", "attention_head")
+    a, b = read_checkpoint(src), read_checkpoint(br)
+    torch.manual_seed(0)  # train() seeds (default 0), then builds the network: its fresh initialisation
+    fresh = VPCNetwork(vpc.VPCConfig.from_dict(b["config"])).attention_head.state_dict()
+    for k in a["model"]:
+        if k.startswith("attention_head."):
+            assert torch.equal(b["model"][k], fresh[k[len("attention_head."):]]), k
+            assert not torch.equal(a["model"][k], b["model"][k]), k  # the source's head had trained
+        else:
+            assert torch.equal(a["model"][k], b["model"][k]), k
+    sa, sb = a["optimizer"]["state"], b["optimizer"]["state"]
+    assert set(sb) < set(sa) and len(sa) - len(sb) == len(fresh)  # the head's moments, and only those, dropped
+    for i in sb:
+        assert torch.equal(sa[i]["exp_avg"], sb[i]["exp_avg"])
+    assert json.loads((br / "branch.json").read_text())["config_changes"] == ["attention_head: re-initialised"]
+    with pytest.raises(RunDirError, match="--reinit re-initialises part of a branch: give --branch-from"):
+        cli("--data", dataset, "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "b2", "--reinit", "motor_head")
+    assert not (tmp_path / "b2").exists()
+    with pytest.raises(RunDirError, match="not a part a branch can re-initialise; choose from attention_head"):
+        vpc.train(dataset, tmp_path / "b3", tiny(), epochs=3, branch_from=src, reinit=["dorsal"], progress=False)
+    assert not (tmp_path / "b3").exists()

@@ -3,13 +3,15 @@
 of its own: it may not import the simulation layers that the tree's other subcommands need).
 
     vpc-stack train --data train.h5 --preset cpu --epochs 100 --out runs/cpu
-        [--resume | --branch-from RUN] [--no-background-memory] [--deterministic] [--device cpu|cuda] [--seed S]
+        [--resume | --branch-from RUN [--reinit PART]] [--no-background-memory] [--deterministic]
+        [--device cpu|cuda] [--seed S]
         [--observe-prefix | --no-observe-prefix] [--intention free|amortised]
         [--s0-dim N] [--sigma-floor X] [--beta X] [--batch-size N] [--set KEY=VALUE ...]
 
 ``--epochs`` is the total: ``--epochs 4 --resume`` continues a 2-epoch run for 2 more epochs.
 ``--branch-from RUN`` starts ``--out`` from RUN's last checkpoint under the config given here
-(e.g. ``--set memory_init=observed``): a fine-tune that keeps RUN's epoch count and history.
+(e.g. ``--set memory_init=observed``): a fine-tune that keeps RUN's epoch count and history;
+``--reinit attention_head`` (or ``motor_head``) starts that head afresh in the branch.
 ``--deterministic`` is the paper's deterministic ablation (``stochastic=False``: s0 = mu, no
 sampling). Data-parallel: ``torchrun --nproc_per_node N --no-python vpc-stack train ...``.
 
@@ -42,6 +44,7 @@ from typing import Any
 from .config import DEFAULT_PRESET, PRESETS, RANGES, VPCConfig, parse_overrides, range_problem
 from .errors import ConfigError, VPCError
 from .planning.protocol import PAPER_EPOCHS, PRECISIONS, Protocol
+from .training.loop import REINIT
 
 
 def add_subcommand(subparsers: Any, name: str, func: Callable[[argparse.Namespace], int],
@@ -73,6 +76,10 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
                         "RUN's config with this command's flags on top, e.g. --set memory_init=observed; the "
                         "changes go to OUT/branch.json")
+    p.add_argument("--reinit", metavar="PART", action="append", default=[], choices=list(REINIT),
+                   help="with --branch-from: start this part of the network from a fresh initialisation, "
+                        "its optimiser state dropped (repeatable), e.g. attention_head for a window whose "
+                        "place saturated")
     p.add_argument("--no-background-memory", action="store_true", help="ablation: no background memory")
     p.add_argument("--deterministic", action="store_true", help="ablation: deterministic intention (no sampling)")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where to train (default cpu)")
@@ -273,6 +280,7 @@ def run_train(args: argparse.Namespace) -> int:
             probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
             probe_every=getattr(args, "probe_every", 0) or 0,
             branch_from=args.branch_from,
+            reinit=args.reinit,
         )
     if result.start_epoch >= result.epochs:
         print(f"nothing to train: {result.run_dir} already has {result.start_epoch} epochs (--epochs is the "

@@ -30,7 +30,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import torch
 import torch.distributed as dist
@@ -277,11 +277,17 @@ def _check_run_dir(
     return ck
 
 
+#: The parts of the network a branch may re-initialise (``train(reinit=...)``): its output heads.
+REINIT = ("attention_head", "motor_head")
+
+
 def _branch(model: VPCNetwork, optimizer: torch.optim.Optimizer, ck: dict[str, Any], cfg: VPCConfig,
-            source: Path) -> list[str]:
+            source: Path, reinit: Sequence[str] = ()) -> list[str]:
     """Load the source run's weights and optimiser state into a branch with config ``cfg``; the
-    learning rates and weight decays are the branch's. Returns the config changes."""
+    learning rates and weight decays are the branch's; the submodules named in ``reinit`` keep
+    their fresh initialisation (:func:`_reinit`). Returns the config changes."""
     changes = VPCConfig.from_dict(ck["config"]).diff(cfg)
+    fresh_modules = {n: {k: v.clone() for k, v in getattr(model, n).state_dict().items()} for n in reinit}
     try:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
@@ -300,7 +306,31 @@ def _branch(model: VPCNetwork, optimizer: torch.optim.Optimizer, ck: dict[str, A
     for g in optimizer.param_groups:
         g["base_lr"], g["weight_decay"] = fresh[g["name"]]
         g["lr"] = g["base_lr"]
+    for name, state in fresh_modules.items():
+        _reinit(getattr(model, name), state, optimizer)
+        changes.append(f"{name}: re-initialised")
     return changes
+
+
+def _reinit(module: torch.nn.Module, state: dict[str, torch.Tensor], optimizer: torch.optim.Optimizer) -> None:
+    """Put ``module`` back to its initial ``state`` and drop its parameters' optimiser moments
+    (AdamW starts them afresh at the next step, as for a new parameter)."""
+    module.load_state_dict(state)
+    for p in module.parameters():
+        optimizer.state.pop(p, None)
+
+
+def check_reinit(names: Sequence[str], branch_from: str | Path | None) -> tuple[str, ...]:
+    """The submodule names a branch may re-initialise (:data:`REINIT`); one error naming the fix
+    for an unknown name or for a re-initialisation without a branch."""
+    names = tuple(names)
+    if names and branch_from is None:
+        raise RunDirError("--reinit re-initialises part of a branch: give --branch-from RUN (or drop --reinit)")
+    bad = [n for n in names if n not in REINIT]
+    if bad:
+        raise RunDirError(f"--reinit {', '.join(bad)}: not a part a branch can re-initialise; choose from "
+                          f"{', '.join(REINIT)}")
+    return names
 
 
 def train(
@@ -318,6 +348,7 @@ def train(
     probe: Callable[[VPCNetwork, int], dict[str, Any]] | None = None,
     probe_every: int = 0,
     branch_from: str | Path | None = None,
+    reinit: Sequence[str] = (),
 ) -> TrainResult:
     """Train (or resume training) a VPC network and write the run directory.
 
@@ -343,6 +374,8 @@ def train(
             (e.g. a recipe or ``memory_init`` change; not one that changes the parameters): a
             fine-tune whose history stays one line of epochs. ``RUN_DIR/branch.json`` names the
             source, its epoch and the config changes. Not with ``resume``.
+        reinit: with ``branch_from``, heads (:data:`REINIT`) that start the branch freshly
+            initialised, their optimiser moments dropped (e.g. a saturated attention head).
 
     Warns (RuntimeWarning): the dataset has episodes marked unsuccessful (they are trained on).
 
@@ -356,23 +389,21 @@ def train(
     cfg = config_for_data(config, ds)
     out = Path(out)
     source = None if branch_from is None else Path(branch_from)
+    reinit = check_reinit(reinit, branch_from)
     ck = _starting_checkpoint(out, source, cfg, ds.fingerprint, resume, epochs)
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
     layout_all = layout_start(model, ds, warm_start=ck is None, seed=seed, progress=progress and d.main, world=d.world)
     run = _Run(out, cfg, ds, model, model, make_optimizer(model, cfg), layout_all, d, dev, seed)
-    start = _restore(run, ck, source)
+    start = _restore(run, ck, source, reinit)
     if d.main:
         _write_start(run, source, start, progress)
     if d.world > 1:
         run.net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[dev.index] if dev.type == "cuda" else None)
     if d.main and progress:
-        err = model.motor_encoding.roundtrip_error().max().item()
-        print(f"training {cfg.preset} preset ({model.num_parameters():,} parameters) on {len(ds)} episodes x "
-              f"{ds.T} steps, batch {cfg.batch_size}, {d.world} process(es) on {dev}; motor round-trip error "
-              f"<= {err:.1e} of range", file=sys.stderr)
+        _announce(run)
     bar = tqdm(total=(epochs - start) * math.ceil(len(ds) / cfg.batch_size), disable=not (progress and d.main),
                unit="batch", dynamic_ncols=True)
     try:
@@ -382,6 +413,15 @@ def train(
         if d.world > 1 and dist.is_initialized():
             dist.barrier()
     return TrainResult(out, cfg, epochs, run.metrics, model, start)
+
+
+def _announce(run: _Run) -> None:
+    """Say on stderr what trains: the preset, its size, the data, the processes."""
+    model, cfg, ds = run.model, run.cfg, run.ds
+    err = model.motor_encoding.roundtrip_error().max().item()
+    print(f"training {cfg.preset} preset ({model.num_parameters():,} parameters) on {len(ds)} episodes x "
+          f"{ds.T} steps, batch {cfg.batch_size}, {run.d.world} process(es) on {run.dev}; motor round-trip error "
+          f"<= {err:.1e} of range", file=sys.stderr)
 
 
 @dataclass
@@ -475,13 +515,13 @@ def layout_start(model: VPCNetwork, ds: EpisodeSet, warm_start: bool, seed: int,
     return layout_all
 
 
-def _restore(run: _Run, ck: dict[str, Any] | None, source: Path | None) -> int:
-    """Load the checkpoint's weights and optimiser state (a branch's under its own rates) and
-    the committed metrics and probe rows; the epochs done."""
+def _restore(run: _Run, ck: dict[str, Any] | None, source: Path | None, reinit: Sequence[str] = ()) -> int:
+    """Load the checkpoint's weights and optimiser state (a branch's under its own rates, its
+    ``reinit`` parts fresh) and the committed metrics and probe rows; the epochs done."""
     if ck is None:
         return 0
     if source is not None:
-        run.changes = _branch(run.model, run.optimizer, ck, run.cfg, source)
+        run.changes = _branch(run.model, run.optimizer, ck, run.cfg, source, reinit)
     else:
         run.model.load_state_dict(ck["model"])
         run.optimizer.load_state_dict(ck["optimizer"])
