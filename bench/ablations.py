@@ -1,8 +1,11 @@
 """The paper's comparison, paired: the proposed model against its ablations on the same episodes.
 
-Each run plans every selected episode with the protocol it is meant for (its own
-:class:`vpc.Protocol` defaults, or ``--paper-protocol``: the paper's search, 500 epochs for a
-deterministic model). Per episode and run:
+Each run plans every selected episode with the protocol it is meant for: its own
+:class:`vpc.Protocol` defaults (``NAME=RUN``; for an amortised model the encoder's intention), or
+the paper's search (``NAME=RUN@paper``, :func:`vpc.paper_protocol`: 6 x 16 x 50, and 6 x 1 x 500
+without sampling for a deterministic model). One run may appear twice under two names, once per
+protocol. The episodes are planned ``--batch-episodes`` at a time (:func:`vpc.plan_batch`).
+Per episode and run:
 
 - ``dtw``: DTW of the planned joints to the demonstration (:func:`vpc.evaluation.plan_metrics`);
 - ``ssim``, ``psnr``: of the mental simulation to the recorded frames;
@@ -22,7 +25,8 @@ replacement, the same resample for both runs). ``--figure`` draws the paper's qu
 comparison: for a few episodes, the recorded frames and each run's mental simulation, row by row.
 
     MUJOCO_GL=egl python bench/ablations.py proposed=runs/A no_memory=runs/B deterministic=runs/C \\
-        --data data/test.h5 --episodes 45 --execute --json runs/ablations_test.json --figure docs/ablations.png
+        deterministic_er=runs/C@paper --data data/test.h5 --episodes 45 --execute \\
+        --json runs/ablations_test.json --figure docs/ablations.png
 """
 
 from __future__ import annotations
@@ -72,8 +76,29 @@ def paired_interval(a: np.ndarray, b: np.ndarray, resamples: int = 10_000, seed:
             "hi": float(np.percentile(means, 97.5))}
 
 
-def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: int) -> tuple[list[dict], dict]:
-    """Plan ``episodes`` with ``run``; per-episode rows and the plans (by episode)."""
+PROTOCOLS = ("default", "paper")
+
+
+def parse_runs(specs: list[str]) -> list[tuple[str, str, str]]:
+    """``NAME=RUN`` or ``NAME=RUN@paper`` -> (name, run directory, protocol); ValueError naming
+    the spec and the fix."""
+    out = []
+    for spec in specs:
+        name, eq, rest = spec.partition("=")
+        run, at, protocol = rest.partition("@")
+        protocol = protocol if at else "default"
+        if not eq or not name or not run or protocol not in PROTOCOLS:
+            raise ValueError(f"{spec!r}: each run is NAME=RUN or NAME=RUN@paper (the paper's search), "
+                             "e.g. proposed=runs/recipe_late_colour")
+        out.append((name, run, protocol))
+    if len({n for n, _, _ in out}) != len(out):
+        raise ValueError("run names must differ (a run planned two ways needs two names)")
+    return out
+
+
+def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: int,
+              batch: int) -> tuple[list[dict], dict]:
+    """Plan ``episodes`` with ``run``, ``batch`` at a time; per-episode rows and the plans (by episode)."""
     import vpc
     from executor.execution.reading import attention_vs_tcp
     from executor.evaluation.probe import colour_kept, plan_metrics as task_metrics
@@ -83,9 +108,13 @@ def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: i
     model = vpc.load(run, data=ds).model.eval()
     protocol = vpc.paper_protocol(model) if paper else None
     rows, plans = [], {}
-    for i in tqdm(episodes, desc=f"plan {name}", leave=False):
-        p = vpc.plan(model, ds.images[i], ds.joints[i], ds.images[i, -1], protocol, seed=seed)
-        plans[i] = p
+    for k in tqdm(range(0, len(episodes), batch), desc=f"plan {name}", unit="batch", leave=False):
+        chunk = episodes[k:k + batch]
+        out = vpc.plan_batch(model, [ds.images[i] for i in chunk], [ds.joints[i] for i in chunk],
+                             [ds.images[i, -1] for i in chunk], protocol, seed=seed)
+        plans.update(zip(chunk, out))
+    for i in episodes:
+        p = plans[i]
         frames = np.asarray(p.frames)
         task = task_metrics(p.joints, ds.blocks0[i], ds.goals[i])
         att = attention_vs_tcp(np.asarray(p.attention_px) + 0.5, p.joints)
@@ -178,11 +207,11 @@ def figure(plans: dict[str, dict], ds, episodes: list[int], path: str, columns: 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="+", metavar="NAME=RUN", help="the first is the reference (proposed)")
+    ap.add_argument("runs", nargs="+", metavar="NAME=RUN[@paper]",
+                    help="the first is the reference (proposed); @paper plans with the paper's search")
     ap.add_argument("--data", required=True, help="the split to evaluate on (.h5)")
     ap.add_argument("--episodes", type=int, default=45)
-    ap.add_argument("--paper-protocol", action="store_true",
-                    help="plan with vpc.paper_protocol (the paper's search) instead of each model's default")
+    ap.add_argument("--batch-episodes", type=int, default=15, help="episodes planned in one batch (default 15)")
     ap.add_argument("--execute", action="store_true", help="also execute the plans, grounded and raw")
     ap.add_argument("--figure", default=None, help="write the qualitative comparison here (.png)")
     ap.add_argument("--figure-episodes", default=None,
@@ -191,11 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    pairs = [s.split("=", 1) for s in a.runs]
-    if any(len(p) != 2 or not p[0] or not p[1] for p in pairs):
-        ap.error("each run is NAME=RUN_DIRECTORY, e.g. proposed=runs/recipe_shipped")
-    if len({n for n, _ in pairs}) != len(pairs):
-        ap.error("run names must differ")
+    try:
+        specs = parse_runs(a.runs)
+    except ValueError as e:
+        ap.error(str(e))
+    if a.batch_episodes < 1:
+        ap.error("--batch-episodes must be >= 1")
     import torch
 
     import vpc
@@ -207,8 +237,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"{a.data} stores no initial block poses; re-collect it with vpc-stack collect")
     episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
     results, plans, t0 = {}, {}, time.perf_counter()
-    for name, run in pairs:
-        results[name], plans[name] = plan_rows(name, run, ds, episodes, a.paper_protocol, a.seed)
+    for name, run, protocol in specs:
+        results[name], plans[name] = plan_rows(name, run, ds, episodes, protocol == "paper", a.seed,
+                                               a.batch_episodes)
         if a.execute:
             execute_rows(run, a.data, results[name], plans[name])
     s = summary(results)
@@ -219,8 +250,8 @@ def main(argv: list[str] | None = None) -> int:
         figure(plans, ds, shown, a.figure)
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"data": a.data, "episodes": episodes, "runs": dict(pairs),
-                       "protocol": "paper" if a.paper_protocol else "each model's default",
+            json.dump({"data": a.data, "episodes": episodes, "runs": {n: r for n, r, _ in specs},
+                       "protocols": {n: p for n, _, p in specs},
                        "rows": results, "summary": s}, f, indent=1)
     return 0
 

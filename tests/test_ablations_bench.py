@@ -51,3 +51,13 @@ def test_the_summary_pairs_every_run_with_the_first():
     assert "minus_p" not in s["p"]["dtw"]
     assert s["q"]["dtw"]["minus_p"]["mean"] == pytest.approx(1.25)
     assert "diff +1.25" in ablations.table(s)
+
+
+def test_runs_are_named_once_each_with_their_protocol():
+    assert ablations.parse_runs(["p=runs/a", "d=runs/c", "d_er=runs/c@paper"]) == [
+        ("p", "runs/a", "default"), ("d", "runs/c", "default"), ("d_er", "runs/c", "paper")]
+    for bad in (["runs/a"], ["=runs/a"], ["p="], ["p=runs/a@fast"]):
+        with pytest.raises(ValueError, match="NAME=RUN or NAME=RUN@paper"):
+            ablations.parse_runs(bad)
+    with pytest.raises(ValueError, match="names must differ"):
+        ablations.parse_runs(["p=runs/a", "p=runs/a@paper"])
