@@ -39,7 +39,11 @@ from the encoder's (or the prior's) intention, teacher-forced as in training:
 - ``peripheral_detail``: the vision loss of the frame upsampled from the periphery's own
   resolution (the image downsampled to the view size and back) over the loss of a constant grey
   frame: how much a periphery at the view resolution already explains, i.e. how little detail
-  is left for a glimpse to add.
+  is left for a glimpse to add;
+- ``place_v`` / ``place_at_border``: the window's vertical place p(a_v) = t_v / (1 - s) before
+  the size's scale (-1: the top border, 0: centred), and the share of steps at which either place
+  is beyond 0.99 in size, where a tanh place's gradient has vanished (a linear place beyond 1 has
+  left the image).
 
     MUJOCO_GL=egl python bench/attention.py runs/shipped [RUN ...] --data data/val.h5 --episodes 20 \
         [--figure docs/attention_window.png]
@@ -117,6 +121,10 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
         mask = ro.write_mask  # (K, T, 1, H, W): f_w(g_w), zero outside the window
         inside = _window_masks(px, cfg.image_size)
         gate = float((mask[:, :, 0].numpy() * inside).sum() / max(inside.sum(), 1))
+        # the place p(a) before the (1 - s) scale: at |p| -> 1 the window touches the border, where
+        # a tanh place's gradient vanishes (and a linear place leaves the image beyond 1)
+        al = ro.attention[:, k:].numpy()
+        place = al[..., 1:] / np.clip(1 - al[..., :1], 1e-6, None)
     att = [attention_vs_tcp(px[k, :, :2] + 0.5, joints[k]) for k in range(K)]
     a, c = float(np.mean([x["mean_px"] for x in att])), float(np.mean([x["centre_baseline_mean_px"] for x in att]))
     tcp = np.stack([tcp_pixels(j) for j in joints])[:, k:]
@@ -134,6 +142,7 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
             "window_step_px": window_step, "tcp_step_px": tcp_step, "pursuit": pursuit,
             "tcp_inside": inside, "tcp_inside_centred": inside_centred, "moving_centroid_px": to_centroid,
             "moving_centroid_centre_px": centre_to_centroid, "peripheral_detail": detail,
+            "place_v": float(place[..., 1].mean()), "place_at_border": float((np.abs(place) > 0.99).any(-1).mean()),
             "_windows": px, "_tcp": tcp}
 
 
