@@ -121,10 +121,7 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
         mask = ro.write_mask  # (K, T, 1, H, W): f_w(g_w), zero outside the window
         inside = _window_masks(px, cfg.image_size)
         gate = float((mask[:, :, 0].numpy() * inside).sum() / max(inside.sum(), 1))
-        # the place p(a) before the (1 - s) scale: at |p| -> 1 the window touches the border, where
-        # a tanh place's gradient vanishes (and a linear place leaves the image beyond 1)
-        al = ro.attention[:, k:].numpy()
-        place = al[..., 1:] / np.clip(1 - al[..., :1], 1e-6, None)
+        place = places(ro.attention[:, k:].numpy())
     att = [attention_vs_tcp(px[k, :, :2] + 0.5, joints[k]) for k in range(K)]
     a, c = float(np.mean([x["mean_px"] for x in att])), float(np.mean([x["centre_baseline_mean_px"] for x in att]))
     tcp = np.stack([tcp_pixels(j) for j in joints])[:, k:]
@@ -144,6 +141,13 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
             "moving_centroid_centre_px": centre_to_centroid, "peripheral_detail": detail,
             "place_v": float(place[..., 1].mean()), "place_at_border": float((np.abs(place) > 0.99).any(-1).mean()),
             "_windows": px, "_tcp": tcp}
+
+
+def places(alpha: np.ndarray) -> np.ndarray:
+    """The window's place p(a) = t / (1 - s) before the size's scale, ``(..., 2)`` (horizontal,
+    vertical), from alpha = (s, t_x, t_y) ``(..., 3)``: at |p| = 1 the window touches the border,
+    where a tanh place's gradient has vanished; a linear place beyond 1 has left the image."""
+    return alpha[..., 1:] / np.clip(1 - alpha[..., :1], 1e-6, None)
 
 
 def moving_centroids(moving: np.ndarray, least: int = 20) -> tuple[np.ndarray, np.ndarray]:

@@ -43,3 +43,12 @@ def test_moving_centroids_are_the_moving_pixels_mean_and_few_pixels_are_not_coun
     moving[0, 1, 0, 0] = True
     centroid, seen = attention.moving_centroids(moving, least=10)
     assert centroid[0, 0] == pytest.approx([12.0, 4.0]) and seen.tolist() == [[True, False]]
+
+
+def test_the_place_undoes_the_size_scale_and_reaches_one_at_the_border():
+    s = np.array([0.5, 0.25, 0.8])
+    alpha = np.stack([s, (1 - s) * np.array([0.0, 1.0, -0.3]), (1 - s) * np.array([-1.0, 0.5, 2.0])], -1)
+    p = attention.places(alpha)
+    np.testing.assert_allclose(p, [[0.0, -1.0], [1.0, 0.5], [-0.3, 2.0]])
+    assert ((np.abs(p) > 0.99).any(-1) == [True, True, True]).all()
+    assert not (np.abs(attention.places(np.array([0.5, 0.1, -0.2]))) > 0.99).any()
