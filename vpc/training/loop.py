@@ -320,7 +320,7 @@ def _reinit(module: torch.nn.Module, state: dict[str, torch.Tensor], optimizer: 
         optimizer.state.pop(p, None)
 
 
-def check_reinit(names: Sequence[str], branch_from: str | Path | None) -> tuple[str, ...]:
+def _check_reinit(names: Sequence[str], branch_from: str | Path | None) -> tuple[str, ...]:
     """The submodule names a branch may re-initialise (:data:`REINIT`); one error naming the fix
     for an unknown name or for a re-initialisation without a branch."""
     names = tuple(names)
@@ -389,7 +389,7 @@ def train(
     cfg = config_for_data(config, ds)
     out = Path(out)
     source = None if branch_from is None else Path(branch_from)
-    reinit = check_reinit(reinit, branch_from)
+    reinit = _check_reinit(reinit, branch_from)
     ck = _starting_checkpoint(out, source, cfg, ds.fingerprint, resume, epochs)
 
     torch.manual_seed(seed)
