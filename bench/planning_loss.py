@@ -218,13 +218,14 @@ def oracle_terms(ro, images, joints, model, Tg: int) -> dict:
 
     import vpc
     from vpc.model.pixel_weight import colour_weights
+    from vpc.planning.problem import prediction_steps
 
     rec = vpc.frames_to_tensor(images)[None, Tg:]  # (1, T - Tg, 3, H, W)
     n = min(rec.shape[1], ro.frame.shape[1] - Tg)
-    rec = rec[:, :n]
-    err = (ro.frame[:, Tg:Tg + n] - rec) ** 2 + (ro.peripheral[:, Tg:Tg + n] - rec) ** 2
-    ramp = colour_weights(rec.flatten(0, 1), 1.0).reshape(1, n, 1, *rec.shape[-2:]) - 1
-    plan = model.decode_motor(ro.motor_logp[:, Tg:Tg + n].exp())
+    rec, sub = rec[:, :n], prediction_steps(ro, Tg, Tg + n)
+    err = vpc.VPCNetwork.pixel_errors(sub, rec)
+    ramp = colour_weights(rec, 1.0) - 1
+    plan = model.decode_motor(sub.motor_logp.exp())
     dq = plan - torch.as_tensor(joints[Tg:Tg + n], dtype=plan.dtype)[None]
     return {"oracle_frames": err.sum((1, 2, 3, 4)), "oracle_frames_blocks": (ramp * err).sum((1, 2, 3, 4)),
             "oracle_motor": (dq ** 2).mean((1, 2))}
