@@ -23,6 +23,8 @@ The summary gives mean and standard deviation per run, and for every run after t
 paired difference to the first with a bootstrap 95 % interval (episodes resampled with
 replacement, the same resample for both runs). ``--figure`` draws the paper's qualitative
 comparison: for a few episodes, the recorded frames and each run's mental simulation, row by row.
+``--json`` is written after every run; ``--reuse`` takes the rows of the runs it already holds, so
+an interrupted report (the paper's search takes most of an hour) goes on where it stopped.
 
     MUJOCO_GL=egl python bench/ablations.py proposed=runs/A no_memory=runs/B deterministic=runs/C \\
         deterministic_er=runs/C@paper --data data/test.h5 --episodes 45 --execute \\
@@ -177,6 +179,31 @@ def table(s: dict) -> str:
     return "\n".join(lines)
 
 
+def save(path: str, data: str, episodes: list[int], seed: int, specs: list[tuple[str, str, str]],
+         results: dict[str, list[dict]]) -> None:
+    """Write the rows and the summary of the runs measured so far to ``path``, atomically."""
+    measured = [s for s in specs if s[0] in results]
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump({"data": data, "episodes": episodes, "seed": seed,
+                   "runs": {n: r for n, r, _ in measured}, "protocols": {n: p for n, _, p in measured},
+                   "rows": results, "summary": summary(results)}, f, indent=1)
+    os.replace(tmp, path)
+
+
+def reusable(path: str, data: str, episodes: list[int], seed: int, execute: bool) -> dict:
+    """The runs of an earlier report at ``path`` that this one may reuse: name -> ((run, protocol),
+    rows), for the same data, episodes and seed, and executed where ``execute`` asks for it."""
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        old = json.load(f)
+    if old.get("data") != data or old.get("episodes") != episodes or old.get("seed", 0) != seed:
+        return {}
+    return {n: ((old["runs"][n], old["protocols"][n]), rows) for n, rows in old["rows"].items()
+            if not execute or all("success_raw" in r for r in rows)}
+
+
 def figure(plans: dict[str, dict], ds, episodes: list[int], path: str, columns: int = 8) -> None:
     """The paper's qualitative comparison: per episode, the recorded frames, then each run's
     mental simulation, one row each, at ``columns`` steps."""
@@ -218,7 +245,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated episodes for the figure (default: the first three selected)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="write the rows and the summary here, after every run")
+    ap.add_argument("--reuse", action="store_true",
+                    help="take the rows of the runs --json already holds (same name, run, protocol, "
+                         "data, episodes, seed) instead of planning them again")
     a = ap.parse_args(argv)
     try:
         specs = parse_runs(a.runs)
@@ -236,23 +266,31 @@ def main(argv: list[str] | None = None) -> int:
     if len(ds.blocks0) != len(ds):
         ap.error(f"{a.data} stores no initial block poses; re-collect it with vpc-stack collect")
     episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
+    if a.reuse and not a.json:
+        ap.error("--reuse reads the rows of --json; give --json")
+    shown = ([int(x) for x in a.figure_episodes.split(",")] if a.figure_episodes else episodes[:3])
+    done = reusable(a.json, a.data, episodes, a.seed, a.execute) if a.reuse else {}
     results, plans, t0 = {}, {}, time.perf_counter()
     for name, run, protocol in specs:
+        if done.get(name, (None,))[0] == (run, protocol):
+            results[name] = done[name][1]
+            if a.figure:  # the frames are not stored: re-plan the figure's episodes only
+                _, plans[name] = plan_rows(name, run, ds, shown, protocol == "paper", a.seed, a.batch_episodes)
+            print(f"{name}: rows reused from {a.json}")
+            continue
         results[name], plans[name] = plan_rows(name, run, ds, episodes, protocol == "paper", a.seed,
                                                a.batch_episodes)
         if a.execute:
             execute_rows(run, a.data, results[name], plans[name])
+        if a.json:  # after every run, so that a long report interrupted keeps what it measured
+            save(a.json, a.data, episodes, a.seed, specs, results)
     s = summary(results)
     print(table(s))
     print(f"({len(episodes)} episodes of {a.data}, {time.perf_counter() - t0:.0f} s)")
     if a.figure:
-        shown = ([int(x) for x in a.figure_episodes.split(",")] if a.figure_episodes else episodes[:3])
         figure(plans, ds, shown, a.figure)
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump({"data": a.data, "episodes": episodes, "runs": {n: r for n, r, _ in specs},
-                       "protocols": {n: p for n, _, p in specs},
-                       "rows": results, "summary": s}, f, indent=1)
+        save(a.json, a.data, episodes, a.seed, specs, results)
     return 0
 
 

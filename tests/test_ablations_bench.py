@@ -61,3 +61,19 @@ def test_runs_are_named_once_each_with_their_protocol():
             ablations.parse_runs(bad)
     with pytest.raises(ValueError, match="names must differ"):
         ablations.parse_runs(["p=runs/a", "p=runs/a@paper"])
+
+
+def test_an_interrupted_report_is_reused_only_for_the_same_runs_episodes_and_execution(tmp_path):
+    path = str(tmp_path / "report.json")
+    specs = [("p", "runs/a", "default"), ("d_er", "runs/c", "paper")]
+    rows = {"p": [{"episode": 0, "dtw": 1.0, "success_raw": 1.0}]}  # d_er not measured yet
+    ablations.save(path, "data/test.h5", [0], 0, specs, rows)
+    assert not (tmp_path / "report.json.tmp").exists()
+    got = ablations.reusable(path, "data/test.h5", [0], 0, execute=True)
+    assert got == {"p": (("runs/a", "default"), rows["p"])}
+    assert ablations.reusable(path, "data/test.h5", [0, 1], 0, execute=False) == {}  # other episodes
+    assert ablations.reusable(path, "data/val.h5", [0], 0, execute=False) == {}  # other split
+    assert ablations.reusable(path, "data/test.h5", [0], 1, execute=False) == {}  # other seed
+    ablations.save(path, "data/test.h5", [0], 0, specs, {"p": [{"episode": 0, "dtw": 1.0}]})
+    assert ablations.reusable(path, "data/test.h5", [0], 0, execute=True) == {}  # not executed
+    assert ablations.reusable(str(tmp_path / "none.json"), "data/test.h5", [0], 0, execute=False) == {}
