@@ -131,7 +131,8 @@ def plan_rows(name: str, run: str, ds, episodes: list[int], paper: bool, seed: i
 
 
 def execute_rows(run: str, data: str, rows: list[dict], plans: dict) -> None:
-    """Add executed success, grounded and raw, of the same plans to ``rows``."""
+    """Add executed success, grounded and raw, of the same plans to ``rows``, and the executor's
+    reason for each verdict."""
     from executor.evaluation.evaluate import execute_episodes
 
     out = execute_episodes(run, data, [r["episode"] for r in rows], grounds=(True, False), plans=plans)
@@ -140,6 +141,7 @@ def execute_rows(run: str, data: str, rows: list[dict], plans: dict) -> None:
         by_ep = {r["episode"]: r for r in res["rows"]}
         for r in rows:
             r[key] = float(by_ep[r["episode"]]["success"])
+            r[key.replace("success", "reason")] = by_ep[r["episode"]]["reason"]
 
 
 def summary(results: dict[str, list[dict]]) -> dict:
