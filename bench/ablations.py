@@ -23,8 +23,9 @@ The summary gives mean and standard deviation per run, and for every run after t
 paired difference to the first with a bootstrap 95 % interval (episodes resampled with
 replacement, the same resample for both runs). ``--figure`` draws the paper's qualitative
 comparison: for a few episodes, the recorded frames and each run's mental simulation, row by row.
-``--json`` is written after every run; ``--reuse`` takes the rows of the runs it already holds, so
-an interrupted report (the paper's search takes most of an hour) goes on where it stopped.
+``--json`` is written after every batch; ``--reuse`` takes the rows it already holds (per run and
+episode), so an interrupted report (the paper's search takes most of an hour) goes on where it
+stopped, and a report can grow by runs or episodes.
 
     MUJOCO_GL=egl python bench/ablations.py proposed=runs/A no_memory=runs/B deterministic=runs/C \\
         deterministic_er=runs/C@paper --data data/test.h5 --episodes 45 --execute \\
@@ -145,8 +146,10 @@ def execute_rows(run: str, data: str, rows: list[dict], plans: dict) -> None:
 
 
 def summary(results: dict[str, list[dict]]) -> dict:
-    """Per run: mean and std of each metric; after the first run: the paired difference to it."""
+    """Per run: mean and std of each metric; after the first run: the paired difference to it,
+    over the episodes both have (rows are paired by their ``episode``)."""
     names = list(results)
+    base = {r["episode"]: r for r in results[names[0]]} if names else {}
     out: dict = {}
     for n in names:
         out[n] = {}
@@ -155,8 +158,8 @@ def summary(results: dict[str, list[dict]]) -> dict:
             if np.isfinite(v).any():
                 out[n][m] = {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v))}
                 if n != names[0]:
-                    base = np.array([r.get(m, math.nan) for r in results[names[0]]], float)
-                    out[n][m]["minus_" + names[0]] = paired_interval(base, v)
+                    ref = np.array([base.get(r["episode"], {}).get(m, math.nan) for r in results[n]], float)
+                    out[n][m]["minus_" + names[0]] = paired_interval(ref, v)
     return out
 
 
@@ -193,17 +196,18 @@ def save(path: str, data: str, episodes: list[int], seed: int, specs: list[tuple
     os.replace(tmp, path)
 
 
-def reusable(path: str, data: str, episodes: list[int], seed: int, execute: bool) -> dict:
-    """The runs of an earlier report at ``path`` that this one may reuse: name -> ((run, protocol),
-    rows), for the same data, episodes and seed, and executed where ``execute`` asks for it."""
+def reusable(path: str, data: str, seed: int, execute: bool) -> dict[str, tuple[tuple[str, str], dict]]:
+    """The rows of an earlier report at ``path`` that this one may reuse: name -> ((run, protocol),
+    {episode: row}), for the same data and seed, only rows executed where ``execute`` asks for it."""
     if not os.path.exists(path):
         return {}
     with open(path) as f:
         old = json.load(f)
-    if old.get("data") != data or old.get("episodes") != episodes or old.get("seed", 0) != seed:
+    if old.get("data") != data or old.get("seed", 0) != seed:
         return {}
-    return {n: ((old["runs"][n], old["protocols"][n]), rows) for n, rows in old["rows"].items()
-            if not execute or all("success_raw" in r for r in rows)}
+    return {n: ((old["runs"][n], old["protocols"][n]),
+                {r["episode"]: r for r in rows if not execute or "success_raw" in r})
+            for n, rows in old["rows"].items()}
 
 
 def figure(plans: dict[str, dict], ds, episodes: list[int], path: str, columns: int = 8) -> None:
@@ -247,10 +251,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated episodes for the figure (default: the first three selected)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None, help="write the rows and the summary here, after every run")
+    ap.add_argument("--json", default=None, help="write the rows and the summary here, after every batch")
     ap.add_argument("--reuse", action="store_true",
-                    help="take the rows of the runs --json already holds (same name, run, protocol, "
-                         "data, episodes, seed) instead of planning them again")
+                    help="take the rows --json already holds (same name, run, protocol, data, seed; "
+                         "per episode) instead of planning them again")
     a = ap.parse_args(argv)
     try:
         specs = parse_runs(a.runs)
@@ -271,21 +275,28 @@ def main(argv: list[str] | None = None) -> int:
     if a.reuse and not a.json:
         ap.error("--reuse reads the rows of --json; give --json")
     shown = ([int(x) for x in a.figure_episodes.split(",")] if a.figure_episodes else episodes[:3])
-    done = reusable(a.json, a.data, episodes, a.seed, a.execute) if a.reuse else {}
+    done = reusable(a.json, a.data, a.seed, a.execute) if a.reuse else {}
     results, plans, t0 = {}, {}, time.perf_counter()
     for name, run, protocol in specs:
-        if done.get(name, (None,))[0] == (run, protocol):
-            results[name] = done[name][1]
-            if a.figure:  # the frames are not stored: re-plan the figure's episodes only
-                _, plans[name] = plan_rows(name, run, ds, shown, protocol == "paper", a.seed, a.batch_episodes)
-            print(f"{name}: rows reused from {a.json}")
-            continue
-        results[name], plans[name] = plan_rows(name, run, ds, episodes, protocol == "paper", a.seed,
-                                               a.batch_episodes)
-        if a.execute:
-            execute_rows(run, a.data, results[name], plans[name])
-        if a.json:  # after every run, so that a long report interrupted keeps what it measured
-            save(a.json, a.data, episodes, a.seed, specs, results)
+        old = done[name][1] if done.get(name, (None,))[0] == (run, protocol) else {}
+        todo = [i for i in episodes if i not in old]
+        if old:
+            print(f"{name}: {len(episodes) - len(todo)} episodes' rows reused from {a.json}")
+        new, plans[name] = {}, {}
+        for k in range(0, len(todo), a.batch_episodes):  # saved after every batch
+            rows, chunk_plans = plan_rows(name, run, ds, todo[k:k + a.batch_episodes], protocol == "paper",
+                                          a.seed, a.batch_episodes)
+            if a.execute:
+                execute_rows(run, a.data, rows, chunk_plans)
+            new.update((r["episode"], r) for r in rows)
+            plans[name].update(chunk_plans)
+            results[name] = [old.get(i) or new[i] for i in episodes if i in old or i in new]
+            if a.json:  # a long report interrupted keeps what it measured
+                save(a.json, a.data, episodes, a.seed, specs, results)
+        results[name] = [old.get(i) or new[i] for i in episodes]
+        missing = [i for i in shown if i not in plans[name]] if a.figure else []
+        if missing:  # the frames are not stored: re-plan the figure's reused episodes
+            plans[name].update(plan_rows(name, run, ds, missing, protocol == "paper", a.seed, a.batch_episodes)[1])
     s = summary(results)
     print(table(s))
     print(f"({len(episodes)} episodes of {a.data}, {time.perf_counter() - t0:.0f} s)")

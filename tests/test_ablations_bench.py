@@ -46,7 +46,8 @@ def test_paired_interval_covers_the_true_difference_and_excludes_zero_for_a_clea
 
 
 def test_the_summary_pairs_every_run_with_the_first():
-    rows = {"p": [{"dtw": 1.0}, {"dtw": 2.0}], "q": [{"dtw": 2.0}, {"dtw": 3.5}]}
+    rows = {"p": [{"episode": 0, "dtw": 1.0}, {"episode": 1, "dtw": 2.0}],
+            "q": [{"episode": 0, "dtw": 2.0}, {"episode": 1, "dtw": 3.5}]}
     s = ablations.summary(rows)
     assert "minus_p" not in s["p"]["dtw"]
     assert s["q"]["dtw"]["minus_p"]["mean"] == pytest.approx(1.25)
@@ -63,17 +64,23 @@ def test_runs_are_named_once_each_with_their_protocol():
         ablations.parse_runs(["p=runs/a", "p=runs/a@paper"])
 
 
-def test_an_interrupted_report_is_reused_only_for_the_same_runs_episodes_and_execution(tmp_path):
+def test_the_summary_pairs_rows_by_episode_not_by_position():
+    rows = {"p": [{"episode": 0, "dtw": 1.0}, {"episode": 1, "dtw": 2.0}, {"episode": 2, "dtw": 5.0}],
+            "q": [{"episode": 2, "dtw": 6.0}, {"episode": 0, "dtw": 1.5}]}  # a subset, in another order
+    d = ablations.summary(rows)["q"]["dtw"]["minus_p"]
+    assert d["n"] == 2 and d["mean"] == pytest.approx(0.75)
+
+
+def test_an_interrupted_report_is_reused_per_episode_for_the_same_data_seed_and_execution(tmp_path):
     path = str(tmp_path / "report.json")
     specs = [("p", "runs/a", "default"), ("d_er", "runs/c", "paper")]
-    rows = {"p": [{"episode": 0, "dtw": 1.0, "success_raw": 1.0}]}  # d_er not measured yet
-    ablations.save(path, "data/test.h5", [0], 0, specs, rows)
+    rows = {"p": [{"episode": 0, "dtw": 1.0, "success_raw": 1.0}, {"episode": 3, "dtw": 2.0}]}
+    ablations.save(path, "data/test.h5", [0, 3, 5], 0, specs, rows)  # d_er not measured yet
     assert not (tmp_path / "report.json.tmp").exists()
-    got = ablations.reusable(path, "data/test.h5", [0], 0, execute=True)
-    assert got == {"p": (("runs/a", "default"), rows["p"])}
-    assert ablations.reusable(path, "data/test.h5", [0, 1], 0, execute=False) == {}  # other episodes
-    assert ablations.reusable(path, "data/val.h5", [0], 0, execute=False) == {}  # other split
-    assert ablations.reusable(path, "data/test.h5", [0], 1, execute=False) == {}  # other seed
-    ablations.save(path, "data/test.h5", [0], 0, specs, {"p": [{"episode": 0, "dtw": 1.0}]})
-    assert ablations.reusable(path, "data/test.h5", [0], 0, execute=True) == {}  # not executed
-    assert ablations.reusable(str(tmp_path / "none.json"), "data/test.h5", [0], 0, execute=False) == {}
+    got = ablations.reusable(path, "data/test.h5", 0, execute=False)
+    assert got == {"p": (("runs/a", "default"), {0: rows["p"][0], 3: rows["p"][1]})}
+    executed = ablations.reusable(path, "data/test.h5", 0, execute=True)
+    assert list(executed["p"][1]) == [0]  # episode 3 was not executed: it is planned again
+    assert ablations.reusable(path, "data/val.h5", 0, execute=False) == {}  # other split
+    assert ablations.reusable(path, "data/test.h5", 1, execute=False) == {}  # other seed
+    assert ablations.reusable(str(tmp_path / "none.json"), "data/test.h5", 0, execute=False) == {}
