@@ -243,7 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", metavar="NAME=RUN[@paper]",
                     help="the first is the reference (proposed); @paper plans with the paper's search")
     ap.add_argument("--data", required=True, help="the split to evaluate on (.h5)")
-    ap.add_argument("--episodes", type=int, default=45)
+    ap.add_argument("--episodes", type=int, default=45, help="how many, taken round-robin over the goals")
+    ap.add_argument("--episode-ids", default=None,
+                    help="comma-separated episode indices instead of --episodes (e.g. one shard of a report)")
     ap.add_argument("--batch-episodes", type=int, default=15, help="episodes planned in one batch (default 15)")
     ap.add_argument("--execute", action="store_true", help="also execute the plans, grounded and raw")
     ap.add_argument("--figure", default=None, help="write the qualitative comparison here (.png)")
@@ -271,7 +273,15 @@ def main(argv: list[str] | None = None) -> int:
     ds = vpc.read_dataset(a.data)
     if len(ds.blocks0) != len(ds):
         ap.error(f"{a.data} stores no initial block poses; re-collect it with vpc-stack collect")
-    episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
+    if a.episode_ids:
+        try:
+            episodes = sorted({int(x) for x in a.episode_ids.split(",")})
+        except ValueError:
+            ap.error(f"--episode-ids {a.episode_ids!r}: give comma-separated integers, e.g. 0,3,7")
+        if not all(0 <= i < len(ds) for i in episodes):
+            ap.error(f"--episode-ids: {a.data} has episodes 0-{len(ds) - 1}")
+    else:
+        episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
     if a.reuse and not a.json:
         ap.error("--reuse reads the rows of --json; give --json")
     shown = ([int(x) for x in a.figure_episodes.split(",")] if a.figure_episodes else episodes[:3])
