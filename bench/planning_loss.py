@@ -89,6 +89,12 @@ CANDIDATES: dict[str, dict[str, float]] = {
                                      "goal_colour": 20, "kl": 1e-5, "kl_to_start": 10},
     "colour 20 + encoder prior 100": {"prefix_vision": 1, "prefix_colour": 20, "prefix_motor": 1, "goal_vision": 1,
                                       "goal_colour": 20, "kl": 1e-5, "kl_to_start": 100},
+    # oracles, not planning losses: the demonstration's own frames and joints after the prefix,
+    # which no planner has; their argmin tests what error regression on a window that slides
+    # with the execution (the frames it observes, here all of them) could select
+    "oracle: recorded frames": {"oracle_frames": 1},
+    "oracle: recorded frames, block pixels": {"oracle_frames_blocks": 1},
+    "oracle: recorded joints": {"oracle_motor": 1},
 }
 
 ERRORS = ("grasp_xy_cm", "release_xy_cm", "order_wrong")
