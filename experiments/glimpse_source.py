@@ -16,6 +16,11 @@ pixels (the arm and the carried cube), and at the image centre. In each window, 
 If the ratio TCP / moving centroid is higher for the second than for the first, a finer source
 shifts the glimpse's gain toward the hand. That is the argument for the lever, not a result.
 
+Second table: the distance to the TCP of the moving pixels' centroid (changed since the first
+frame), of the centroid of the step change (pixels weighted by sum_c |x_t - x_{t-1}| where it
+exceeds 0.3), and of the image centre: would a term weighted by the step change pull a window
+nearer the hand than the moving pixels do?
+
     MUJOCO_GL=egl python experiments/glimpse_source.py --data data/val.h5 --episodes 10
 """
 
@@ -39,6 +44,18 @@ def window_mean(err: np.ndarray, centre: np.ndarray, half: float) -> float:
     r = np.arange(size) + 0.5
     inside = (np.abs(r[None, :] - centre[0]) <= half) & (np.abs(r[:, None] - centre[1]) <= half)
     return float(err[inside].mean()) if inside.any() else float("nan")
+
+
+def best_window(weight: np.ndarray, half: float) -> np.ndarray:
+    """The centre (u, v) of the square window of ``half`` px (rounded) that covers the most of
+    ``weight`` (H, W), windows clipped to the image."""
+    k = int(round(half))
+    c = np.pad(np.cumsum(np.cumsum(weight, 0), 1), ((1, 0), (1, 0)))
+    size = weight.shape[0]
+    lo, hi = np.clip(np.arange(size) - k, 0, size), np.clip(np.arange(size) + k + 1, 0, size)
+    box = c[hi][:, hi] - c[lo][:, hi] - c[hi][:, lo] + c[lo][:, lo]  # (v, u)
+    v, u = np.unravel_index(np.argmax(box), box.shape)
+    return np.array([u + 0.5, v + 0.5])
 
 
 def main() -> int:
@@ -74,11 +91,23 @@ def main() -> int:
         periphery = ((x64 - upsample(downsample(x64, 2), 64)) ** 2).sum(1).numpy()
         finer = ((x128 - upsample(x64, 128)) ** 2).sum(1).numpy()
         moving = (x64 - x64[:1]).abs().sum(1).numpy() > 0.3
+        change = np.concatenate([np.zeros((1, 64, 64)), (x64[1:] - x64[:-1]).abs().sum(1).numpy()])
         tcp = tcp_pixels(lo["joints"])
+        grid = np.stack(np.meshgrid(np.arange(64) + 0.5, np.arange(64) + 0.5), -1)  # (v, u) -> (u, v)
         for t in range(a.prefix, len(x64)):
             if not moving[t].any():
                 continue
             vv, uu = np.nonzero(moving[t])
+            w = change[t] * (change[t] > 0.3)
+            if w.sum() > 0:
+                c_change = (grid * w[..., None]).sum((0, 1)) / w.sum()
+                sums.setdefault("to tcp|moving centroid", []).append(
+                    float(np.hypot(uu.mean() + 0.5 - tcp[t, 0], vv.mean() + 0.5 - tcp[t, 1])))
+                sums.setdefault("to tcp|step-change centroid", []).append(float(np.linalg.norm(c_change - tcp[t])))
+                sums.setdefault("to tcp|image centre", []).append(float(np.linalg.norm(32.0 - tcp[t])))
+                for name, m in (("window covering most moving pixels", moving[t].astype(float)),
+                                ("window covering most step change", w)):
+                    sums.setdefault("to tcp|" + name, []).append(float(np.linalg.norm(best_window(m, a.half) - tcp[t])))
             centres = {"tcp": tcp[t], "moving centroid": np.array([uu.mean() + 0.5, vv.mean() + 0.5]),
                        "image centre": np.array([32.0, 32.0])}
             moving_hi = np.repeat(np.repeat(moving[t], 2, 0), 2, 1)
@@ -98,7 +127,13 @@ def main() -> int:
     for kind in kinds:
         print(f"{kind}: TCP / moving centroid {mean['tcp|' + kind] / mean['moving centroid|' + kind]:.2f}, "
               f"TCP / image centre {mean['tcp|' + kind] / mean['image centre|' + kind]:.2f}")
-    print(f"({len(meta)} episodes, {len(sums['tcp|finer'])} steps)")
+    print("\ncentre | distance to the TCP (px)")
+    print("--- | ---")
+    for name in ("moving centroid", "step-change centroid", "window covering most moving pixels",
+                 "window covering most step change", "image centre"):
+        print(f"{name} | {mean['to tcp|' + name]:.1f}")
+    print(f"({len(meta)} episodes, {len(sums['tcp|finer'])} steps; "
+          f"{len(sums['to tcp|image centre'])} with a step change)")
     return 0
 
 
