@@ -90,13 +90,13 @@ def test_the_shipped_checkpoint_loads_to_the_same_network_as_its_stored_weights(
     """vpc.load (through the migration) against the stored config and weights read directly:
     the migration drops role_cues='goal', adds the periphery the run had (the view's size), the
     colour weight's start it had (the first epoch), its warm start on unpermuted frames and
-    windows up to the whole image placed through a tanh and no central term, changes nothing else, and both networks give the same outputs on a fixed input."""
+    windows up to the whole image placed through a tanh, no central term and no change weight, changes nothing else, and both networks give the same outputs on a fixed input."""
     raw = torch.load(ROOT / "runs/shipped/checkpoint.pt", map_location="cpu", weights_only=True)
     assert raw["format_version"] == 1 and raw["config"]["role_cues"] == "goal"
     loaded = vpc.load(ROOT / "runs/shipped")
     stored = {**{k: v for k, v in raw["config"].items() if k != "role_cues"},
               "periphery_factor": 1, "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
-              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0}
+              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0, "vision_change_weight": 0.0}
     assert loaded.config.to_dict() == stored
     direct = vpc.VPCNetwork(VPCConfig.from_dict(stored))
     direct.load_state_dict(raw["model"])
@@ -131,10 +131,12 @@ def test_a_config_written_by_format_1_migrates_to_an_equal_config():
     # vision_colour_after_epochs (format 4) 0, the weight from the first epoch as it trained, and
     # layout_pretrain_permute (format 5) False, the warm start on the frames as recorded, and
     # max_zoom (format 6) 1, windows up to the whole image, attention_place (format 7) tanh,
-    # and central_weight (format 8) 0, no term for the central image
+    # central_weight (format 8) 0, no term for the central image, and vision_change_weight
+    # (format 9) 0, moving and still block pixels alike
     assert cfg.to_dict() == {**{k: v for k, v in d.items() if k != "role_cues"}, "periphery_factor": 1,
                              "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
-                             "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0}
+                             "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0,
+                             "vision_change_weight": 0.0}
     assert read_config_file(config_file_dict(cfg), "new") == cfg  # the current format round-trips
 
 
@@ -190,8 +192,8 @@ def test_an_export_writes_the_current_format(tmp_path):
 
 def test_unknown_versions_and_incomplete_configs_are_named():
     d = VPCConfig.from_preset("tiny").to_dict()
-    with pytest.raises(UnmigratableRunError, match="runs/x: format version 9.*newer version"):
-        upgrade_config(d, 9, "runs/x")
+    with pytest.raises(UnmigratableRunError, match=f"runs/x: format version {FORMAT_VERSION + 1}.*newer version"):
+        upgrade_config(d, FORMAT_VERSION + 1, "runs/x")
     with pytest.raises(UnmigratableRunError, match="runs/x: format version 0.*damaged"):
         upgrade_checkpoint({"format_version": 0, "config": d}, "runs/x")
     with pytest.raises(ConfigError, match="missing config field.*lr.*migrate.upgrade_config"):

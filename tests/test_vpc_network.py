@@ -150,6 +150,36 @@ def test_the_colour_weight_counts_the_block_pixels_more_and_reports_the_plain_vi
     assert torch.allclose(c.loss, a.loss)
 
 
+def test_the_change_weight_counts_the_block_pixels_that_moved_since_the_last_step():
+    """vision_change_weight: a red pixel that was beige a step before weighs 1 + lambda_d, a red
+    pixel that stayed, a grey pixel that changed and every pixel of the first frame weigh 1; the
+    objective grows by exactly that excess on the changed block pixels, L_v reported unweighted."""
+    from vpc.model.pixel_weight import change_weights
+
+    red, beige, grey = torch.tensor([1.0, -1.0, -1.0]), torch.tensor([0.7, 0.5, 0.2]), torch.tensor([0.0, 0.0, 0.0])
+    seq = torch.stack([torch.stack([beige, red, beige]), torch.stack([red, red, grey])])  # (T=2, 3 px, C)
+    w = change_weights(seq.permute(0, 2, 1).reshape(1, 2, 3, 1, 3), 10.0).reshape(2, 3)
+    assert w.flatten().tolist() == pytest.approx([1, 1, 1, 11, 1, 1])
+    with pytest.raises(ValueError, match="change weight must be >= 0"):
+        change_weights(seq.permute(0, 2, 1).reshape(1, 2, 3, 1, 3), -1.0)
+    plain, weighted = build(), build(vision_change_weight=10.0)
+    frames, motor = data(plain)
+    frames[:, 2:, :, :8, :8] = red.view(3, 1, 1)  # a red block appears at step 2: it moved there
+    torch.manual_seed(3)
+    a = plain(frames, motor, torch.tensor([0, 1]))
+    torch.manual_seed(3)
+    b = weighted(frames, motor, torch.tensor([0, 1]))
+    assert torch.allclose(a.vision, b.vision)
+    with torch.no_grad():
+        torch.manual_seed(3)
+        s0 = plain.intention.sample(plain.posterior(frames, motor, torch.tensor([0, 1])))
+        ro = plain.training_rollout(s0, frames, motor)
+        err = (ro.frame - frames) ** 2 + (ro.peripheral - frames) ** 2
+        k = plain.loss_start
+        expect = ((change_weights(frames, 10.0) - 1) * err)[:, k:].sum((1, 2, 3, 4)).mean()
+    assert (b.loss - a.loss).item() == pytest.approx(expect.item(), rel=1e-4) and expect > 0
+
+
 def test_the_colour_weight_starts_after_its_epochs(tmp_path):
     """vision_colour_after_epochs: epochs 0..N-1 train on the unweighted vision loss, the weight
     applies from epoch N (the metrics say which weight each epoch used)."""

@@ -141,6 +141,7 @@ RANGES: dict[str, Range] = {
     "motor_weight": _POSITIVE,
     "vision_colour_weight": Range(0, hint="0: the paper's unweighted vision loss"),
     "central_weight": Range(0, hint="0: the paper's loss, no term for the central image"),
+    "vision_change_weight": Range(0, hint="0: the block pixels weigh alike, moving or not"),
     "vision_colour_after_epochs": _NON_NEGATIVE,
     "layout_weight": Range(0, hint="0: no layout read-out"),
     "layout_pretrain_steps": _NON_NEGATIVE,
@@ -309,6 +310,14 @@ class Recipe:
             like L_v (:meth:`vpc.model.network.VPCNetwork.central_errors`; 0 = the paper's loss).
             The paper trains the periphery with a term of its own and the central image only
             through the composite frame (docs/attention.md).
+        vision_change_weight: lambda_d, extra weight in L_v (the composite frame's term, where the
+            attention window's write competes with the periphery) on the target's block-coloured
+            pixels that changed since the previous step: w_px (1 + lambda_d d_t,px) with
+            d_t = ramp(chroma(v~_t)) [sum_c |v~_t - v~_{t-1}| > 0.3] (the chroma ramp of
+            :func:`vpc.model.pixel_weight.colour_weights`). In these frames those pixels are the
+            carried cube's, 3 px from the hand on average, where motion alone points at the arm
+            (docs/attention.md). Read from the recorded frames, in the loss only; it names no robot
+            part. From the first epoch, on top of the colour weight where that applies. 0: off.
         layout_weight: weight of an auxiliary loss that reads the goal-ordered initial block
             positions (base, middle, top; xy, standardised) linearly off the intention's mean
             (:class:`vpc.model.layout.LayoutHead`); 0 = off (paper). It asks s0 to *be* the plan's
@@ -352,6 +361,7 @@ class Recipe:
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
     central_weight: float = 0.0
+    vision_change_weight: float = 0.0
     vision_colour_after_epochs: int = 0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]

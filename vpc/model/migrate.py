@@ -27,6 +27,8 @@ The versions:
 7. The config has ``attention_place`` (absent before: the window placed through a tanh,
    ``"tanh"``).
 8. The config has ``central_weight`` (absent before: no term for the central image, ``0.0``).
+9. The config has ``vision_change_weight`` (absent before: the block pixels weigh alike in L_v,
+   moving or not, ``0.0``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -41,7 +43,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 8
+FORMAT_VERSION = 9
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -97,10 +99,11 @@ def _v1_to_v2_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
 
 
 #: ``version -> (field, value)``: the field each later step adds, with the value that reproduces
-#: every run saved before it (the behaviour it had; the versions 3-8 of the module docstring).
+#: every run saved before it (the behaviour it had; the versions 3-9 of the module docstring).
 ADDED_FIELD: dict[int, tuple[str, Any]] = {
     2: ("periphery_factor", 1), 3: ("vision_colour_after_epochs", 0), 4: ("layout_pretrain_permute", False),
-    5: ("max_zoom", 1.0), 6: ("attention_place", "tanh"), 7: ("central_weight", 0.0)}
+    5: ("max_zoom", 1.0), 6: ("attention_place", "tanh"), 7: ("central_weight", 0.0),
+    8: ("vision_change_weight", 0.0)}
 
 
 def _adds_field(version: int) -> Callable[[dict[str, Any], str], dict[str, Any]]:

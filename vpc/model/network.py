@@ -46,7 +46,7 @@ from .integration import IntegrationLSTM
 from .intention import Gaussian, Intention
 from .layout import LayoutHead
 from .memory import VisualPredictionModule
-from .pixel_weight import colour_weights
+from .pixel_weight import change_weights, colour_weights
 from .motor import SparseMotorEncoding, encoding_from_data
 from .stn import stn_read
 from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
@@ -388,6 +388,8 @@ class VPCNetwork(nn.Module):
                 colour_weight: float | None = None) -> Losses:
         """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b] [+ lambda_g L_g]
         (L_g: :meth:`central_errors`, weighted like L_v's colours, where ``central_weight > 0``).
+        L_v's objective weighs each pixel by the colour weights and, where ``vision_change_weight
+        > 0``, by the change weights (:mod:`vpc.model.pixel_weight`); the reported L_v is unweighted.
 
         Args:
             frames: ``(B, T, 3, H, W)`` in [-1, 1]; motor: ``(B, T, J, K)`` target codes;
@@ -411,8 +413,10 @@ class VPCNetwork(nn.Module):
         kl = self.intention.kl(q).mean()
         lv_objective = lv
         colour = cfg.vision_colour_weight if colour_weight is None else colour_weight
-        if colour > 0:  # the reported L_v stays unweighted, comparable across recipes
+        if colour > 0 or cfg.vision_change_weight > 0:  # the reported L_v stays unweighted
             w = colour_weights(frames[:, k:], colour)
+            if cfg.vision_change_weight > 0:
+                w = w * change_weights(frames, cfg.vision_change_weight)[:, k:]
             lv_objective = (w * err).sum((1, 2, 3, 4)).mean()
         loss = lv_objective + cfg.motor_weight * lm + cfg.beta * kl
         lc = None

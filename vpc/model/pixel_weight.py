@@ -20,6 +20,17 @@ the ramp selects the blocks without a colour model. :math:`\lambda_c = 0` is the
 Training weighs its vision loss with it (``vision_colour_weight``; the reported vision loss
 stays unweighted), and so does error regression's planning loss (``Protocol.colour_weight``,
 by default the model's training weight; :mod:`vpc.planning.problem`).
+
+:func:`change_weights` singles out the block pixels that changed since the previous frame,
+
+.. math::
+
+    w^\Delta_{t,px} = 1 + \lambda_\Delta \, \mathrm{clip}\!\left(\frac{\chi(\tilde v_{t,px}) - a}{b - a}, 0, 1\right)
+    \left[\textstyle\sum_c |\tilde v_{t,px} - \tilde v_{t-1,px}| > 0.3\right]
+
+(``vision_change_weight``): in the demonstrations those are the carried cube's pixels, whose
+centroid is 2.9 px from the projected TCP, where the moving pixels' is 18 px
+(``experiments/glimpse_source.py``). It is read from the recorded frames, like the colour ramp.
 """
 
 from __future__ import annotations
@@ -37,3 +48,15 @@ def colour_weights(frames: Tensor, weight: float, lo: float = 0.25, hi: float = 
         raise ValueError(f"need 0 <= lo < hi for the chroma ramp, not lo={lo}, hi={hi}")
     chroma = (frames.amax(-3, keepdim=True) - frames.amin(-3, keepdim=True)) / 2
     return 1 + weight * torch.clamp((chroma - lo) / (hi - lo), 0, 1)
+
+
+def change_weights(frames: Tensor, weight: float, threshold: float = 0.3) -> Tensor:
+    """``w^Delta`` of the target sequences ``frames`` ``(B, T, 3, H, W)`` in [-1, 1]: ``(B, T, 1, H, W)``,
+    ``1 + weight`` on block-coloured pixels (the chroma ramp of :func:`colour_weights`) whose
+    channels changed by more than ``threshold`` in sum since the previous frame, 1 elsewhere and
+    at t = 0 (no previous frame)."""
+    if weight < 0:
+        raise ValueError(f"the change weight must be >= 0, not {weight}")
+    step = (frames[:, 1:] - frames[:, :-1]).abs().sum(-3, keepdim=True) > threshold
+    changed = torch.cat([torch.zeros_like(step[:, :1]), step], 1).to(frames.dtype)
+    return 1 + weight * (colour_weights(frames, 1.0) - 1) * changed
