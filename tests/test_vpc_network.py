@@ -115,6 +115,23 @@ def test_observed_memory_init_reads_the_first_observed_frame():
         build(memory_init="first")
 
 
+def _weighted_against_plain(plain, weighted, frames, motor, w):
+    """Both networks' losses on the same draw, after checking that the reported L_v is the same,
+    and the excess that per-pixel weights ``w`` should add to the plain objective."""
+    torch.manual_seed(3)
+    a = plain(frames, motor, torch.tensor([0, 1]))
+    torch.manual_seed(3)
+    b = weighted(frames, motor, torch.tensor([0, 1]))
+    assert torch.allclose(a.vision, b.vision)
+    with torch.no_grad():
+        torch.manual_seed(3)
+        s0 = plain.intention.sample(plain.posterior(frames, motor, torch.tensor([0, 1])))
+        ro = plain.training_rollout(s0, frames, motor)
+        err = (ro.frame - frames) ** 2 + (ro.peripheral - frames) ** 2
+        expect = ((w - 1) * err)[:, plain.loss_start:].sum((1, 2, 3, 4)).mean()
+    return a, b, expect
+
+
 def test_the_colour_weight_counts_the_block_pixels_more_and_reports_the_plain_vision_loss():
     """vision_colour_weight: saturated target pixels (the blocks) weigh 1 + lambda_c, grey and
     beige ones 1; the objective grows by exactly the weighted excess on those pixels, while the
@@ -128,20 +145,9 @@ def test_the_colour_weight_counts_the_block_pixels_more_and_reports_the_plain_vi
     plain, weighted = build(), build(vision_colour_weight=20.0)
     frames, motor = data(plain)
     frames[:, :, :, :8, :8] = torch.tensor([1.0, -1.0, -1.0]).view(3, 1, 1)  # a red block in the target
-    torch.manual_seed(3)
-    a = plain(frames, motor, torch.tensor([0, 1]))
-    torch.manual_seed(3)
-    b = weighted(frames, motor, torch.tensor([0, 1]))
-    assert torch.allclose(a.vision, b.vision) and torch.allclose(a.motor, b.motor)
-    extra = b.loss - a.loss
-    with torch.no_grad():
-        torch.manual_seed(3)
-        s0 = plain.intention.sample(plain.posterior(frames, motor, torch.tensor([0, 1])))
-        ro = plain.training_rollout(s0, frames, motor)
-        err = (ro.frame - frames) ** 2 + (ro.peripheral - frames) ** 2
-        k = plain.loss_start
-        expect = ((colour_weights(frames, 20.0) - 1) * err)[:, k:].sum((1, 2, 3, 4)).mean()
-    assert extra.item() == pytest.approx(expect.item(), rel=1e-4) and expect > 0
+    a, b, expect = _weighted_against_plain(plain, weighted, frames, motor, colour_weights(frames, 20.0))
+    assert torch.allclose(a.motor, b.motor)
+    assert (b.loss - a.loss).item() == pytest.approx(expect.item(), rel=1e-4) and expect > 0
     with pytest.raises(Exception, match="vision_colour_weight >= 0"):
         build(vision_colour_weight=-1.0)
     # the weight passed in (training's schedule) overrides the config's: 0 is the plain loss
@@ -165,18 +171,7 @@ def test_the_change_weight_counts_the_block_pixels_that_moved_since_the_last_ste
     plain, weighted = build(), build(vision_change_weight=10.0)
     frames, motor = data(plain)
     frames[:, 2:, :, :8, :8] = red.view(3, 1, 1)  # a red block appears at step 2: it moved there
-    torch.manual_seed(3)
-    a = plain(frames, motor, torch.tensor([0, 1]))
-    torch.manual_seed(3)
-    b = weighted(frames, motor, torch.tensor([0, 1]))
-    assert torch.allclose(a.vision, b.vision)
-    with torch.no_grad():
-        torch.manual_seed(3)
-        s0 = plain.intention.sample(plain.posterior(frames, motor, torch.tensor([0, 1])))
-        ro = plain.training_rollout(s0, frames, motor)
-        err = (ro.frame - frames) ** 2 + (ro.peripheral - frames) ** 2
-        k = plain.loss_start
-        expect = ((change_weights(frames, 10.0) - 1) * err)[:, k:].sum((1, 2, 3, 4)).mean()
+    a, b, expect = _weighted_against_plain(plain, weighted, frames, motor, change_weights(frames, 10.0))
     assert (b.loss - a.loss).item() == pytest.approx(expect.item(), rel=1e-4) and expect > 0
 
 
