@@ -69,6 +69,7 @@ def main() -> int:
 
     import vpc
     from executor.execution.reading import tcp_pixels
+    from executor.perception.localise import colour_masks
     from executor.sim.env import Env
     from executor.sim.expert import Expert
     from robots.scene import Scene
@@ -105,6 +106,19 @@ def main() -> int:
                     float(np.hypot(uu.mean() + 0.5 - tcp[t, 0], vv.mean() + 0.5 - tcp[t, 1])))
                 sums.setdefault("to tcp|step-change centroid", []).append(float(np.linalg.norm(c_change - tcp[t])))
                 sums.setdefault("to tcp|image centre", []).append(float(np.linalg.norm(32.0 - tcp[t])))
+                blocks_moving = colour_masks(lo["images"][t]).any(0) & moving[t]
+                if blocks_moving.any():  # a block carried or pushed: its pixels that moved
+                    bv, bu = np.nonzero(blocks_moving)
+                    sums.setdefault("to tcp|moved block pixels' centroid (steps that have them)", []).append(
+                        float(np.hypot(bu.mean() + 0.5 - tcp[t, 0], bv.mean() + 0.5 - tcp[t, 1])))
+                    sums.setdefault("to tcp|image centre (the same steps)", []).append(
+                        float(np.linalg.norm(32.0 - tcp[t])))
+                blocks_step = colour_masks(lo["images"][t]).any(0) & (change[t] > 0.3)
+                if blocks_step.any():  # block pixels that changed in the last step: a carried cube
+                    bv, bu = np.nonzero(blocks_step)
+                    sums.setdefault("to tcp|block pixels changed in the step: centroid (steps that have them)", []).append(
+                        float(np.hypot(bu.mean() + 0.5 - tcp[t, 0], bv.mean() + 0.5 - tcp[t, 1])))
+                    sums.setdefault("to tcp|image centre (those steps)", []).append(float(np.linalg.norm(32.0 - tcp[t])))
                 for name, m in (("window covering most moving pixels", moving[t].astype(float)),
                                 ("window covering most step change", w)):
                     sums.setdefault("to tcp|" + name, []).append(float(np.linalg.norm(best_window(m, a.half) - tcp[t])))
@@ -130,10 +144,14 @@ def main() -> int:
     print("\ncentre | distance to the TCP (px)")
     print("--- | ---")
     for name in ("moving centroid", "step-change centroid", "window covering most moving pixels",
-                 "window covering most step change", "image centre"):
+                 "window covering most step change", "image centre",
+                 "moved block pixels' centroid (steps that have them)", "image centre (the same steps)",
+                 "block pixels changed in the step: centroid (steps that have them)", "image centre (those steps)"):
         print(f"{name} | {mean['to tcp|' + name]:.1f}")
     print(f"({len(meta)} episodes, {len(sums['tcp|finer'])} steps; "
-          f"{len(sums['to tcp|image centre'])} with a step change)")
+          f"{len(sums['to tcp|image centre'])} with a step change, "
+          f"{len(sums['to tcp|image centre (the same steps)'])} with moved block pixels, "
+          f"{len(sums['to tcp|image centre (those steps)'])} with block pixels changed in the step)")
     return 0
 
 
