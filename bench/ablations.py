@@ -25,7 +25,8 @@ replacement, the same resample for both runs). ``--figure`` draws the paper's qu
 comparison: for a few episodes, the recorded frames and each run's mental simulation, row by row.
 ``--json`` is written after every batch; ``--reuse`` takes the rows it already holds (per run and
 episode), so an interrupted report (the paper's search takes most of an hour) goes on where it
-stopped, and a report can grow by runs or episodes.
+stopped, and a report can grow by runs or episodes. ``--rows-from`` unites the rows of reports run
+as shards (``--episode-ids``, one process per core) and summarises them without planning.
 
     MUJOCO_GL=egl python bench/ablations.py proposed=runs/A no_memory=runs/B deterministic=runs/C \\
         deterministic_er=runs/C@paper --data data/test.h5 --episodes 45 --execute \\
@@ -152,7 +153,7 @@ def summary(results: dict[str, list[dict]]) -> dict:
     base = {r["episode"]: r for r in results[names[0]]} if names else {}
     out: dict = {}
     for n in names:
-        out[n] = {}
+        out[n] = {"episodes": len(results[n])}
         for m in METRICS:
             v = np.array([r.get(m, math.nan) for r in results[n]], float)
             if np.isfinite(v).any():
@@ -167,7 +168,8 @@ def table(s: dict) -> str:
     """The summary as a markdown table: mean +- std, and [lo, hi] of the paired difference."""
     names = list(s)
     metrics = [m for m in METRICS if m in s[names[0]]]
-    lines = ["metric | " + " | ".join(names), "--- |" + " --- |" * len(names)]
+    lines = ["metric | " + " | ".join(f"{n} ({s[n]['episodes']} episodes)" for n in names),
+             "--- |" + " --- |" * len(names)]
     for m in metrics:
         cells = []
         for n in names:
@@ -238,6 +240,50 @@ def figure(plans: dict[str, dict], ds, episodes: list[int], path: str, columns: 
     save_png(fig, path)
 
 
+def select(a, ds, ap) -> list[int]:
+    """The report's episodes: ``--episode-ids``, or ``--episodes`` round-robin over the goals."""
+    from vpc.evaluation.evaluate import select_episodes
+
+    if not a.episode_ids:
+        return select_episodes(ds.goals, min(a.episodes, len(ds)))
+    try:
+        episodes = sorted({int(x) for x in a.episode_ids.split(",")})
+    except ValueError:
+        ap.error(f"--episode-ids {a.episode_ids!r}: give comma-separated integers, e.g. 0,3,7")
+    if not all(0 <= i < len(ds) for i in episodes):
+        ap.error(f"--episode-ids: {a.data} has episodes 0-{len(ds) - 1}")
+    return episodes
+
+
+def merged(paths: list[str], data: str, seed: int, execute: bool) -> dict:
+    """:func:`reusable` of several reports, their rows united per run (same run and protocol)
+    and episode; ValueError where two reports give one name two runs."""
+    out: dict = {}
+    for path in paths:
+        for name, (key, rows) in reusable(path, data, seed, execute).items():
+            if name in out and out[name][0] != key:
+                raise ValueError(f"{name} is {out[name][0]} in one report and {key} in {path}")
+            out.setdefault(name, (key, {}))[1].update(rows)
+    return out
+
+
+def measure(name: str, run: str, protocol: str, ds, episodes: list[int], old: dict, a, save_rows) -> tuple[list, dict]:
+    """One run's rows on ``episodes``: those in ``old`` (episode -> row) as they are, the others
+    planned ``--batch-episodes`` at a time (and executed with ``--execute``), ``save_rows(rows)``
+    after every batch; and the plans made, by episode."""
+    todo = [i for i in episodes if i not in old]
+    new, plans = {}, {}
+    for k in range(0, len(todo), a.batch_episodes):
+        rows, chunk = plan_rows(name, run, ds, todo[k:k + a.batch_episodes], protocol == "paper", a.seed,
+                                a.batch_episodes)
+        if a.execute:
+            execute_rows(run, a.data, rows, chunk)
+        new.update((r["episode"], r) for r in rows)
+        plans.update(chunk)
+        save_rows([old.get(i) or new[i] for i in episodes if i in old or i in new])
+    return [old.get(i) or new[i] for i in episodes], plans
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", metavar="NAME=RUN[@paper]",
@@ -256,7 +302,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="write the rows and the summary here, after every batch")
     ap.add_argument("--reuse", action="store_true",
                     help="take the rows --json already holds (same name, run, protocol, data, seed; "
-                         "per episode) instead of planning them again")
+                         "per episode) and plan only the others")
+    ap.add_argument("--rows-from", nargs="+", default=None, metavar="JSON",
+                    help="summarise the rows of these earlier reports (shards: same data and seed, "
+                         "united per run and episode); plans nothing, a run has the episodes they hold")
     a = ap.parse_args(argv)
     try:
         specs = parse_runs(a.runs)
@@ -264,46 +313,39 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     if a.batch_episodes < 1:
         ap.error("--batch-episodes must be >= 1")
+    if a.reuse and not a.json:
+        ap.error("--reuse reads the rows of --json; give --json")
+    if a.rows_from and (a.figure or a.reuse):
+        ap.error("--rows-from plans nothing: it cannot draw --figure or --reuse; drop them")
     import torch
 
     import vpc
-    from vpc.evaluation.evaluate import select_episodes
 
     torch.set_num_threads(a.threads)
     ds = vpc.read_dataset(a.data)
     if len(ds.blocks0) != len(ds):
         ap.error(f"{a.data} stores no initial block poses; re-collect it with vpc-stack collect")
-    if a.episode_ids:
-        try:
-            episodes = sorted({int(x) for x in a.episode_ids.split(",")})
-        except ValueError:
-            ap.error(f"--episode-ids {a.episode_ids!r}: give comma-separated integers, e.g. 0,3,7")
-        if not all(0 <= i < len(ds) for i in episodes):
-            ap.error(f"--episode-ids: {a.data} has episodes 0-{len(ds) - 1}")
-    else:
-        episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
-    if a.reuse and not a.json:
-        ap.error("--reuse reads the rows of --json; give --json")
+    episodes = select(a, ds, ap)
     shown = ([int(x) for x in a.figure_episodes.split(",")] if a.figure_episodes else episodes[:3])
-    done = reusable(a.json, a.data, a.seed, a.execute) if a.reuse else {}
+    try:
+        done = merged(a.rows_from or ([a.json] if a.reuse else []), a.data, a.seed, a.execute)
+    except ValueError as e:
+        ap.error(str(e))
     results, plans, t0 = {}, {}, time.perf_counter()
     for name, run, protocol in specs:
         old = done[name][1] if done.get(name, (None,))[0] == (run, protocol) else {}
-        todo = [i for i in episodes if i not in old]
         if old:
-            print(f"{name}: {len(episodes) - len(todo)} episodes' rows reused from {a.json}")
-        new, plans[name] = {}, {}
-        for k in range(0, len(todo), a.batch_episodes):  # saved after every batch
-            rows, chunk_plans = plan_rows(name, run, ds, todo[k:k + a.batch_episodes], protocol == "paper",
-                                          a.seed, a.batch_episodes)
-            if a.execute:
-                execute_rows(run, a.data, rows, chunk_plans)
-            new.update((r["episode"], r) for r in rows)
-            plans[name].update(chunk_plans)
-            results[name] = [old.get(i) or new[i] for i in episodes if i in old or i in new]
+            print(f"{name}: {sum(i in old for i in episodes)} episodes' rows reused")
+        if a.rows_from:
+            results[name] = [old[i] for i in episodes if i in old]
+            continue
+
+        def save_rows(rows, name=name):
+            results[name] = rows
             if a.json:  # a long report interrupted keeps what it measured
                 save(a.json, a.data, episodes, a.seed, specs, results)
-        results[name] = [old.get(i) or new[i] for i in episodes]
+
+        results[name], plans[name] = measure(name, run, protocol, ds, episodes, old, a, save_rows)
         missing = [i for i in shown if i not in plans[name]] if a.figure else []
         if missing:  # the frames are not stored: re-plan the figure's reused episodes
             plans[name].update(plan_rows(name, run, ds, missing, protocol == "paper", a.seed, a.batch_episodes)[1])

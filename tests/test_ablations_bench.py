@@ -51,7 +51,7 @@ def test_the_summary_pairs_every_run_with_the_first():
     s = ablations.summary(rows)
     assert "minus_p" not in s["p"]["dtw"]
     assert s["q"]["dtw"]["minus_p"]["mean"] == pytest.approx(1.25)
-    assert "diff +1.25" in ablations.table(s)
+    assert "diff +1.25" in ablations.table(s) and "q (2 episodes)" in ablations.table(s)
 
 
 def test_runs_are_named_once_each_with_their_protocol():
@@ -67,8 +67,9 @@ def test_runs_are_named_once_each_with_their_protocol():
 def test_the_summary_pairs_rows_by_episode_not_by_position():
     rows = {"p": [{"episode": 0, "dtw": 1.0}, {"episode": 1, "dtw": 2.0}, {"episode": 2, "dtw": 5.0}],
             "q": [{"episode": 2, "dtw": 6.0}, {"episode": 0, "dtw": 1.5}]}  # a subset, in another order
-    d = ablations.summary(rows)["q"]["dtw"]["minus_p"]
-    assert d["n"] == 2 and d["mean"] == pytest.approx(0.75)
+    s = ablations.summary(rows)
+    d = s["q"]["dtw"]["minus_p"]
+    assert d["n"] == 2 and d["mean"] == pytest.approx(0.75) and s["q"]["episodes"] == 2
 
 
 def test_an_interrupted_report_is_reused_per_episode_for_the_same_data_seed_and_execution(tmp_path):
@@ -84,3 +85,16 @@ def test_an_interrupted_report_is_reused_per_episode_for_the_same_data_seed_and_
     assert ablations.reusable(path, "data/val.h5", 0, execute=False) == {}  # other split
     assert ablations.reusable(path, "data/test.h5", 1, execute=False) == {}  # other seed
     assert ablations.reusable(str(tmp_path / "none.json"), "data/test.h5", 0, execute=False) == {}
+
+
+def test_shards_are_united_per_run_and_episode_and_a_name_keeps_one_run(tmp_path):
+    specs = [("d_er", "runs/c", "paper")]
+    ablations.save(str(tmp_path / "a.json"), "data/test.h5", [0, 1], 0, specs,
+                   {"d_er": [{"episode": 0, "dtw": 1.0}, {"episode": 1, "dtw": 2.0}]})
+    ablations.save(str(tmp_path / "b.json"), "data/test.h5", [5], 0, specs, {"d_er": [{"episode": 5, "dtw": 3.0}]})
+    got = ablations.merged([str(tmp_path / "a.json"), str(tmp_path / "b.json")], "data/test.h5", 0, False)
+    assert got["d_er"][0] == ("runs/c", "paper") and sorted(got["d_er"][1]) == [0, 1, 5]
+    ablations.save(str(tmp_path / "c.json"), "data/test.h5", [7], 0, [("d_er", "runs/other", "paper")],
+                   {"d_er": [{"episode": 7, "dtw": 3.0}]})
+    with pytest.raises(ValueError, match="d_er is"):
+        ablations.merged([str(tmp_path / "a.json"), str(tmp_path / "c.json")], "data/test.h5", 0, False)
