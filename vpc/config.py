@@ -315,8 +315,7 @@ class Recipe:
             pixels that changed since the previous step: w_px (1 + lambda_d d_t,px) with
             d_t = ramp(chroma(v~_t)) [sum_c |v~_t - v~_{t-1}| > 0.3] (the chroma ramp of
             :func:`vpc.model.pixel_weight.colour_weights`). In these frames those pixels are the
-            carried cube's, 3 px from the hand on average, where motion alone points at the arm
-            (docs/attention.md). Read from the recorded frames, in the loss only; it names no robot
+            carried cube's, at the hand, where motion alone points at the arm (docs/attention.md). Read from the recorded frames, in the loss only; it names no robot
             part. From the first epoch, on top of the colour weight where that applies. 0: off.
         layout_weight: weight of an auxiliary loss that reads the goal-ordered initial block
             positions (base, middle, top; xy, standardised) linearly off the intention's mean

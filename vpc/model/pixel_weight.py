@@ -28,9 +28,9 @@ by default the model's training weight; :mod:`vpc.planning.problem`).
     w^\Delta_{t,px} = 1 + \lambda_\Delta \, \mathrm{clip}\!\left(\frac{\chi(\tilde v_{t,px}) - a}{b - a}, 0, 1\right)
     \left[\textstyle\sum_c |\tilde v_{t,px} - \tilde v_{t-1,px}| > 0.3\right]
 
-(``vision_change_weight``): in the demonstrations those are the carried cube's pixels, whose
-centroid is 2.9 px from the projected TCP, where the moving pixels' is 18 px
-(``experiments/glimpse_source.py``). It is read from the recorded frames, like the colour ramp.
+(``vision_change_weight``): in the demonstrations those are the carried cube's pixels, at the
+hand, where the moving pixels as a whole are mostly the arm (docs/attention.md,
+``experiments/glimpse_source.py``). It is read from the recorded frames, like the colour ramp.
 """
 
 from __future__ import annotations
