@@ -10,7 +10,6 @@ blocks (verification only).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -55,8 +54,10 @@ def main() -> int:
           f" -> {np.mean([r['loss'] for r in rows]):.0f}, best epoch median {np.median([r['best_epoch'] for r in rows]):.0f};"
           f" {wall:.0f} s")
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump({"run": a.run, "data": a.data, "protocol": str(protocol), "wall_s": wall, "rows": rows}, f, indent=1)
+        from vpc.files import atomic_write_json
+
+        atomic_write_json(a.json, {"run": a.run, "data": a.data, "protocol": str(protocol), "wall_s": wall,
+                                   "rows": rows})
     return 0
 
 
