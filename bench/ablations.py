@@ -189,13 +189,12 @@ def table(s: dict) -> str:
 def save(path: str, data: str, episodes: list[int], seed: int, specs: list[tuple[str, str, str]],
          results: dict[str, list[dict]]) -> None:
     """Write the rows and the summary of the runs measured so far to ``path``, atomically."""
+    from vpc.files import atomic_write_json
+
     measured = [s for s in specs if s[0] in results]
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump({"data": data, "episodes": episodes, "seed": seed,
-                   "runs": {n: r for n, r, _ in measured}, "protocols": {n: p for n, _, p in measured},
-                   "rows": results, "summary": summary(results)}, f, indent=1)
-    os.replace(tmp, path)
+    atomic_write_json(path, {"data": data, "episodes": episodes, "seed": seed,
+                             "runs": {n: r for n, r, _ in measured}, "protocols": {n: p for n, _, p in measured},
+                             "rows": results, "summary": summary(results)})
 
 
 def reusable(path: str, data: str, seed: int, execute: bool) -> dict[str, tuple[tuple[str, str], dict]]:

@@ -77,7 +77,7 @@ def test_an_interrupted_report_is_reused_per_episode_for_the_same_data_seed_and_
     specs = [("p", "runs/a", "default"), ("d_er", "runs/c", "paper")]
     rows = {"p": [{"episode": 0, "dtw": 1.0, "success_raw": 1.0}, {"episode": 3, "dtw": 2.0}]}
     ablations.save(path, "data/test.h5", [0, 3, 5], 0, specs, rows)  # d_er not measured yet
-    assert not (tmp_path / "report.json.tmp").exists()
+    assert list(tmp_path.glob("*.tmp")) == []  # written atomically: no temporary file left
     got = ablations.reusable(path, "data/test.h5", 0, execute=False)
     assert got == {"p": (("runs/a", "default"), {0: rows["p"][0], 3: rows["p"][1]})}
     executed = ablations.reusable(path, "data/test.h5", 0, execute=True)
