@@ -279,8 +279,9 @@ def measure(name: str, run: str, protocol: str, ds, episodes: list[int], old: di
             execute_rows(run, a.data, rows, chunk)
         new.update((r["episode"], r) for r in rows)
         plans.update(chunk)
-        save_rows([old.get(i) or new[i] for i in episodes if i in old or i in new])
-    return [old.get(i) or new[i] for i in episodes], plans
+        have = {**old, **new}
+        save_rows([have[i] for i in episodes if i in have])
+    return [{**old, **new}[i] for i in episodes], plans
 
 
 def main(argv: list[str] | None = None) -> int:
