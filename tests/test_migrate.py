@@ -96,7 +96,8 @@ def test_the_shipped_checkpoint_loads_to_the_same_network_as_its_stored_weights(
     loaded = vpc.load(ROOT / "runs/shipped")
     stored = {**{k: v for k, v in raw["config"].items() if k != "role_cues"},
               "periphery_factor": 1, "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
-              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0, "vision_change_weight": 0.0}
+              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0, "vision_change_weight": 0.0,
+              "central_moves_window": False}
     assert loaded.config.to_dict() == stored
     direct = vpc.VPCNetwork(VPCConfig.from_dict(stored))
     direct.load_state_dict(raw["model"])
@@ -132,11 +133,12 @@ def test_a_config_written_by_format_1_migrates_to_an_equal_config():
     # layout_pretrain_permute (format 5) False, the warm start on the frames as recorded, and
     # max_zoom (format 6) 1, windows up to the whole image, attention_place (format 7) tanh,
     # central_weight (format 8) 0, no term for the central image, and vision_change_weight
-    # (format 9) 0, moving and still block pixels alike
+    # (format 9) 0, moving and still block pixels alike, and central_moves_window (format 10)
+    # False, which changes nothing without the central term
     assert cfg.to_dict() == {**{k: v for k, v in d.items() if k != "role_cues"}, "periphery_factor": 1,
                              "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
                              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0,
-                             "vision_change_weight": 0.0}
+                             "vision_change_weight": 0.0, "central_moves_window": False}
     assert read_config_file(config_file_dict(cfg), "new") == cfg  # the current format round-trips
 
 
@@ -188,6 +190,16 @@ def test_an_export_writes_the_current_format(tmp_path):
     assert stored[VERSION_KEY] == FORMAT_VERSION and "role_cues" not in stored
     assert read_config_file(stored, "out") == vpc.load(tmp_path / "out").config == run_config(tmp_path / "run")
     assert torch.load(tmp_path / "out" / "checkpoint.pt", weights_only=True)["format_version"] == FORMAT_VERSION
+
+
+def test_a_format_9_config_with_the_central_term_keeps_its_window_gradient():
+    """Format 10 added central_moves_window: a format-9 run trained with the central term had its
+    target glimpse move the window (True); one without the term reads the default (False)."""
+    base = config_file_dict(VPCConfig.from_preset("tiny"))
+    base.pop(VERSION_KEY)
+    base.pop("central_moves_window")
+    assert upgrade_config({**base, "central_weight": 1.0}, 9, "runs/x").central_moves_window is True
+    assert upgrade_config(dict(base), 9, "runs/x").central_moves_window is False
 
 
 def test_unknown_versions_and_incomplete_configs_are_named():

@@ -354,3 +354,18 @@ def test_the_central_term_is_the_central_images_error_in_its_window_and_adds_to_
     b.central.backward()
     grads = [p.grad for p in central.ventral.parameters() if p.grad is not None]
     assert grads and any(g.abs().sum() > 0 for g in grads)
+
+
+def test_the_central_term_moves_the_window_only_when_asked():
+    """central_moves_window False (the default): L_g's target glimpse is read at a detached place,
+    so the term sends no gradient to alpha; True: it does (runs of format <= 9)."""
+    frames = torch.rand(1, 2, 3, 16, 16, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    central = torch.zeros(1, 2, 3, 8, 8, requires_grad=True)
+    grads = []
+    for moves in (False, True):
+        alpha = torch.tensor([0.5, 0.2, -0.3]).repeat(1, 2, 1).requires_grad_(True)
+        VPCNetwork.central_errors(central, alpha, frames, moves_window=moves).sum().backward()
+        grads.append(alpha.grad)
+    assert grads[0] is None or grads[0].abs().max() == 0
+    assert grads[1] is not None and grads[1].abs().max() > 0
+    assert VPCConfig.from_preset("tiny").central_moves_window is False

@@ -310,6 +310,13 @@ class Recipe:
             like L_v (:meth:`vpc.model.network.VPCNetwork.central_errors`; 0 = the paper's loss).
             The paper trains the periphery with a term of its own and the central image only
             through the composite frame (docs/attention.md).
+        central_moves_window: whether L_g's gradient reaches the window's place alpha through the
+            target glimpse STN_read(v~, alpha). False (the default): the target is read at a
+            detached alpha, so L_g trains the central image to predict its window, as the
+            periphery's term trains the periphery, and the place is moved only by what the
+            central image's write and read do for the rest of the loss. True: L_g also pulls the
+            window to where its content is easiest to predict (static or off-image borders,
+            which ``stn_read`` pads by repetition), the behaviour of runs of format <= 9.
         vision_change_weight: lambda_d, extra weight in L_v (the composite frame's term, where the
             attention window's write competes with the periphery) on the target's block-coloured
             pixels that changed since the previous step: w_px (1 + lambda_d d_t,px) with
@@ -360,6 +367,7 @@ class Recipe:
     motor_weight: float = 100.0
     vision_colour_weight: float = 0.0
     central_weight: float = 0.0
+    central_moves_window: bool = False
     vision_change_weight: float = 0.0
     vision_colour_after_epochs: int = 0
     layout_weight: float = 1000.0

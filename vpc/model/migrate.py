@@ -29,6 +29,9 @@ The versions:
 8. The config has ``central_weight`` (absent before: no term for the central image, ``0.0``).
 9. The config has ``vision_change_weight`` (absent before: the block pixels weigh alike in L_v,
    moving or not, ``0.0``).
+10. The config has ``central_moves_window`` (absent before: the central term's target glimpse
+    passed its gradient to the window's place, ``True`` where ``central_weight > 0``; without the
+    term the field changes nothing and reads ``False``, the default).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -43,7 +46,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 9
+FORMAT_VERSION = 10
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -106,6 +109,12 @@ ADDED_FIELD: dict[int, tuple[str, Any]] = {
     8: ("vision_change_weight", 0.0)}
 
 
+def _v9_to_v10_config(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """Add ``central_moves_window``: True for a run trained with the central term (its target
+    glimpse moved the window then), False (no effect) without it."""
+    return {"central_moves_window": float(d.get("central_weight", 0.0)) > 0, **d}
+
+
 def _adds_field(version: int) -> Callable[[dict[str, Any], str], dict[str, Any]]:
     """The config step ``version -> version + 1``: :data:`ADDED_FIELD`'s field with its value."""
     field, value = ADDED_FIELD[version]
@@ -120,9 +129,9 @@ def _config_in_checkpoint(step: Callable[[dict[str, Any], str], dict[str, Any]]
 
 #: ``version -> step`` that upgrades a stored dict of that version to the next one.
 _CONFIG_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_config, **{v: _adds_field(v) for v in ADDED_FIELD}}
+    1: _v1_to_v2_config, **{v: _adds_field(v) for v in ADDED_FIELD}, 9: _v9_to_v10_config}
 _CHECKPOINT_STEPS: dict[int, Callable[[dict[str, Any], str], dict[str, Any]]] = {
-    1: _v1_to_v2_checkpoint, **{v: _config_in_checkpoint(_CONFIG_STEPS[v]) for v in ADDED_FIELD}}
+    1: _v1_to_v2_checkpoint, **{v: _config_in_checkpoint(_CONFIG_STEPS[v]) for v in (*ADDED_FIELD, 9)}}
 
 
 def _check_version(version: Any, source: str) -> int:

@@ -343,16 +343,20 @@ class VPCNetwork(nn.Module):
         return (torch.special.xlogy(motor, motor) - motor * rollout.motor_logp).sum((2, 3))
 
     @staticmethod
-    def central_errors(central: Tensor, attention: Tensor, frames: Tensor, colour_weight: float = 0.0) -> Tensor:
+    def central_errors(central: Tensor, attention: Tensor, frames: Tensor, colour_weight: float = 0.0,
+                       moves_window: bool = False) -> Tensor:
         """``(B, T)`` L_g,t = sum_view w (cv_t - STN_read(v~_t, alpha_t))^2: the central image's own
         error in its window, at the view's resolution. ``central`` ``(B, T, 3, V, V)`` and
         ``attention`` ``(B, T, 3)`` of a rollout, ``frames`` the targets ``(B, T, 3, H, W)``.
         The paper's L_v gives the periphery a term of its own, (up(pv) - v~)^2, and the central
         image none; this is that term for the ventral stream (``central_weight``). ``w``: the
-        colour weights of the target glimpse (1 everywhere for ``colour_weight = 0``)."""
+        colour weights of the target glimpse (1 everywhere for ``colour_weight = 0``).
+        ``moves_window`` False: the target is read at ``attention.detach()``, so the term's
+        gradient reaches the central image only (the config's ``central_moves_window``)."""
         B, T = central.shape[:2]
         cv = central.flatten(0, 1)
-        glimpse = stn_read(frames.flatten(0, 1), attention.flatten(0, 1), cv.shape[-1])
+        place = attention if moves_window else attention.detach()
+        glimpse = stn_read(frames.flatten(0, 1), place.flatten(0, 1), cv.shape[-1])
         err = (cv - glimpse) ** 2
         if colour_weight > 0:
             err = colour_weights(glimpse, colour_weight) * err
@@ -421,7 +425,8 @@ class VPCNetwork(nn.Module):
         loss = lv_objective + cfg.motor_weight * lm + cfg.beta * kl
         lc = None
         if cfg.central_weight > 0:
-            lc = self.central_errors(ro.central[:, k:], ro.attention[:, k:], frames[:, k:], colour).float().sum(1).mean()
+            lc = self.central_errors(ro.central[:, k:], ro.attention[:, k:], frames[:, k:], colour,
+                                     cfg.central_moves_window).float().sum(1).mean()
             loss = loss + cfg.central_weight * lc
         lb = None
         if self.layout is not None:
