@@ -40,6 +40,12 @@ from the encoder's (or the prior's) intention, teacher-forced as in training:
   resolution (the image downsampled to the view size and back) over the loss of a constant grey
   frame: how much a periphery at the view resolution already explains, i.e. how little detail
   is left for a glimpse to add;
+- ``residual_centroid_px`` / ``residual_window_px``: where the rest of the model leaves the
+  error a glimpse could remove: the frame's error without the ventral write (as
+  ``ventral_share``), its error-weighted centroid per step, and the centre of the window of the
+  run's mean size that covers the most of it, each as its mean distance to the projected TCP
+  (against ``centre_px``): whether the hand is where the periphery and the memory err most
+  (``--residual-halves 5 9``: the same for windows of those half-widths, ``residual_window_px_h5``...);
 - ``place_v`` / ``place_at_border``: the window's vertical place p(a_v) = t_v / (1 - s) before
   the size's scale (-1: the top border, 0: centred), and the share of steps at which either place
   is beyond 0.99 in size, where a tanh place's gradient has vanished (a linear place beyond 1 has
@@ -70,7 +76,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 
-def diagnose(run: str, ds, episodes: list[int]) -> dict:
+def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) -> dict:
     """The measures of the module docstring for one run, means over ``episodes``."""
     import torch
 
@@ -129,6 +135,7 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
     window_step, tcp_step, pursuit = pursuit_of(window, tcp)
     inside = float((np.abs(tcp - window) <= half).all(-1).mean())
     inside_centred = float((np.abs(tcp - cfg.image_size / 2) <= half).all(-1).mean())
+    residual = residual_places(err_plain[:, :, 0], tcp, float(px[..., 2].mean()), halves)
     centroid, seen = moving_centroids(moving[:, :, 0].numpy())
     to_centroid = float(np.linalg.norm(window - centroid, axis=-1)[seen].mean())
     centre_to_centroid = float(np.linalg.norm(cfg.image_size / 2 - centroid, axis=-1)[seen].mean())
@@ -139,8 +146,32 @@ def diagnose(run: str, ds, episodes: list[int]) -> dict:
             "window_step_px": window_step, "tcp_step_px": tcp_step, "pursuit": pursuit,
             "tcp_inside": inside, "tcp_inside_centred": inside_centred, "moving_centroid_px": to_centroid,
             "moving_centroid_centre_px": centre_to_centroid, "peripheral_detail": detail,
-            "place_v": float(place[..., 1].mean()), "place_at_border": float((np.abs(place) > 0.99).any(-1).mean()),
+            **residual, "place_v": float(place[..., 1].mean()), "place_at_border": float((np.abs(place) > 0.99).any(-1).mean()),
             "_windows": px, "_tcp": tcp}
+
+
+def residual_places(err, tcp: np.ndarray, half: float, halves: tuple[int, ...] = ()) -> dict:
+    """``err``: (K, T, H, W) the frame's squared error without the ventral write (a tensor);
+    ``tcp``: (K, T, 2) projected TCP px. Per step, the error-weighted centroid and the centre of
+    the window of half-width ``half`` px that covers the most error, each as its mean distance to
+    the TCP (``residual_centroid_px``, ``residual_window_px``), and the latter for each of
+    ``halves`` (``residual_window_px_h{h}``: where windows of other sizes would go)."""
+    import torch
+
+    K, T, H, W = err.shape
+    e = err.float().reshape(K * T, 1, H, W)
+    r = torch.arange(W, dtype=torch.float32) + 0.5
+    n = e.sum((2, 3)).clamp_min(1e-12)
+    centroid = torch.stack([(e * r).sum((2, 3)) / n, (e * r[:, None]).sum((2, 3)) / n], -1).reshape(K, T, 2)
+    def best_window(h: float) -> float:
+        k = 2 * max(int(round(h)), 1) + 1
+        box = torch.nn.functional.avg_pool2d(e, k, stride=1, padding=k // 2, count_include_pad=True)[:, 0]
+        best = box.flatten(1).argmax(1)
+        window = torch.stack([best % box.shape[-1], best // box.shape[-1]], -1).float() + 0.5
+        return float(np.linalg.norm(window.reshape(K, T, 2).numpy() - tcp, axis=-1).mean())
+
+    return {"residual_centroid_px": float(np.linalg.norm(centroid.numpy() - tcp, axis=-1).mean()),
+            "residual_window_px": best_window(half), **{f"residual_window_px_h{h}": best_window(h) for h in halves}}
 
 
 def places(alpha: np.ndarray) -> np.ndarray:
@@ -245,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--view", type=int, default=32, help="with --detail: the view's size (px)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--residual-halves", type=int, nargs="*", default=[], metavar="PX",
+                    help="also place windows of these half-widths on the residual error (residual_window_px_hPX)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--figure", default=None,
                     help="draw the first run's window and TCP on its first two episodes here (.png)")
@@ -259,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     episodes = select_episodes(ds.goals, min(a.episodes, len(ds)))
     if not a.runs and not a.detail:
         ap.error("give one or more runs, or --detail")
-    rows = detail(ds, episodes, a.view) if a.detail else [diagnose(run, ds, episodes) for run in a.runs]
+    rows = detail(ds, episodes, a.view) if a.detail else [diagnose(run, ds, episodes, tuple(a.residual_halves)) for run in a.runs]
     if a.figure and a.runs:
         figure(rows[0], ds, episodes[:2], a.figure)
     rows = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]

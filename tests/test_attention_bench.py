@@ -52,3 +52,20 @@ def test_the_place_undoes_the_size_scale_and_reaches_one_at_the_border():
     np.testing.assert_allclose(p, [[0.0, -1.0], [1.0, 0.5], [-0.3, 2.0]])
     assert ((np.abs(p) > 0.99).any(-1) == [True, True, True]).all()
     assert not (np.abs(attention.places(np.array([0.5, 0.1, -0.2]))) > 0.99).any()
+
+
+def test_the_residual_window_goes_to_the_largest_error_and_its_distance_is_to_the_tcp():
+    """A faint error everywhere and a strong blob: the window covering the most error is centred
+    on the blob whatever its size, the centroid lies between the two, and both distances are
+    measured to the TCP."""
+    import torch
+
+    r = torch.arange(32.0) + 0.5  # pixel centres
+    blob = torch.exp(-((r[None, :] - 8.5) ** 2 + (r[:, None] - 22.5) ** 2) / 4)  # at u = 8.5, v = 22.5
+    err = (0.01 + 5 * blob).expand(1, 2, 32, 32)
+    tcp = np.array([[[8.5, 22.5], [8.5, 12.5]]])
+    out = attention.residual_places(err, tcp, half=3.0, halves=(1, 6))
+    assert out["residual_window_px"] == pytest.approx(5.0)  # 0 and 10 px: mean 5
+    assert out["residual_window_px_h1"] == pytest.approx(5.0)
+    assert out["residual_window_px_h6"] == pytest.approx(5.0)
+    assert 0 < out["residual_centroid_px"] - 5.0 < 3.0  # the faint background pulls it off the blob
