@@ -97,7 +97,7 @@ def test_the_shipped_checkpoint_loads_to_the_same_network_as_its_stored_weights(
     stored = {**{k: v for k, v in raw["config"].items() if k != "role_cues"},
               "periphery_factor": 1, "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
               "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0, "vision_change_weight": 0.0,
-              "central_moves_window": False}
+              "central_moves_window": False, "attention_restart_epoch": 0}
     assert loaded.config.to_dict() == stored
     direct = vpc.VPCNetwork(VPCConfig.from_dict(stored))
     direct.load_state_dict(raw["model"])
@@ -134,11 +134,13 @@ def test_a_config_written_by_format_1_migrates_to_an_equal_config():
     # max_zoom (format 6) 1, windows up to the whole image, attention_place (format 7) tanh,
     # central_weight (format 8) 0, no term for the central image, and vision_change_weight
     # (format 9) 0, moving and still block pixels alike, and central_moves_window (format 10)
-    # False, which changes nothing without the central term
+    # False, which changes nothing without the central term, and attention_restart_epoch (format
+    # 11) 0, the head never restarted
     assert cfg.to_dict() == {**{k: v for k, v in d.items() if k != "role_cues"}, "periphery_factor": 1,
                              "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
                              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0,
-                             "vision_change_weight": 0.0, "central_moves_window": False}
+                             "vision_change_weight": 0.0, "central_moves_window": False,
+                             "attention_restart_epoch": 0}
     assert read_config_file(config_file_dict(cfg), "new") == cfg  # the current format round-trips
 
 

@@ -303,3 +303,41 @@ def test_a_branch_can_start_a_head_afresh_and_keeps_the_rest(dataset, tmp_path):
     with pytest.raises(RunDirError, match="not a part a branch can re-initialise; choose from attention_head"):
         vpc.train(dataset, tmp_path / "b3", tiny(), epochs=3, branch_from=src, reinit=["dorsal"], progress=False)
     assert not (tmp_path / "b3").exists()
+
+
+def test_the_attention_head_restarts_after_its_epoch_and_a_resume_draws_it_alike(dataset, tmp_path):
+    """attention_restart_epoch=1: after one epoch the attention head is a fresh initialisation
+    drawn from the seed and the epoch, its AdamW moments are gone and nothing else changes; two
+    epochs in one run equal one epoch resumed to two; the restart changes the trained head."""
+    from vpc.training.loop import restart_attention_head
+
+    cfg = tiny(attention_restart_epoch=1)
+    one, two, plain = tmp_path / "one", tmp_path / "two", tmp_path / "plain"
+    vpc.train(dataset, one, cfg, epochs=2, progress=False)
+    vpc.train(dataset, two, cfg, epochs=1, progress=False)
+    vpc.train(dataset, two, cfg, epochs=2, resume=True, progress=False)
+    vpc.train(dataset, plain, tiny(), epochs=2, progress=False)
+    a, b, c = read_checkpoint(one), read_checkpoint(two), read_checkpoint(plain)
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert not torch.equal(a["model"]["attention_head.net.3.weight"], c["model"]["attention_head.net.3.weight"])
+
+    model = vpc.load(one).model
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    sum((p**2).sum() for p in model.parameters()).backward()
+    optimizer.step()  # moments for every parameter
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    state = torch.random.get_rng_state()
+    restart_attention_head(model, optimizer, seed=0, epoch=1)
+    assert torch.equal(torch.random.get_rng_state(), state)  # the global random state is untouched
+    again = vpc.load(one).model
+    restart_attention_head(again, torch.optim.AdamW(again.parameters()), seed=0, epoch=1)
+    for k, v in model.state_dict().items():
+        if k.startswith("attention_head."):
+            assert torch.equal(v, again.state_dict()[k]), k  # drawn from the seed and the epoch
+        else:
+            assert torch.equal(v, before[k]), k
+    assert torch.allclose(model.attention_head.net[-1].bias[1:], torch.zeros(2))  # centred
+    head = set(model.attention_head.parameters())
+    assert head and not any(p in optimizer.state for p in head)
+    assert any(p in optimizer.state for p in model.parameters() if p not in head)

@@ -143,6 +143,7 @@ RANGES: dict[str, Range] = {
     "central_weight": Range(0, hint="0: the paper's loss, no term for the central image"),
     "vision_change_weight": Range(0, hint="0: the block pixels weigh alike, moving or not"),
     "vision_colour_after_epochs": _NON_NEGATIVE,
+    "attention_restart_epoch": _NON_NEGATIVE,
     "layout_weight": Range(0, hint="0: no layout read-out"),
     "layout_pretrain_steps": _NON_NEGATIVE,
     "layout_pretrain_lr": _POSITIVE,
@@ -310,6 +311,12 @@ class Recipe:
             like L_v (:meth:`vpc.model.network.VPCNetwork.central_errors`; 0 = the paper's loss).
             The paper trains the periphery with a term of its own and the central image only
             through the composite frame (docs/attention.md).
+        attention_restart_epoch: N > 0: after N epochs the attention head starts afresh (its
+            initial, centred window; fresh weights drawn from the run's seed and N) and its
+            optimiser moments are dropped, as ``--reinit attention_head`` does for a branch.
+            Early in training the window's place saturates at the image's top border, where its
+            tanh passes no gradient; restarted once the streams predict, with windows smaller
+            than the arm (``max_zoom``), it tracks the hand (docs/attention.md). 0: never.
         central_moves_window: whether L_g's gradient reaches the window's place alpha through the
             target glimpse STN_read(v~, alpha). False (the default): the target is read at a
             detached alpha, so L_g trains the central image to predict its window, as the
@@ -370,6 +377,7 @@ class Recipe:
     central_moves_window: bool = False
     vision_change_weight: float = 0.0
     vision_colour_after_epochs: int = 0
+    attention_restart_epoch: int = 0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]
     layout_pretrain_lr: float = _DEFAULT_ROW["layout_pretrain_lr"]

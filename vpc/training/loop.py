@@ -320,6 +320,19 @@ def _reinit(module: torch.nn.Module, state: dict[str, torch.Tensor], optimizer: 
         optimizer.state.pop(p, None)
 
 
+def restart_attention_head(model: VPCNetwork, optimizer: torch.optim.Optimizer, seed: int, epoch: int) -> None:
+    """The config's ``attention_restart_epoch``: put the attention head back to a fresh
+    initialisation (:class:`vpc.model.heads.AttentionHead`'s centred window; weights drawn from
+    ``seed`` and ``epoch``, so every process and every resume draws the same) and drop its
+    optimiser moments (:func:`_reinit`). The global random state is left as it was."""
+    head = model.attention_head
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(_epoch_seed(seed, epoch) + 1)
+        fresh = type(head)(head.net[0].in_features, head.net[0].out_features, head.min_zoom, head.max_zoom,
+                           head.place)
+    _reinit(head, fresh.to(head.net[0].weight.device).state_dict(), optimizer)
+
+
 def _check_reinit(names: Sequence[str], branch_from: str | Path | None) -> tuple[str, ...]:
     """The submodule names a branch may re-initialise (:data:`REINIT`); one error naming the fix
     for an unknown name or for a re-initialisation without a branch."""
@@ -564,6 +577,10 @@ def _train_epochs(run: _Run, start: int, epochs: int, has_checkpoint: bool, bar:
     motor_all = model.encode_joints(torch.from_numpy(run.ds.joints).to(run.dev)).cpu()
     saved = start if has_checkpoint else None
     for epoch in range(start, epochs):
+        if epoch == run.cfg.attention_restart_epoch > 0:
+            restart_attention_head(model, run.optimizer, run.seed, epoch)
+            if d.main and not bar.disable:
+                bar.write(f"epoch {epoch + 1}: the attention head starts afresh (attention_restart_epoch={epoch})")
         try:
             row = _train_epoch(run, motor_all, epoch, epochs, bar)
         except NonFiniteLossError as e:
