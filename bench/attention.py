@@ -163,6 +163,7 @@ def residual_places(err, tcp: np.ndarray, half: float, halves: tuple[int, ...] =
     r = torch.arange(W, dtype=torch.float32) + 0.5
     n = e.sum((2, 3)).clamp_min(1e-12)
     centroid = torch.stack([(e * r).sum((2, 3)) / n, (e * r[:, None]).sum((2, 3)) / n], -1).reshape(K, T, 2)
+
     def best_window(h: float) -> float:
         k = 2 * max(int(round(h)), 1) + 1
         box = torch.nn.functional.avg_pool2d(e, k, stride=1, padding=k // 2, count_include_pad=True)[:, 0]

@@ -314,16 +314,16 @@ class Recipe:
         attention_restart_epoch: N > 0: after N epochs the attention head starts afresh (its
             initial, centred window; fresh weights drawn from the run's seed and N) and its
             optimiser moments are dropped, as ``--reinit attention_head`` does for a branch.
-            Early in training the window's place saturates at the image's top border, where its
-            tanh passes no gradient; restarted once the streams predict, with windows smaller
-            than the arm (``max_zoom``), it tracks the hand (docs/attention.md). 0: never.
+            For a window whose tanh place saturated at a border early in training, where it
+            passes no gradient: the restart places it afresh once the streams predict (what it
+            does with ``max_zoom`` below the arm's size: docs/attention.md). 0: never.
         central_moves_window: whether L_g's gradient reaches the window's place alpha through the
             target glimpse STN_read(v~, alpha). False (the default): the target is read at a
-            detached alpha, so L_g trains the central image to predict its window, as the
-            periphery's term trains the periphery, and the place is moved only by what the
-            central image's write and read do for the rest of the loss. True: L_g also pulls the
-            window to where its content is easiest to predict (static or off-image borders,
-            which ``stn_read`` pads by repetition), the behaviour of runs of format <= 9.
+            detached alpha, so L_g's gradient reaches the place only through the central
+            image's input (the ventral stream's read), as the periphery's term reaches the
+            periphery. True: also through the target's read, which rewards a window on content
+            that is easy to predict; the behaviour of runs of format <= 9. What each does to a
+            trained window: docs/attention.md.
         vision_change_weight: lambda_d, extra weight in L_v (the composite frame's term, where the
             attention window's write competes with the periphery) on the target's block-coloured
             pixels that changed since the previous step: w_px (1 + lambda_d d_t,px) with
