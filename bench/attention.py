@@ -46,6 +46,10 @@ from the encoder's (or the prior's) intention, teacher-forced as in training:
   run's mean size that covers the most of it, each as its mean distance to the projected TCP
   (against ``centre_px``): whether the hand is where the periphery and the memory err most
   (``--residual-halves 5 9``: the same for windows of those half-widths, ``residual_window_px_h5``...);
+- ``centred_frame_rise`` / ``centred_motor_rise``: the same roll-out with every window forced
+  to the image centre at its own size (an intervention the network never trained under), the
+  frame term of L_v and the motor loss over their values with the model's own windows, minus 1:
+  what the network loses when its glimpse is not where it put it, as an input and a write;
 - ``place_v`` / ``place_at_border``: the window's vertical place p(a_v) = t_v / (1 - s) before
   the size's scale (-1: the top border, 0: centred), and the share of steps at which either place
   is beyond 0.99 in size, where a tanh place's gradient has vanished (a linear place beyond 1 has
@@ -128,6 +132,7 @@ def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) ->
         inside = _window_masks(px, cfg.image_size)
         gate = float((mask[:, :, 0].numpy() * inside).sum() / max(inside.sum(), 1))
         place = places(ro.attention[:, k:].numpy())
+        forced = centred_rise(model, s0, frames, motor, ro)
     att = [attention_vs_tcp(px[k, :, :2] + 0.5, joints[k]) for k in range(K)]
     a, c = float(np.mean([x["mean_px"] for x in att])), float(np.mean([x["centre_baseline_mean_px"] for x in att]))
     tcp = np.stack([tcp_pixels(j) for j in joints])[:, k:]
@@ -146,8 +151,31 @@ def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) ->
             "window_step_px": window_step, "tcp_step_px": tcp_step, "pursuit": pursuit,
             "tcp_inside": inside, "tcp_inside_centred": inside_centred, "moving_centroid_px": to_centroid,
             "moving_centroid_centre_px": centre_to_centroid, "peripheral_detail": detail,
-            **residual, "place_v": float(place[..., 1].mean()), "place_at_border": float((np.abs(place) > 0.99).any(-1).mean()),
+            **residual, **forced, "place_v": float(place[..., 1].mean()), "place_at_border": float((np.abs(place) > 0.99).any(-1).mean()),
             "_windows": px, "_tcp": tcp}
+
+
+def centred_rise(model, s0, frames, motor, ro) -> dict:
+    """``centred_frame_rise`` and ``centred_motor_rise`` (module docstring): ``ro`` is the
+    teacher-forced roll-out of ``s0`` with the model's own windows; the second one has the
+    attention head's places set to 0 (the centre), its scale kept."""
+    import torch
+
+    head, own = model.attention_head, model.attention_head.forward
+
+    def centred(x):
+        a = own(x)
+        return torch.cat([a[:, :1], torch.zeros_like(a[:, 1:])], -1)
+
+    head.forward = centred
+    try:
+        forced = model.training_rollout(s0, frames, motor)
+    finally:
+        del head.forward  # the class's forward again
+    k = model.loss_start
+    frame = [((r.frame - frames)[:, k:] ** 2).sum() for r in (ro, forced)]
+    mot = [model.motor_kl(r, motor)[:, k:].sum() for r in (ro, forced)]
+    return {"centred_frame_rise": float(frame[1] / frame[0] - 1), "centred_motor_rise": float(mot[1] / mot[0] - 1)}
 
 
 def residual_places(err, tcp: np.ndarray, half: float, halves: tuple[int, ...] = ()) -> dict:

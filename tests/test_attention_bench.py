@@ -69,3 +69,31 @@ def test_the_residual_window_goes_to_the_largest_error_and_its_distance_is_to_th
     assert out["residual_window_px_h1"] == pytest.approx(5.0)
     assert out["residual_window_px_h6"] == pytest.approx(5.0)
     assert 0 < out["residual_centroid_px"] - 5.0 < 3.0  # the faint background pulls it off the blob
+
+
+def test_forcing_windows_that_are_already_centred_changes_nothing_and_restores_the_head():
+    """centred_rise: a head whose places are 0 everywhere (its last layer's weights zeroed) is
+    already centred, so both rises are 0; afterwards the head is its class's own again, and a
+    head that places its windows elsewhere loses something when forced to the centre."""
+    import torch
+
+    from vpc.config import VPCConfig
+    from vpc.model.network import VPCNetwork
+
+    torch.manual_seed(0)
+    cfg = VPCConfig.from_preset("tiny", intention="free")
+    model = VPCNetwork.for_data(cfg, np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)).eval()
+    cfg = model.config
+    frames = torch.rand(2, 6, 3, cfg.image_size, cfg.image_size) * 2 - 1
+    motor = model.encode_joints(torch.zeros(2, 6, 8))
+    s0 = model.intention.prior().mu.expand(2, -1)
+    with torch.no_grad():
+        model.attention_head.net[-1].weight.zero_()
+        ro = model.training_rollout(s0, frames, motor)
+        out = attention.centred_rise(model, s0, frames, motor, ro)
+        assert out == {"centred_frame_rise": pytest.approx(0, abs=1e-6), "centred_motor_rise": pytest.approx(0, abs=1e-6)}
+        assert "forward" not in vars(model.attention_head)
+        model.attention_head.net[-1].bias[1:] = 2.0  # windows at the bottom right
+        ro = model.training_rollout(s0, frames, motor)
+        moved = attention.centred_rise(model, s0, frames, motor, ro)
+    assert moved["centred_frame_rise"] != 0
