@@ -341,3 +341,26 @@ def test_the_attention_head_restarts_after_its_epoch_and_a_resume_draws_it_alike
     head = set(model.attention_head.parameters())
     assert head and not any(p in optimizer.state for p in head)
     assert any(p in optimizer.state for p in model.parameters() if p not in head)
+
+
+def test_a_branch_can_start_from_an_export_and_an_export_cannot_be_resumed(dataset, tmp_path):
+    """A weights-only export (runs/shipped is one) can be branched: the branch starts from its
+    weights with fresh optimiser moments, and branch.json says so. --resume of an export is one
+    error that names the fix, and leaves the export as it was."""
+    from vpc.training.export import export_run
+
+    src, exp, br = tmp_path / "src", tmp_path / "exp", tmp_path / "br"
+    vpc.train(dataset, src, tiny(), epochs=1, progress=False)
+    export_run(src, exp, half=False)
+    vpc.train(dataset, br, tiny(), epochs=1, branch_from=exp, reinit=["attention_head"], progress=False)
+    a, b = read_checkpoint(exp), read_checkpoint(br)
+    for k in a["model"]:
+        if not k.startswith("attention_head."):
+            assert torch.equal(a["model"][k], b["model"][k]), k
+    assert b["optimizer"] is not None and b["epoch"] == 1
+    assert json.loads((br / "branch.json").read_text())["config_changes"] == [
+        "optimiser: started afresh (the source has weights only)", "attention_head: re-initialised"]
+    before = snapshot(exp)
+    with pytest.raises(RunDirError, match="weights only .* cannot be resumed; branch from it instead"):
+        vpc.train(dataset, exp, tiny(), epochs=2, resume=True, progress=False)
+    assert snapshot(exp) == before

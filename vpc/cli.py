@@ -11,7 +11,8 @@ of its own: it may not import the simulation layers that the tree's other subcom
 ``--epochs`` is the total: ``--epochs 4 --resume`` continues a 2-epoch run for 2 more epochs.
 ``--branch-from RUN`` starts ``--out`` from RUN's last checkpoint under the config given here
 (e.g. ``--set memory_init=observed``): a fine-tune that keeps RUN's epoch count and history;
-``--reinit attention_head`` (or ``motor_head``) starts that head afresh in the branch.
+``--reinit attention_head`` (or ``motor_head``) starts that head afresh in the branch. RUN may
+be an export with weights only (``runs/shipped``): the branch's optimiser then starts afresh.
 ``--deterministic`` is the paper's deterministic ablation (``stochastic=False``: s0 = mu, no
 sampling). Data-parallel: ``torchrun --nproc_per_node N --no-python vpc-stack train ...``.
 
@@ -75,7 +76,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--branch-from", metavar="RUN", default=None,
                    help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
                         "RUN's config with this command's flags on top, e.g. --set memory_init=observed; the "
-                        "changes go to OUT/branch.json")
+                        "changes go to OUT/branch.json; from an export with weights only (runs/shipped) the "
+                        "optimiser starts afresh")
     p.add_argument("--reinit", metavar="PART", action="append", default=[], choices=list(REINIT),
                    help="with --branch-from: start this part of the network from a fresh initialisation, "
                         "its optimiser state dropped (repeatable), e.g. attention_head for a window whose "

@@ -285,7 +285,8 @@ def _branch(model: VPCNetwork, optimizer: torch.optim.Optimizer, ck: dict[str, A
             source: Path, reinit: Sequence[str] = ()) -> list[str]:
     """Load the source run's weights and optimiser state into a branch with config ``cfg``; the
     learning rates and weight decays are the branch's; the submodules named in ``reinit`` keep
-    their fresh initialisation (:func:`_reinit`). Returns the config changes."""
+    their fresh initialisation (:func:`_reinit`). A source with weights only (an export) gives
+    the branch fresh optimiser moments throughout. Returns the config changes."""
     changes = VPCConfig.from_dict(ck["config"]).diff(cfg)
     fresh_modules = {n: {k: v.clone() for k, v in getattr(model, n).state_dict().items()} for n in reinit}
     try:
@@ -298,17 +299,20 @@ def _branch(model: VPCNetwork, optimizer: torch.optim.Optimizer, ck: dict[str, A
             "...): start a new run for another architecture"
         ) from None
     fresh = {g["name"]: (g["base_lr"], g["weight_decay"]) for g in optimizer.param_groups}
-    try:
-        optimizer.load_state_dict(ck["optimizer"])
-    except (ValueError, KeyError) as e:
-        raise RunDirError(f"--branch-from {source}: its optimiser state does not fit this config ({e}); "
-                          "start a new run") from None
+    if ck.get("optimizer") is None:  # an export (weights only): every moment starts afresh
+        changes.append("optimiser: started afresh (the source has weights only)")
+    else:
+        try:
+            optimizer.load_state_dict(ck["optimizer"])
+        except (ValueError, KeyError) as e:
+            raise RunDirError(f"--branch-from {source}: its optimiser state does not fit this config ({e}); "
+                              "start a new run") from None
     for g in optimizer.param_groups:
         g["base_lr"], g["weight_decay"] = fresh[g["name"]]
         g["lr"] = g["base_lr"]
     for name, state in fresh_modules.items():
         _reinit(getattr(model, name), state, optimizer)
-        changes.append(f"{name}: re-initialised")
+    changes += [f"{name}: re-initialised" for name in fresh_modules]
     return changes
 
 
@@ -536,6 +540,10 @@ def _restore(run: _Run, ck: dict[str, Any] | None, source: Path | None, reinit: 
     if source is not None:
         run.changes = _branch(run.model, run.optimizer, ck, run.cfg, source, reinit)
     else:
+        if ck.get("optimizer") is None:
+            raise RunDirError(f"--resume {run.out}: its checkpoint has weights only (an export, no optimiser "
+                              f"state), so it cannot be resumed; branch from it instead (--branch-from {run.out} "
+                              "--out NEW_RUN), which starts the optimiser afresh")
         run.model.load_state_dict(ck["model"])
         run.optimizer.load_state_dict(ck["optimizer"])
     start = int(ck["epoch"])
