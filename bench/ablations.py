@@ -279,9 +279,8 @@ def measure(name: str, run: str, protocol: str, ds, episodes: list[int], old: di
             execute_rows(run, a.data, rows, chunk)
         new.update((r["episode"], r) for r in rows)
         plans.update(chunk)
-        have = {**old, **new}
-        save_rows([have[i] for i in episodes if i in have])
-    return [{**old, **new}[i] for i in episodes], plans
+        save_rows([r for i in episodes if (r := new.get(i, old.get(i))) is not None])
+    return [new[i] if i in new else old[i] for i in episodes], plans
 
 
 def main(argv: list[str] | None = None) -> int:

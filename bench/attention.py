@@ -188,9 +188,7 @@ def residual_places(err, tcp: np.ndarray, half: float, halves: tuple[int, ...] =
 
     K, T, H, W = err.shape
     e = err.float().reshape(K * T, 1, H, W)
-    r = torch.arange(W, dtype=torch.float32) + 0.5
-    n = e.sum((2, 3)).clamp_min(1e-12)
-    centroid = torch.stack([(e * r).sum((2, 3)) / n, (e * r[:, None]).sum((2, 3)) / n], -1).reshape(K, T, 2)
+    centroid, _ = moving_centroids(err.float().numpy())
 
     def best_window(h: float) -> float:
         k = 2 * max(int(round(h)), 1) + 1
@@ -199,7 +197,7 @@ def residual_places(err, tcp: np.ndarray, half: float, halves: tuple[int, ...] =
         window = torch.stack([best % box.shape[-1], best // box.shape[-1]], -1).float() + 0.5
         return float(np.linalg.norm(window.reshape(K, T, 2).numpy() - tcp, axis=-1).mean())
 
-    return {"residual_centroid_px": float(np.linalg.norm(centroid.numpy() - tcp, axis=-1).mean()),
+    return {"residual_centroid_px": float(np.linalg.norm(centroid - tcp, axis=-1).mean()),
             "residual_window_px": best_window(half), **{f"residual_window_px_h{h}": best_window(h) for h in halves}}
 
 
@@ -211,10 +209,11 @@ def places(alpha: np.ndarray) -> np.ndarray:
 
 
 def moving_centroids(moving: np.ndarray, least: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """``moving``: (K, T, H, W) booleans -> each frame's centroid (u, v) in image pixels
-    ``(K, T, 2)`` and whether it has at least ``least`` moving pixels ``(K, T)``."""
+    """``moving``: (K, T, H, W) booleans (or non-negative weights) -> each frame's (weighted)
+    centroid (u, v) in image pixels ``(K, T, 2)`` and whether it has at least ``least`` moving
+    pixels (total weight) ``(K, T)``."""
     r = np.arange(moving.shape[-1]) + 0.5
-    n = np.maximum(moving.sum((2, 3)), 1)
+    n = np.maximum(moving.sum((2, 3)), 1e-12)
     u = (moving * r[None, None, None, :]).sum((2, 3)) / n
     v = (moving * r[None, None, :, None]).sum((2, 3)) / n
     return np.stack([u, v], -1), moving.sum((2, 3)) >= least
