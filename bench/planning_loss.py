@@ -41,6 +41,25 @@ wide, path: what a search from the encoder sees). ``argmin`` says what minimisin
 the local intentions gives: the mean grasp error and order of each episode's lowest-loss
 intention, against the encoder's.
 
+``--fit N`` adds an oracle of another kind, *representability*: ``fit`` intentions, the points
+of N Adam steps on s0 from the encoder's mean that fit the rollout's motor prediction after the
+prefix to the demonstration's recorded joints (the motor loss of training, KL(m~ || m)). No
+planner has those joints. The fit asks whether the model can plan the demonstration at all from
+some s0 after this prefix (for a rule-free model: the orders its encoder gets wrong, the unseen
+ones), and whether the planning loss prefers that s0 to the encoder's. If it does, a search that
+reaches it would plan the order right: the lever is the search's reach. If it does not, the
+imagination does not render the tower the motion builds, and the lever is the model. The fit
+rows stay out of the rank table (its numbers reproduce without them) and get a table of their
+own, split into the seen and the unseen goal orders (``representability`` in the JSON).
+
+``--perm`` adds the ``perm`` intentions: the encoder's mean with the places of its layout
+read-out (:class:`vpc.model.layout.LayoutHead`, y = W mu + b: base, middle, top) given to the
+roles in each of the 5 other orders, by the least change of mu that moves the read-out there,
+mu' = mu + W^+ (y_perm - y). They ask whether the goal image can pick the roles that the
+encoder assigned wrongly (a rule-free encoder on the unseen orders) among the places it read
+right. They stay out of the rank table too; ``representability`` gives what each candidate
+loss's argmin over the encoder and its permutations plans, by seen and unseen goal order.
+
 ``coupling`` asks whether the mental simulation follows the motion: the tower the plan's motion
 builds (from its grasps and releases) against the tower its last imagined frame shows (the
 colours ordered by image row; measured with the project's colour masks, which the planner never
@@ -99,6 +118,10 @@ CANDIDATES: dict[str, dict[str, float]] = {
 
 ERRORS = ("grasp_xy_cm", "release_xy_cm", "order_wrong")
 KINDS = ("encoder", "near", "wide", "path", "other")
+#: Intentions outside the rank table (the module docstring): the oracle fit and the permutations.
+EXTRA_KINDS = ("fit", "perm")
+#: The goal orders the training split never shows (../shared/DESIGN.md, section 3).
+UNSEEN = ("BRG", "BGR")
 
 
 def main() -> int:
@@ -107,6 +130,13 @@ def main() -> int:
     ap.add_argument("--wide", type=int, default=8)
     ap.add_argument("--path", type=int, default=10, help="error-regression steps recorded")
     ap.add_argument("--other", type=int, default=8)
+    ap.add_argument("--fit", type=int, default=0, metavar="N",
+                    help="add the representability oracle: N Adam steps on s0 fitting the recorded joints")
+    ap.add_argument("--fit-lr", type=float, default=0.02, help="the fit's Adam learning rate")
+    ap.add_argument("--fit-record", type=int, nargs="+", default=None, metavar="STEP",
+                    help="the fit's steps kept as intentions (default: N/4, N/2 and N)")
+    ap.add_argument("--perm", action="store_true",
+                    help="add the encoder's mean with its layout read-out's places permuted among the roles")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rows-from", default=None, metavar="JSON",
                     help="rank the candidates on the rows an earlier run wrote (no rollouts)")
@@ -127,10 +157,14 @@ def main() -> int:
         t0 = time.perf_counter()
         rows = measure(model, ps, a)
         index, wall = ps.index, time.perf_counter() - t0
-    table = rank_table(rows, np.asarray([r["episode"] for r in rows]))
-    out = {"run": a.run, "data": a.data, "episodes": index, "intentions_per_episode": len(rows) // len(index),
+    ranked = [r for r in rows if r["kind"] not in EXTRA_KINDS]
+    table = rank_table(ranked, np.asarray([r["episode"] for r in ranked]))
+    out = {"run": a.run, "data": a.data, "episodes": index, "intentions_per_episode": len(ranked) // len(index),
            "wall_s": wall, "candidates": CANDIDATES, "table": table, "rows": rows}
-    print_table(table, len(index), len(rows) // len(index), wall)
+    print_table(table, len(index), len(ranked) // len(index), wall)
+    if len(ranked) < len(rows):
+        out["representability"] = representability(rows)
+        print_representability(out["representability"])
     if a.json:
         from vpc.files import atomic_write_json
 
@@ -161,6 +195,8 @@ def measure(model, ps, a) -> list[dict]:
         sigma = q0.sigma.expand(K, -1).clone()
     spread = mu.std(0) if K > 1 else torch.ones_like(mu[0])
     path = error_regression_path(model, pb, mu, sigma, p.beta, p.lr, a.path)  # (steps, K, D)
+    keep = a.fit_record or sorted({max(1, a.fit // 4), max(1, a.fit // 2), a.fit})
+    fit = oracle_fit_path(model, pb, mu, ps.joints, a.fit_lr, a.fit, keep) if a.fit else mu[None][:0]
     rows: list[dict] = []
     for n in tqdm(range(K), desc="episodes", unit="ep"):
         cands = [("encoder", mu[n])]
@@ -170,6 +206,8 @@ def measure(model, ps, a) -> list[dict]:
         others = [j for j in range(K) if j != n]
         pick = np.random.default_rng(a.seed + n).choice(others, size=min(a.other, len(others)), replace=False)
         cands += [("other", mu[j]) for j in pick]
+        cands += [("fit", fit[e, n]) for e in range(fit.shape[0])]
+        cands += [("perm", q) for q in (permuted_places(model, mu[n]) if a.perm else [])]
         s0 = torch.stack([c for _, c in cands])
         B = s0.shape[0]
         ep = torch.full((B,), n, dtype=torch.long)
@@ -283,6 +321,54 @@ def error_regression_path(model, pb, mu, sigma, beta: float, lr: float, steps: i
     return torch.stack(out)
 
 
+def oracle_fit_path(model, pb, mu, joints, lr: float, steps: int, keep: list[int]):
+    """The points after steps ``keep`` (1-based) of ``steps`` Adam steps on s0 from the encoder's
+    means ``mu`` (K, D), minimising the motor loss of training after the prefix against the
+    recorded joints ``joints`` (K, T, J), sum_t KL(m~_t || m_t): ``(len(keep), K, D)``. An oracle
+    (the module docstring): it asks whether some s0 plans the demonstration after this prefix."""
+    import torch
+    from tqdm.auto import tqdm
+
+    from vpc.model.network import VPCNetwork
+    from vpc.planning.problem import generate
+
+    if not keep or min(keep) < 1 or max(keep) > steps:
+        raise ValueError(f"--fit-record steps must lie in 1..{steps}; got {keep}")
+    Tg, K = pb.prefix_len, mu.shape[0]
+    target = model.encode_joints(torch.as_tensor(joints[:, Tg:pb.steps], dtype=mu.dtype))
+    ep = torch.arange(K)
+    s = mu.clone().requires_grad_(True)
+    opt = torch.optim.Adam([s], lr=lr)
+    out = []
+    for step in tqdm(range(1, steps + 1), desc="oracle fit", unit="step"):
+        ro = generate(model, s, pb, ep, record=("motor_logp",))
+        sub = ro.motor_logp[:, Tg:Tg + target.shape[1]]
+        loss = VPCNetwork.motor_kl(_motor_only(sub), target).sum()
+        if step in (1, steps):
+            tqdm.write(f"oracle fit step {step}: motor loss {loss.item() / K:.2f} per episode")
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step in keep:
+            out.append(s.detach().clone())
+    return torch.stack(out)
+
+
+def permuted_places(model, mu):
+    """The 5 intentions of the non-identity role orders of the encoder's mean ``mu`` (S,)
+    (:meth:`vpc.model.layout.LayoutHead.role_orders`). Needs a model with the layout read-out."""
+    if model.layout is None:
+        raise SystemExit("--perm needs a model with the layout read-out (layout_weight > 0)")
+    return list(model.layout.role_orders(mu[None])[0, 1:])
+
+
+def _motor_only(motor_logp):
+    """A stand-in rollout holding only ``motor_logp`` (what :meth:`VPCNetwork.motor_kl` reads)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(motor_logp=motor_logp)
+
+
 def closed_prefix_terms(model, s0, pb, ep) -> dict:
     """The prefix predicted in closed loop: s0's rollout fed only the first observed step (its
     input at t = 0; the background memory starts from it as in planning), then its own
@@ -374,6 +460,83 @@ def rank_table(rows: list[dict], episode) -> dict:
                                     "order_right": float(1 - err["order_wrong"][sel].mean()),
                                     "lp_today": float(np.mean([r["lp_today"] for r, s in zip(rows, sel) if s]))}
     return out
+
+
+def representability(rows: list[dict]) -> dict:
+    """Per goal group (seen / unseen orders), what the extra intentions say (module docstring).
+
+    ``fit`` (the best fitted plan: lowest ``oracle_motor`` among the fit rows): how often it is
+    in the goal order, and for each candidate loss in how many episodes the loss scores it below
+    the encoder's (``prefers_fit``; ``prefers_fit_where_it_matters``: among the episodes where
+    the fit's order is right and the encoder's wrong). ``perm``: how often the encoder or one of
+    its permutations plans the goal order (``perm_any_right``), and for each candidate loss the
+    order and grasp of its argmin over the encoder and its permutations. For every candidate,
+    ``argmin_order_right``: the order of its argmin over every intention, the extras included."""
+    import numpy as np
+
+    out: dict = {}
+    by_ep: dict[int, list[dict]] = {}
+    for r in rows:
+        by_ep.setdefault(r["episode"], []).append(r)
+    right = lambda r: not r["order_wrong"]  # noqa: E731
+    for group, want in (("seen", False), ("unseen", True)):
+        eps = [rs for rs in by_ep.values() if (rs[0]["goal"] in UNSEEN) == want]
+        if not eps:
+            continue
+        enc = [next(r for r in rs if r["kind"] == "encoder") for rs in eps]
+        g: dict = {"episodes": len(eps), "encoder_order_right": float(np.mean([right(e) for e in enc])),
+                   "encoder_grasp_xy_cm": float(np.mean([e["grasp_xy_cm"] for e in enc])), "candidates": {}}
+        fit = [min((r for r in rs if r["kind"] == "fit"), key=lambda r: r["oracle_motor"], default=None) for rs in eps]
+        has_fit = all(f is not None for f in fit)
+        perms = [[e] + [r for r in rs if r["kind"] == "perm"] for e, rs in zip(enc, eps)]
+        has_perm = all(len(p) > 1 for p in perms)
+        if has_fit:
+            matters = [right(f) and not right(e) for e, f in zip(enc, fit)]
+            g.update({"fit_order_right": float(np.mean([right(f) for f in fit])),
+                      "fit_grasp_xy_cm": float(np.mean([f["grasp_xy_cm"] for f in fit])),
+                      "fit_imagined_right": float(np.mean([f["imagined_tower"] == f["goal"] for f in fit])),
+                      "episodes_where_it_matters": int(sum(matters))})
+        if has_perm:
+            g["perm_any_right"] = float(np.mean([any(right(r) for r in p) for p in perms]))
+        for name, w in CANDIDATES.items():
+            picks = [rs[int(np.argmin(candidate_values(rs, w)))] for rs in eps]
+            c = {"argmin_order_right": float(np.mean([right(r) for r in picks]))}
+            if has_fit:
+                pref = [candidate_values([f], w)[0] < candidate_values([e], w)[0] for e, f in zip(enc, fit)]
+                c["prefers_fit"] = float(np.mean(pref))
+                c["prefers_fit_where_it_matters"] = (float(np.mean([p for p, m in zip(pref, matters) if m]))
+                                                     if any(matters) else None)
+            if has_perm:
+                pp = [p[int(np.argmin(candidate_values(p, w)))] for p in perms]
+                c["perm_argmin_order_right"] = float(np.mean([right(r) for r in pp]))
+                c["perm_argmin_grasp_xy_cm"] = float(np.mean([r["grasp_xy_cm"] for r in pp]))
+            g["candidates"][name] = c
+        out[group] = g
+    return out
+
+
+def print_representability(t: dict) -> None:
+    print("-- the extra intentions (oracle fit to the recorded joints; the encoder's places permuted)")
+    for group, g in t.items():
+        line = (f"{group}: {g['episodes']} episodes; encoder: order {100 * g['encoder_order_right']:.0f} %, "
+                f"grasp {g['encoder_grasp_xy_cm']:.2f} cm")
+        if "fit_order_right" in g:
+            line += (f"; fit: order {100 * g['fit_order_right']:.0f} %, grasp {g['fit_grasp_xy_cm']:.2f} cm, its last "
+                     f"imagined frame shows the goal tower {100 * g['fit_imagined_right']:.0f} %, right where the "
+                     f"encoder is wrong in {g['episodes_where_it_matters']}")
+        if "perm_any_right" in g:
+            line += f"; some permutation in the goal order: {100 * g['perm_any_right']:.0f} %"
+        print(line)
+        for name, c in g["candidates"].items():
+            line = f"   {name:38s} argmin over all: order {100 * c['argmin_order_right']:3.0f} %"
+            if "prefers_fit" in c:
+                m = c["prefers_fit_where_it_matters"]
+                line += (f"; prefers the fit {100 * c['prefers_fit']:3.0f} % (where it matters "
+                         f"{'n/a' if m is None else f'{100 * m:.0f} %'})")
+            if "perm_argmin_order_right" in c:
+                line += (f"; argmin over the permutations: order {100 * c['perm_argmin_order_right']:3.0f} %, "
+                         f"grasp {c['perm_argmin_grasp_xy_cm']:.2f} cm")
+            print(line)
 
 
 def print_table(t: dict, K: int, per: int, wall: float) -> None:

@@ -459,3 +459,48 @@ def test_every_trainable_parameter_of_the_role_encoder_model_gets_a_gradient(dat
     assert enc.log_still.grad is not None
     enc.warm_start_stage(1.0)
     assert not enc.log_still.requires_grad
+
+
+def test_hue_jitter_rotates_the_colours_about_the_grey_axis_and_stops_short_of_permuting_them():
+    """jitter_hue: 0 degrees keeps a frame, greys stay grey at any angle, each sequence turns by
+    its own angle; 120 degrees would map red onto green exactly (a cyclic channel permutation,
+    hence the config's bound of 119), and a wrong shape is one error."""
+    from vpc.training.augment import jitter_hue
+
+    frames = -torch.ones(2, 2, 3, 4, 4)  # (B, T, 3, H, W) in [-1, 1]: black
+    frames[:, :, 0, 1, 1] = 1.0  # a red pixel
+    frames[:, :, :, 2, 2] = 0.2  # a grey pixel
+    same = jitter_hue(frames, torch.zeros(2))
+    torch.testing.assert_close(same, frames, atol=1e-6, rtol=0)
+    turned = jitter_hue(frames, torch.tensor([120.0, 45.0]))
+    torch.testing.assert_close(turned[0, :, :, 1, 1], torch.tensor([[-1.0, 1.0, -1.0]] * 2), atol=1e-5, rtol=0)
+    torch.testing.assert_close(turned[:, :, :, 2, 2], frames[:, :, :, 2, 2], atol=1e-5, rtol=0)
+    red45 = turned[1, 0, :, 1, 1]
+    assert red45[0] > red45[1] > red45[2]  # 45 degrees: orange, between red and yellow
+    assert torch.equal(turned[1, 0], turned[1, 1])  # one angle for every frame of a sequence
+    with pytest.raises(ValueError, match="one angle per sequence"):
+        jitter_hue(frames, torch.zeros(3))
+    with pytest.raises(ConfigError, match="hue_jitter_deg"):
+        VPCConfig.from_preset("tiny", hue_jitter_deg=120.0)
+
+
+def test_with_hue_jitter_the_network_sees_turned_frames_and_the_encoder_the_recorded_ones(data, tmp_path,
+                                                                                           monkeypatch):
+    """Training with hue_jitter_deg: the vision stream's targets are the jittered frames (not the
+    recorded ones), the intention's encoder reads the recorded frames, and a second run with the
+    same seed draws the same angles (the loss history repeats)."""
+    from vpc.model.network import VPCNetwork
+
+    seen = []
+    forward = VPCNetwork.forward
+    monkeypatch.setattr(VPCNetwork, "forward", lambda self, f, m, i, lay, t, c, enc=None:
+                        seen.append((f.detach().clone(), None if enc is None else enc.clone()))
+                        or forward(self, f, m, i, lay, t, c, enc))
+    cfg = VPCConfig.from_preset("tiny", hue_jitter_deg=90.0, batch_size=4)
+    first = train(data, tmp_path / "a", cfg, epochs=1, progress=False)
+    frames, recorded = seen[0]
+    truth = vpc.frames_to_tensor(data.images)
+    assert recorded is not None and any(torch.equal(recorded[0], t) for t in truth)
+    assert not any(torch.allclose(frames[0], t, atol=1e-3) for t in truth)
+    second = train(data, tmp_path / "b", cfg, epochs=1, progress=False)
+    assert first.metrics[0]["loss"] == pytest.approx(second.metrics[0]["loss"], rel=1e-6)

@@ -479,3 +479,39 @@ def test_vpc_stack_registers_plan_and_eval():
     # executor wraps vpc's eval handler to add --execute (the simulator lives there)
     assert choices["eval"].get_default("func").__module__ in ("vpc.cli", "executor.app.cli")
     assert "--execute" in choices["eval"].format_help()
+
+
+def test_role_orders_read_out_the_places_in_every_order_and_the_search_starts_from_the_best(untrained):
+    """LayoutHead.role_orders: order pi's intention reads out the places y[pi] (identity first).
+    With role_orders the search evaluates the six under L_p and starts from the lowest: with
+    epochs=0 the plan is that one, its loss the minimum of the six, start_loss the identity's,
+    and the chosen order is recorded; a model without the read-out is one error naming the fix."""
+    from vpc.model.layout import ROLE_ORDERS
+
+    _, ds = untrained
+    with_layout = vpc.VPCNetwork.for_data(tiny(intention="amortised", layout_weight=1.0), ds.joints).eval()
+    cfg = with_layout.config
+    with torch.no_grad():
+        with_layout.layout.linear.weight.normal_()  # places that differ, so the orders differ
+        mu = torch.randn(2, cfg.s0_dim)
+        y = with_layout.layout(mu)
+        orders = with_layout.layout.role_orders(mu)
+        assert orders.shape == (2, 6, cfg.s0_dim) and torch.equal(orders[:, 0], mu)
+        for i, pi in enumerate(ROLE_ORDERS):
+            torch.testing.assert_close(with_layout.layout(orders[:, i]), y[:, list(pi)], atol=1e-4, rtol=1e-4)
+    args = (with_layout, ds.images[:2], ds.joints[:2], ds.images[:2, -1])
+    plans = vpc.plan_batch(*args, epochs=0, role_orders=True)
+    starts = vpc.plan_batch(*args, epochs=0)  # the start's own mean, as the plan's mu
+    for n, (p, s0) in enumerate(zip(plans, starts)):
+        start = torch.as_tensor(s0.mu)
+        sims = [vpc.simulate(with_layout, s.numpy(), ds.images[n], ds.joints[n], ds.images[n, -1], mu=s.numpy(),
+                             sigma=p.sigma).loss for s in with_layout.layout.role_orders(start[None])[0].detach()]
+        assert max(sims) > min(sims) * (1 + 1e-6)  # the orders plan differently
+        assert p.loss == pytest.approx(min(sims), rel=1e-4)
+        assert p.start_loss == pytest.approx(sims[0], rel=1e-4)
+        assert tuple(p.protocol["role_order"]) == ROLE_ORDERS[int(np.argmin(sims))]
+    searched = vpc.plan_batch(*args, epochs=2, samples=2, restarts=2, role_orders=True)
+    assert all(p.loss <= min(p.start_loss, q.loss) + 1e-6 for p, q in zip(searched, plans))
+    without = vpc.VPCNetwork.for_data(tiny(layout_weight=0.0), ds.joints).eval()
+    with pytest.raises(PlanningError, match="layout read-out"):
+        vpc.plan_batch(without, ds.images[:1], ds.joints[:1], ds.images[:1, -1], epochs=0, role_orders=True)

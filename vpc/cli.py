@@ -173,6 +173,10 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
                    type=at_least(0, float, " (0: the paper's unweighted vision loss)"), default=base.colour_weight,
                    metavar="W", help="weight of the block pixels in the planning loss's vision terms "
                                      "(default: the model's training vision_colour_weight; paper: 0)")
+    p.add_argument("--role-orders", dest="role_orders", action="store_true", default=base.role_orders,
+                   help="start from the best, under the planning loss, of the intention and its 5 role orders "
+                        "(its layout read-out's places given to base, middle and top in every order): the goal "
+                        "image decides which place plays which role; needs a model with the layout read-out")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; 1 when other "
                         "jobs share the cores; more than the cores is capped there, with a warning)")
@@ -183,7 +187,7 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
     ``--lr``/``--beta`` where the subcommand has them)."""
     fields = {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts,
               "patience": getattr(args, "patience", 0), "precision": getattr(args, "precision", "float32"),
-              "colour_weight": getattr(args, "colour_weight", None)}
+              "colour_weight": getattr(args, "colour_weight", None), "role_orders": getattr(args, "role_orders", False)}
     fields.update({k: getattr(args, k) for k in ("lr", "beta") if hasattr(args, k)})
     return Protocol(**fields)
 

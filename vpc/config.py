@@ -144,6 +144,8 @@ RANGES: dict[str, Range] = {
     "vision_change_weight": Range(0, hint="0: the block pixels weigh alike, moving or not"),
     "vision_colour_after_epochs": _NON_NEGATIVE,
     "attention_restart_epoch": _NON_NEGATIVE,
+    "hue_jitter_deg": Range(0, 119, hint="0: off; at most 119, so that no rotation maps the block colours onto "
+                                         "each other (vpc.training.augment)"),
     "layout_weight": Range(0, hint="0: no layout read-out"),
     "layout_pretrain_steps": _NON_NEGATIVE,
     "layout_pretrain_lr": _POSITIVE,
@@ -317,6 +319,13 @@ class Recipe:
             For a window whose tanh place saturated at a border early in training, where it
             passes no gradient: the restart places it afresh once the streams predict (what it
             does with ``max_zoom`` below the arm's size: docs/attention.md). 0: never.
+        hue_jitter_deg: h > 0: every training sequence's frames are hue-rotated by one angle
+            theta ~ U(-h, h) degrees about the grey axis (:mod:`vpc.training.augment`), while the
+            intention's encoder reads them as recorded. So the intention says where and in which
+            role, and the colours the mental simulation paints must come from the frames it
+            observes, not from the goal order (in the demonstrations the order fixes the moved
+            blocks' colours). At most 119: a 120-degree rotation maps the colours onto each
+            other and the training orders onto the unseen ones. 0: off (the paper).
         central_moves_window: whether L_g's gradient reaches the window's place alpha through the
             target glimpse STN_read(v~, alpha). False (the default): the target is read at a
             detached alpha, so L_g's gradient reaches the place only through the central
@@ -378,6 +387,7 @@ class Recipe:
     vision_change_weight: float = 0.0
     vision_colour_after_epochs: int = 0
     attention_restart_epoch: int = 0
+    hue_jitter_deg: float = 0.0
     layout_weight: float = 1000.0
     layout_pretrain_steps: int = _DEFAULT_ROW["layout_pretrain_steps"]
     layout_pretrain_lr: float = _DEFAULT_ROW["layout_pretrain_lr"]

@@ -22,6 +22,8 @@ nearby layouts get nearby intentions, which is what error regression needs to in
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -29,6 +31,9 @@ from torch import Tensor, nn
 from ..errors import DatasetError
 
 BLOCK_ORDER = "RGB"  # the datasets' block order (blocks[:, 0] is R)
+#: The six ways to give three places to the roles (base, middle, top), the identity first:
+#: order ``pi`` gives role r the place of role ``pi[r]`` (:meth:`LayoutHead.role_orders`).
+ROLE_ORDERS: tuple[tuple[int, int, int], ...] = tuple(itertools.permutations(range(3)))
 
 
 def role_targets(blocks0: np.ndarray, goals: list[str]) -> np.ndarray:
@@ -73,6 +78,21 @@ class LayoutHead(nn.Module):
 
     def forward(self, mu: Tensor) -> Tensor:
         return self.linear(mu).view(-1, 3, 2)
+
+    def role_orders(self, mu: Tensor) -> Tensor:
+        """``mu (B, S) -> (B, 6, S)``: for each order pi of :data:`ROLE_ORDERS` the least change
+        of mu that gives the roles the read-out's places in that order,
+
+            mu_pi = mu + W^+ (y[pi] - y),    y = W mu + b  (3 places),
+
+        so that W mu_pi + b = y[pi] exactly (W has full row rank 6 < S) and the rest of mu is
+        kept. Index 0 is mu itself. Planning uses them as hypotheses of which place plays which
+        role (``Protocol.role_orders``); the decoded plans follow the permuted places
+        (docs/planning_quality.md)."""
+        y = self(mu)  # (B, 3, 2)
+        pinv = torch.linalg.pinv(self.linear.weight)  # (S, 6)
+        moved = torch.stack([y[:, list(pi)] - y for pi in ROLE_ORDERS], 1).flatten(2)  # (B, 6, 6)
+        return mu[:, None] + moved @ pinv.T
 
     def standardise(self, xy: Tensor) -> Tensor:
         """Role-ordered xy in m ``(B, 3, 2)`` -> the read-out's units."""

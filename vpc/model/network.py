@@ -389,7 +389,7 @@ class VPCNetwork(nn.Module):
 
     def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None,
                 layout_xy: Tensor | None = None, teacher_weight: float | None = None,
-                colour_weight: float | None = None) -> Losses:
+                colour_weight: float | None = None, encoder_frames: Tensor | None = None) -> Losses:
         """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b] [+ lambda_g L_g]
         (L_g: :meth:`central_errors`, weighted like L_v's colours, where ``central_weight > 0``).
         L_v's objective weighs each pixel by the colour weights and, where ``vision_change_weight
@@ -404,9 +404,11 @@ class VPCNetwork(nn.Module):
             teacher_weight: the closed-loop blend's target weight (default: the config's).
             colour_weight: the block pixels' extra weight lambda_c in L_v (default: the config's
                 ``vision_colour_weight``; training passes :meth:`VPCConfig.colour_weight_at`).
+            encoder_frames: the frames the amortised encoder reads (default ``frames``; the hue
+                jitter passes the recorded ones, ``hue_jitter_deg``).
         """
         cfg = self.config
-        q = self.posterior(frames, motor, index)
+        q = self.posterior(frames if encoder_frames is None else encoder_frames, motor, index)
         s0 = self.intention.sample(q)
         record = LOSS_FIELDS + (("central", "attention") if cfg.central_weight > 0 else ())
         ro = self.training_rollout(s0, frames, motor, record=record, teacher_weight=teacher_weight)

@@ -53,6 +53,7 @@ class ProtocolFields(TypedDict, total=False):
     min_improvement: float
     precision: str
     colour_weight: float | None
+    role_orders: bool
 
 
 #: The arithmetic a search can run in (:attr:`Protocol.precision`).
@@ -89,6 +90,14 @@ class Protocol:
             planning-loss bench the weighted loss ranks plans by their grasp, release and order
             errors better than the unweighted one (docs/planning_quality.md, "What the planning
             loss sees").
+        role_orders: the search starts from the best, under L_p, of the start's intention and
+            its 5 role orders (:meth:`vpc.model.layout.LayoutHead.role_orders`: the places its
+            layout read-out gives to base, middle and top, given to the roles in every other
+            order): a hypothesis test of which place plays which role, decided by the goal
+            image. The planned motion follows the permuted places, so an encoder that reads the
+            places but not the roles (a rule-free encoder on goal orders it never saw) can be
+            corrected by inference. Needs a model with the layout read-out (``layout_weight > 0``).
+            ``start_loss`` stays L_p of the start's own mean.
     """
 
     epochs: int | None = None
@@ -102,6 +111,7 @@ class Protocol:
     min_improvement: float = 1e-3
     precision: str = "float32"
     colour_weight: float | None = None
+    role_orders: bool = False
 
     def with_fields(self, **changes: Any) -> Protocol:
         """This protocol with ``changes`` (field names of :class:`ProtocolFields`); an unknown
@@ -142,6 +152,7 @@ class Protocol:
             min_improvement=float(self.min_improvement),
             precision=str(self.precision),
             colour_weight=float(cfg.vision_colour_weight if self.colour_weight is None else self.colour_weight),
+            role_orders=bool(self.role_orders),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -167,6 +178,9 @@ class Protocol:
             raise PlanningError(f"colour_weight must be >= 0 (0: the paper's unweighted vision loss), not {self.colour_weight}")
         if not self.beta >= 0:
             raise PlanningError(f"beta must be >= 0, not {self.beta}")
+        if self.role_orders and getattr(model, "layout", None) is None:
+            raise PlanningError("role_orders needs a model with the layout read-out (trained with layout_weight > 0); "
+                                "plan without --role-orders")
         if self.steps < 2:
             raise PlanningError(f"the rollout needs at least 2 steps, not {self.steps}")
         Tg = self.prefix_len

@@ -16,6 +16,12 @@ stochastic restart starts at that same (mu, sigma) (the samples make them differ
 deterministic model's restarts 1..R-1 start at mu + N(0, 1) noise, restart 0 at mu itself.
 With ``epochs=0`` the plan is the start's mean, evaluated once.
 
+``role_orders`` (:class:`Protocol`): before the search, the start's mean and its 5 role orders
+(:meth:`vpc.model.layout.LayoutHead.role_orders`) are evaluated under L_p, and the lowest is
+the start of every restart (and the first candidate). ``start_loss`` stays the start's own mean's;
+the plan's protocol records the order chosen (``role_order``, e.g. ``[0, 2, 1]``: middle and
+top swapped).
+
 One epoch is one of two passes:
 
 - the winners' pass: one forward pass over all episodes x restarts x samples without a graph
@@ -44,6 +50,7 @@ from torch import Tensor
 from ..model.checkpoint import LoadedRun
 from ..errors import PlanningError
 from ..model.intention import Gaussian
+from ..model.layout import ROLE_ORDERS
 from ..model.network import VPCNetwork
 from .plan import Plan
 from .problem import Problem, generate, loss_terms, prepare, restart_losses, sample_losses
@@ -211,8 +218,13 @@ def _search(
         with torch.no_grad():
             q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)  # (1 or N, D)
             q0 = Gaussian(q0.mu.float(), q0.sigma.float())  # the intention stays float32
+        start_loss = None
+        order = torch.zeros(N, dtype=torch.long)
+        if p.role_orders:
+            q0, order, start_loss = _best_role_order(model, pb, q0)
         best = _Best.start(model, pb, q0)
-        start_loss = best.loss.clone()  # (N,) L_p of the start's mean
+        if start_loss is None:
+            start_loss = best.loss.clone()  # (N,) L_p of the start's mean
         if p.epochs == 0:  # the plan is the start's mean; its loss is the history's one row
             history = start_loss.numpy()[None, :, None].repeat(p.restarts, -1)
             restart_epochs = np.zeros((N, p.restarts), dtype=int)
@@ -238,10 +250,27 @@ def _search(
                 restart_loss_history=history[:, n], mu=best.mu[n].numpy(), sigma=best.sigma[n].numpy(),
                 s0=best.s0[n].numpy(), best_epoch=int(best.epoch[n]), best_restart=int(best.restart[n]),
                 start_loss=float(start_loss[n]), seconds=seconds, prefix_len=pb.prefix_len,
-                protocol={**proto, "restart_epochs_run": restart_epochs[n].tolist()},
+                protocol={**proto, "restart_epochs_run": restart_epochs[n].tolist(),
+                          **({"role_order": list(ROLE_ORDERS[int(order[n])])} if p.role_orders else {})},
             )
         )
     return plans
+
+
+def _best_role_order(model: VPCNetwork, pb: Problem, q0: Gaussian) -> tuple[Gaussian, Tensor, Tensor]:
+    """The lowest-L_p of each episode's start mean and its role orders (module docstring):
+    the new start ``(N, D)`` with the start's sigma, the chosen order's index into
+    :data:`~vpc.model.layout.ROLE_ORDERS` ``(N,)`` and L_p of the start's own mean ``(N,)``."""
+    N, D = pb.N, q0.mu.shape[-1]
+    mu, sigma = q0.mu.expand(N, D), q0.sigma.expand(N, D)
+    with torch.no_grad():
+        cands = model.layout.role_orders(mu)  # (N, 6, D)
+        O = cands.shape[1]
+        kl = model.intention.kl(Gaussian(cands.reshape(N * O, D), sigma.repeat_interleave(O, 0))).reshape(N, O)
+        losses = restart_losses(model, pb, cands, kl).float().cpu()  # (N, 6)
+    pick = losses.argmin(-1)
+    chosen = cands[torch.arange(N), pick.to(cands.device)]
+    return Gaussian(chosen, sigma), pick, losses[:, 0].clone()
 
 
 def _precision(p: Protocol, device: torch.device) -> contextlib.AbstractContextManager:

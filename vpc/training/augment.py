@@ -1,4 +1,4 @@
-r"""Colour permutation: the augmentation of the encoder's warm start.
+r"""Colour augmentations: the permutation of the encoder's warm start, the hue jitter of training.
 
 A frame's colour channels are permuted, ``x'[c] = x[pi(c)]`` for one of the 3! permutations
 ``pi``, the same one for every frame of a sequence. The role encoder's warm-start target
@@ -9,6 +9,24 @@ cover only some of the orders (the training split lacks every order with blue at
 permuted frames show every colour in every role. The table changes colour too; the role encoder
 subtracts each channel's mean (:meth:`vpc.model.role_encoder.RoleEncoder.points`), so the table
 reads as 0 in every order.
+
+**Hue jitter** (``hue_jitter_deg``, the network's training): every frame of a sequence, the goal
+frame included, is rotated in RGB space about the grey axis u = (1, 1, 1)/sqrt(3) by one angle
+theta ~ U(-h, h) (Rodrigues' formula; the table's and the arm's greys stay as they are, the
+blocks change hue), then clipped to the colour cube:
+
+.. math::
+
+    x' = \mathrm{clip}_{[0, 1]}\big(R_\theta x\big), \qquad
+    R_\theta = \cos\theta\, I + (1 - \cos\theta)\, u u^\top + \sin\theta\, [u]_\times
+
+on colours in [0, 1]. A 120-degree rotation maps red to green to blue (it is a cyclic channel
+permutation), so it would map the training orders onto the unseen ones (GRB -> BGR); ``h`` below
+120 keeps every such rotation out of reach, and the moved blocks' colours never form the unseen
+orders' pairs. Why: in the demonstrations the goal order fixes the colours of the moved blocks,
+so the mental simulation can paint the tower from the intention's order instead of carrying the
+colours it observed; a random hue per sequence makes the observed frames the only source of the
+colours (docs/planning_quality.md).
 """
 
 from __future__ import annotations
@@ -35,3 +53,26 @@ def permute_colours(frames: Tensor, perm: Tensor) -> Tensor:
                          f"and {tuple(perm.shape)}")
     index = perm.to(frames.device)[:, :, None, None].expand(-1, -1, *frames.shape[2:])
     return frames.gather(1, index)
+
+
+def hue_rotations(theta_deg: Tensor) -> Tensor:
+    """``(B,)`` angles in degrees -> ``(B, 3, 3)`` rotations about the grey axis (module docstring)."""
+    t = torch.deg2rad(theta_deg.double())
+    u = torch.full((3,), 3 ** -0.5, dtype=torch.float64)
+    cross = torch.tensor([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]], dtype=torch.float64)
+    eye, outer = torch.eye(3, dtype=torch.float64), torch.outer(u, u)
+    c, s = torch.cos(t)[:, None, None], torch.sin(t)[:, None, None]
+    return (c * eye + (1 - c) * outer + s * cross).float()
+
+
+def jitter_hue(frames: Tensor, theta_deg: Tensor) -> Tensor:
+    """``frames`` ``(B, ..., 3, H, W)`` in [-1, 1], sequence b rotated by ``theta_deg[b]`` degrees
+    about the grey axis (module docstring), clipped to the colour cube."""
+    if frames.dim() < 4 or frames.shape[-3] != 3 or theta_deg.shape != (frames.shape[0],):
+        raise ValueError(f"jitter_hue needs frames (B, ..., 3, H, W) and one angle per sequence (B,); got "
+                         f"{tuple(frames.shape)} and {tuple(theta_deg.shape)}")
+    rot = hue_rotations(theta_deg).to(frames)  # (B, 3, 3)
+    x = (frames + 1) / 2
+    shape = (frames.shape[0],) + (1,) * (frames.dim() - 4) + (3, 3)
+    out = torch.einsum("b...ij,b...jhw->b...ihw", rot.view(shape), x)
+    return out.clamp(0, 1) * 2 - 1

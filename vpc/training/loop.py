@@ -46,7 +46,7 @@ from ..model.layout import role_targets
 from ..model.migrate import config_file_dict, read_config_file
 from ..model.motor import encoding_from_data
 from ..model.network import Losses, VPCNetwork
-from .augment import permute_colours, random_permutations
+from .augment import jitter_hue, permute_colours, random_permutations
 
 METRICS_NAME = "metrics.jsonl"
 PROBE_NAME = "probe.jsonl"
@@ -639,7 +639,8 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
             batch = batch[d.rank :: d.world]
         idx = batch.sort().values
         lr_factor = set_learning_rate(run.optimizer, cfg, epoch * batches + b)
-        losses = _train_step(run, idx, motor_all, teacher, colour, f"epoch {epoch + 1}, batch {b + 1}")
+        losses = _train_step(run, idx, motor_all, teacher, colour, f"epoch {epoch + 1}, batch {b + 1}",
+                             hue_seed=(_epoch_seed(run.seed, epoch, d.rank) * 1000 + b) % (2**63 - 1))
         n = len(idx)
         lb = 0.0 if losses.layout is None else losses.layout.item()
         lg = 0.0 if losses.central is None else losses.central.item()
@@ -678,15 +679,22 @@ def _train_epoch(run: _Run, motor_all: torch.Tensor, epoch: int, epochs: int, ba
 
 
 def _train_step(run: _Run, idx: torch.Tensor, motor_all: torch.Tensor, teacher: float, colour: float,
-                where: str) -> Losses:
+                where: str, hue_seed: int = 0) -> Losses:
     """One update on the sequences ``idx``: the loss, its backward pass, the gradient-norm clip
-    and the optimiser step; a non-finite loss or gradient (on any process) stops it first."""
+    and the optimiser step; a non-finite loss or gradient (on any process) stops it first.
+    With ``hue_jitter_deg`` the network sees hue-jittered frames (angles drawn from
+    ``hue_seed``, so a resume draws the same) and the encoder the recorded ones."""
     cfg, dev = run.cfg, run.dev
     frames = frames_to_tensor(run.ds.images[idx.numpy()]).to(dev, non_blocking=True)
+    recorded = None
+    if cfg.hue_jitter_deg > 0:
+        gen = torch.Generator().manual_seed(hue_seed)
+        theta = (torch.rand(len(idx), generator=gen) * 2 - 1) * cfg.hue_jitter_deg
+        recorded, frames = frames, jitter_hue(frames, theta)
     motor = motor_all[idx].to(dev, non_blocking=True)
     layout = None if run.layout_all is None else run.layout_all[idx].to(dev)
     with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.autocast_bf16):
-        losses = run.net(frames, motor, idx.to(dev), layout, teacher, colour)
+        losses = run.net(frames, motor, idx.to(dev), layout, teacher, colour, recorded)
     run.optimizer.zero_grad(set_to_none=True)
     losses.loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), cfg.grad_clip)
