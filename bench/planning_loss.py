@@ -474,6 +474,8 @@ def representability(rows: list[dict]) -> dict:
     ``argmin_order_right``: the order of its argmin over every intention, the extras included."""
     import numpy as np
 
+    from vpc.model.layout import ROLE_ORDERS
+
     out: dict = {}
     by_ep: dict[int, list[dict]] = {}
     for r in rows:
@@ -498,6 +500,9 @@ def representability(rows: list[dict]) -> dict:
                       "episodes_where_it_matters": int(sum(matters))})
         if has_perm:
             g["perm_any_right"] = float(np.mean([any(right(r) for r in p) for p in perms]))
+            g["perm_follows"] = float(np.mean([r["motor_tower"] == "".join(r["goal"][i] for i in pi)
+                                               for p in perms for pi, r in zip(ROLE_ORDERS, p)]))
+            enc_right = [right(p[0]) for p in perms]
         for name, w in CANDIDATES.items():
             picks = [rs[int(np.argmin(candidate_values(rs, w)))] for rs in eps]
             c = {"argmin_order_right": float(np.mean([right(r) for r in picks]))}
@@ -510,6 +515,12 @@ def representability(rows: list[dict]) -> dict:
                 pp = [p[int(np.argmin(candidate_values(p, w)))] for p in perms]
                 c["perm_argmin_order_right"] = float(np.mean([right(r) for r in pp]))
                 c["perm_argmin_grasp_xy_cm"] = float(np.mean([r["grasp_xy_cm"] for r in pp]))
+                # where the encoder is right: does the loss prefer it to its middle/top swap
+                # (the colours decide) and to every order with another base (the places decide)?
+                v = [candidate_values(p, w) for p, ok in zip(perms, enc_right) if ok]
+                c["beats_swap"] = float(np.mean([x[0] < x[1] for x in v])) if v else None
+                c["beats_other_bases"] = (float(np.mean([x[0] < x[[i for i, pi in enumerate(ROLE_ORDERS) if pi[0]]].min()
+                                                         for x in v])) if v else None)
             g["candidates"][name] = c
         out[group] = g
     return out
@@ -525,7 +536,8 @@ def print_representability(t: dict) -> None:
                      f"imagined frame shows the goal tower {100 * g['fit_imagined_right']:.0f} %, right where the "
                      f"encoder is wrong in {g['episodes_where_it_matters']}")
         if "perm_any_right" in g:
-            line += f"; some permutation in the goal order: {100 * g['perm_any_right']:.0f} %"
+            line += (f"; some permutation in the goal order: {100 * g['perm_any_right']:.0f} %, the permuted "
+                     f"intentions build the permuted tower: {100 * g['perm_follows']:.0f} %")
         print(line)
         for name, c in g["candidates"].items():
             line = f"   {name:38s} argmin over all: order {100 * c['argmin_order_right']:3.0f} %"
@@ -535,7 +547,8 @@ def print_representability(t: dict) -> None:
                          f"{'n/a' if m is None else f'{100 * m:.0f} %'})")
             if "perm_argmin_order_right" in c:
                 line += (f"; argmin over the permutations: order {100 * c['perm_argmin_order_right']:3.0f} %, "
-                         f"grasp {c['perm_argmin_grasp_xy_cm']:.2f} cm")
+                         f"grasp {c['perm_argmin_grasp_xy_cm']:.2f} cm; the encoder below its swap "
+                         f"{_pct(c['beats_swap'])}, below the other bases {_pct(c['beats_other_bases'])}")
             print(line)
 
 

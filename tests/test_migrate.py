@@ -90,14 +90,15 @@ def test_the_shipped_checkpoint_loads_to_the_same_network_as_its_stored_weights(
     """vpc.load (through the migration) against the stored config and weights read directly:
     the migration drops role_cues='goal', adds the periphery the run had (the view's size), the
     colour weight's start it had (the first epoch), its warm start on unpermuted frames and
-    windows up to the whole image placed through a tanh, no central term, no change weight and no hue jitter, changes nothing else, and both networks give the same outputs on a fixed input."""
+    windows up to the whole image placed through a tanh, no central term, no change weight, no hue jitter and role-ordered places, changes nothing else, and both networks give the same outputs on a fixed input."""
     raw = torch.load(ROOT / "runs/shipped/checkpoint.pt", map_location="cpu", weights_only=True)
     assert raw["format_version"] == 1 and raw["config"]["role_cues"] == "goal"
     loaded = vpc.load(ROOT / "runs/shipped")
     stored = {**{k: v for k, v in raw["config"].items() if k != "role_cues"},
               "periphery_factor": 1, "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
               "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0, "vision_change_weight": 0.0,
-              "central_moves_window": False, "attention_restart_epoch": 0, "hue_jitter_deg": 0.0}
+              "central_moves_window": False, "attention_restart_epoch": 0, "hue_jitter_deg": 0.0,
+              "role_inference": False}
     assert loaded.config.to_dict() == stored
     direct = vpc.VPCNetwork(VPCConfig.from_dict(stored))
     direct.load_state_dict(raw["model"])
@@ -135,12 +136,13 @@ def test_a_config_written_by_format_1_migrates_to_an_equal_config():
     # central_weight (format 8) 0, no term for the central image, and vision_change_weight
     # (format 9) 0, moving and still block pixels alike, and central_moves_window (format 10)
     # False, which changes nothing without the central term, and attention_restart_epoch (format
-    # 11) 0, the head never restarted, and hue_jitter_deg (format 12) 0, the frames as recorded
+    # 11) 0, the head never restarted, hue_jitter_deg (format 12) 0, the frames as recorded, and
+    # role_inference (format 13) False, the roles encoded
     assert cfg.to_dict() == {**{k: v for k, v in d.items() if k != "role_cues"}, "periphery_factor": 1,
                              "vision_colour_after_epochs": 0, "layout_pretrain_permute": False,
                              "max_zoom": 1.0, "attention_place": "tanh", "central_weight": 0.0,
                              "vision_change_weight": 0.0, "central_moves_window": False,
-                             "attention_restart_epoch": 0, "hue_jitter_deg": 0.0}
+                             "attention_restart_epoch": 0, "hue_jitter_deg": 0.0, "role_inference": False}
     assert read_config_file(config_file_dict(cfg), "new") == cfg  # the current format round-trips
 
 

@@ -38,4 +38,3 @@ def test_the_oracle_terms_vanish_on_the_recorded_episode_and_grow_with_a_wrong_o
     assert float(own["oracle_motor"]) < 1e-4  # the softmax code decodes back to within its refs' resolution
     for k in own:
         assert float(other[k]) > float(own[k]) + 1e-6, k
-

@@ -493,9 +493,9 @@ def test_with_hue_jitter_the_network_sees_turned_frames_and_the_encoder_the_reco
 
     seen = []
     forward = VPCNetwork.forward
-    monkeypatch.setattr(VPCNetwork, "forward", lambda self, f, m, i, lay, t, c, enc=None:
+    monkeypatch.setattr(VPCNetwork, "forward", lambda self, f, m, i, lay, t, c, enc=None, roles=None:
                         seen.append((f.detach().clone(), None if enc is None else enc.clone()))
-                        or forward(self, f, m, i, lay, t, c, enc))
+                        or forward(self, f, m, i, lay, t, c, enc, roles))
     cfg = VPCConfig.from_preset("tiny", hue_jitter_deg=90.0, batch_size=4)
     first = train(data, tmp_path / "a", cfg, epochs=1, progress=False)
     frames, recorded = seen[0]
@@ -504,3 +504,36 @@ def test_with_hue_jitter_the_network_sees_turned_frames_and_the_encoder_the_reco
     assert not any(torch.allclose(frames[0], t, atol=1e-3) for t in truth)
     second = train(data, tmp_path / "b", cfg, epochs=1, progress=False)
     assert first.metrics[0]["loss"] == pytest.approx(second.metrics[0]["loss"], rel=1e-6)
+
+
+def test_role_inference_reads_places_without_the_goal_and_gives_them_the_demonstrations_roles(data, tmp_path):
+    """role_inference: the keypoint encoder ignores the goal frame; the layout read-out learns
+    block-ordered places; training hands the places to the roles by each sequence's goal order
+    (so the motion is trained on role-ordered places); every plan chooses its role order
+    (Protocol.role_orders is on), and a config that cannot infer its roles is one error."""
+    from vpc.model.layout import ROLE_ORDERS, role_order_index
+    from vpc.training.loop import role_order_targets
+
+    assert ROLE_ORDERS[role_order_index("GBR")] == (1, 2, 0) and role_order_index("RGB") == 0
+    cfg = VPCConfig.from_preset("tiny", encoder="keypoints", layout_weight=1.0, role_inference=True,
+                                layout_pretrain_steps=5, batch_size=4)
+    model = _model(data, **{k: getattr(cfg, k) for k in ("encoder", "layout_weight", "role_inference")})
+    frames, motor, idx = _batch(model, data)
+    Tg = model.config.prefix_len
+    with torch.no_grad():
+        a = model.intention_start(frames[:, :Tg], motor[:, :Tg], frames[:, -1]).mu
+        b = model.intention_start(frames[:, :Tg], motor[:, :Tg], torch.zeros_like(frames[:, -1])).mu
+    torch.testing.assert_close(a, b)  # the goal frame is not read
+    lay = layout_targets(model, data)
+    np.testing.assert_allclose(lay.numpy(), data.blocks0[:, :, :2], atol=1e-6)  # block order, R G B
+    roles = role_order_targets(model, data)
+    assert [ROLE_ORDERS[int(r)] for r in roles] == [tuple("RGB".index(c) for c in g) for g in data.goals]
+    with pytest.raises(vpc.errors.ModelInputError, match="role_order"):
+        model(frames, motor, idx, lay[:2])
+    losses = model(frames, motor, idx, lay[:2], role_order=roles[:2])
+    assert torch.isfinite(losses.loss)
+    run = train(data, tmp_path / "r", cfg, epochs=1, progress=False)
+    plans = vpc.plan_batch(run.model.eval(), data.images[:2], data.joints[:2], data.images[:2, -1], epochs=0)
+    assert all("role_order" in p.protocol for p in plans)
+    with pytest.raises(ConfigError, match="role_inference needs"):
+        VPCConfig.from_preset("tiny", encoder="conv", role_inference=True)

@@ -515,3 +515,20 @@ def test_role_orders_read_out_the_places_in_every_order_and_the_search_starts_fr
     without = vpc.VPCNetwork.for_data(tiny(layout_weight=0.0), ds.joints).eval()
     with pytest.raises(PlanningError, match="layout read-out"):
         vpc.plan_batch(without, ds.images[:1], ds.joints[:1], ds.images[:1, -1], epochs=0, role_orders=True)
+
+
+def test_role_orders_on_the_command_line_reach_the_protocol(trained, tmp_path):
+    """--role-orders sets Protocol.role_orders, and `plan` plans with it (the model has the
+    layout read-out; the refusal without one is tested on plan_batch above)."""
+    from vpc.cli import protocol_from_args
+
+    args = parser().parse_args(["plan", "--run", "r", "--data", "d.h5", "--episode", "0", "--out", "p.npz",
+                                "--role-orders"])
+    assert protocol_from_args(args).role_orders is True and protocol_from_args(
+        parser().parse_args(["plan", "--run", "r", "--data", "d.h5", "--episode", "0", "--out", "p.npz"])
+    ).role_orders is False
+    assert trained["model"].layout is not None
+    out = tmp_path / "p.npz"
+    assert cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", 0, "--out", out,
+               "--epochs", 0, "--role-orders") == 0
+    assert out.exists()

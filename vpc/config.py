@@ -222,6 +222,14 @@ class Architecture:
         stochastic: False = the paper's deterministic ablation (s0 = mu, KL with sigma fixed to 1).
         sigma_floor: lower bound on every sigma (sigma = floor + exp(raw)).
         learn_prior: learn the shared prior's mu and sigma (paper) or keep N(0, I).
+        role_inference: True: the roles are inferred, not encoded. The amortised keypoint
+            encoder reads the last observed frame alone (no goal frame), and its layout
+            read-out gives the blocks' places in the dataset's block order (R, G, B): what the
+            scene shows, no roles and no task rules. Training gives those places to the roles
+            (base, middle, top) by the demonstration's goal order
+            (:meth:`vpc.model.layout.LayoutHead.role_orders`); planning infers the order from
+            the goal image (``Protocol.role_orders`` is always on: the best of the six under
+            L_p). False (default): the encoder maps (scene, goal) to role-ordered places.
 
     Behaviour:
         background_memory: False = the paper's ablation (no memory, no read-memory input).
@@ -271,6 +279,7 @@ class Architecture:
     stochastic: bool = True
     sigma_floor: float = 0.0
     learn_prior: bool = True
+    role_inference: bool = False
     # behaviour
     background_memory: bool = True
     memory_init: str = "observed"
@@ -480,6 +489,11 @@ class VPCConfig:
             problems.append(f"attention_place must be 'tanh' or 'linear', not {self.attention_place!r}")
         if self.memory_init not in ("grey", "observed"):
             problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
+        if self.role_inference and not (self.intention == "amortised" and self.encoder == "keypoints"
+                                        and self.layout_weight > 0 and not self.layout_pretrain_permute):
+            problems.append("role_inference needs intention='amortised', encoder='keypoints', layout_weight > 0 and "
+                            "layout_pretrain_permute=false (the places are read in block order, which a colour "
+                            "permutation would scramble)")
         if self.optimizer not in ("adam", "adamw"):
             problems.append(f"optimizer must be 'adam' or 'adamw', not {self.optimizer!r}")
         if "recurrent_kernel" not in bad and self.recurrent_kernel % 2 == 0:

@@ -63,7 +63,7 @@ from vpc.errors import DatasetError
 from vpc.model.stn import window_pixels
 from vpc.evaluation.evaluate import select_episodes
 from vpc.evaluation.metrics import joint_dtw
-from vpc.model.layout import role_targets
+from vpc.model.layout import role_order_index, role_targets
 from vpc.planning.protocol import Protocol
 
 #: The cheap error-regression protocol of the probe.
@@ -226,20 +226,31 @@ def _rollout_joints(model, s0, images: np.ndarray, joints: np.ndarray, colours: 
 
 
 def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.ndarray:
-    """Free posterior means (training episodes by index) or the encoder's output, (K, S)."""
+    """Free posterior means (training episodes by index) or the encoder's output, (K, S). A model
+    that infers its roles (``role_inference``) gives its block-ordered places to the roles by the
+    episode's goal order on training episodes, as training did, and by planning's choice (the
+    best role order under L_p, no search) elsewhere."""
 
     if not model.intention.amortised:
         if train_index is None:
             return np.repeat(model.intention.prior().mu.detach().numpy(), len(ps.goals), 0)
         return model.intention.posterior_mu.detach()[train_index].numpy()
     Tg = model.config.prefix_len
+    if model.config.role_inference and train_index is None:
+        plans = vpc.plan_batch(model, list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]),
+                               Protocol(epochs=0))
+        return np.stack([p.mu for p in plans])
     with torch.no_grad():
         q = model.intention_start(
             vpc.frames_to_tensor(ps.images[:, :Tg]),
             model.encode_joints(torch.as_tensor(ps.joints[:, :Tg])),
             vpc.frames_to_tensor(ps.images[:, -1]),
         )
-    return q.mu.numpy()
+        mu = q.mu
+        if model.config.role_inference:
+            order = torch.tensor([role_order_index(g) for g in ps.goals])
+            mu = model.layout.role_orders(mu)[torch.arange(len(mu)), order]
+    return mu.numpy()
 
 
 def _score(q: np.ndarray, ps: ProbeSet) -> tuple[list[dict[str, Any]], list[float]]:

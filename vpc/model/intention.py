@@ -113,6 +113,10 @@ class KeypointEncoder(nn.Module):
     scenes), while keypoints locate the blocks by construction, wherever they stand (2 cm on
     validation scenes of the training combos after the same 1,500 supervised steps;
     docs/training.md).
+
+    With ``role_inference`` the goal frame is not read: the MLP takes the prefix frame's 2K
+    coordinates and the motor codes, and the intention holds the places in block order (the
+    roles are inferred by planning; :class:`vpc.config.Architecture`).
     """
 
     def __init__(self, config: VPCConfig) -> None:
@@ -124,8 +128,9 @@ class KeypointEncoder(nn.Module):
         self.register_buffer("grid_x", grid.repeat(config.view_size), persistent=False)
         self.register_buffer("grid_y", grid.repeat_interleave(config.view_size), persistent=False)
         motor = config.prefix_len * config.n_joints * config.n_refs
+        self.reads_goal = not config.role_inference
         self.mlp = nn.Sequential(
-            nn.Linear(4 * k + motor, config.encoder_hidden),
+            nn.Linear((4 if self.reads_goal else 2) * k + motor, config.encoder_hidden),
             nn.LayerNorm(config.encoder_hidden),
             nn.ReLU(),
             nn.Linear(config.encoder_hidden, 2 * config.s0_dim),
@@ -140,8 +145,9 @@ class KeypointEncoder(nn.Module):
 
     def forward(self, prefix_frame: Tensor, goal_frame: Tensor, prefix_motor: Tensor) -> tuple[Tensor, Tensor]:
         """Same interface as :class:`IntentionEncoder`."""
-        both = self.keypoints(torch.cat([prefix_frame, goal_frame], 0)).chunk(2, 0)
-        mu, raw = self.mlp(torch.cat([*both, prefix_motor.flatten(1)], -1)).chunk(2, -1)
+        frames = torch.cat([prefix_frame, goal_frame], 0) if self.reads_goal else prefix_frame
+        points = self.keypoints(frames).chunk(2 if self.reads_goal else 1, 0)
+        mu, raw = self.mlp(torch.cat([*points, prefix_motor.flatten(1)], -1)).chunk(2, -1)
         return mu, raw
 
 

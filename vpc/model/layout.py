@@ -57,6 +57,14 @@ def role_targets(blocks0: np.ndarray, goals: list[str]) -> np.ndarray:
     return out
 
 
+def role_order_index(goal: str) -> int:
+    """The index into :data:`ROLE_ORDERS` of the order that gives goal ``goal``'s roles (base,
+    middle, top) the places of block-ordered targets (``"GBR"`` -> (1, 2, 0))."""
+    if sorted(goal) != sorted(BLOCK_ORDER):
+        raise DatasetError(f"goal {goal!r} is not an order of R, G, B; re-collect the dataset (vpc-stack collect)")
+    return ROLE_ORDERS.index(tuple(BLOCK_ORDER.index(c) for c in goal))
+
+
 class LayoutHead(nn.Module):
     """``mu (B, S) -> (B, 3, 2)``: the base, middle and top blocks' standardised xy.
 

@@ -35,6 +35,8 @@ The versions:
 11. The config has ``attention_restart_epoch`` (absent before: the attention head trained from
     the first epoch on, never restarted, ``0``).
 12. The config has ``hue_jitter_deg`` (absent before: the frames trained as recorded, ``0.0``).
+13. The config has ``role_inference`` (absent before: the encoder read role-ordered places from
+    the scene and the goal, ``False``).
 
 A run that cannot be upgraded (a behaviour its weights need was deleted) raises
 :class:`UnmigratableRunError` naming the run, the field, why and what to do.
@@ -49,7 +51,7 @@ from ..config import VPCConfig
 from ..errors import UnmigratableRunError
 
 #: The format this code writes; every older one is upgraded to it on reading.
-FORMAT_VERSION = 12
+FORMAT_VERSION = 13
 
 #: Version 1's fields that a config saved before them lacks, and the value that reproduces the
 #: behaviour of such a run (the training lever off, the paper's setting, the encoder it had).
@@ -105,12 +107,12 @@ def _v1_to_v2_checkpoint(ck: dict[str, Any], source: str) -> dict[str, Any]:
 
 
 #: ``version -> (field, value)``: the field each later step adds, with the value that reproduces
-#: every run saved before it (the behaviour it had; the versions 3-9, 11 and 12 of the module docstring).
+#: every run saved before it (the behaviour it had; the versions 3-9 and 11-13 of the module docstring).
 ADDED_FIELD: dict[int, tuple[str, Any]] = {
     2: ("periphery_factor", 1), 3: ("vision_colour_after_epochs", 0), 4: ("layout_pretrain_permute", False),
     5: ("max_zoom", 1.0), 6: ("attention_place", "tanh"), 7: ("central_weight", 0.0),
     8: ("vision_change_weight", 0.0), 10: ("attention_restart_epoch", 0),
-    11: ("hue_jitter_deg", 0.0)}
+    11: ("hue_jitter_deg", 0.0), 12: ("role_inference", False)}
 
 
 def _v9_to_v10_config(d: dict[str, Any], source: str) -> dict[str, Any]:

@@ -389,7 +389,8 @@ class VPCNetwork(nn.Module):
 
     def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None,
                 layout_xy: Tensor | None = None, teacher_weight: float | None = None,
-                colour_weight: float | None = None, encoder_frames: Tensor | None = None) -> Losses:
+                colour_weight: float | None = None, encoder_frames: Tensor | None = None,
+                role_order: Tensor | None = None) -> Losses:
         """Training objective L = L_v + lambda_m L_m + beta KL(q || p) [+ lambda_b L_b] [+ lambda_g L_g]
         (L_g: :meth:`central_errors`, weighted like L_v's colours, where ``central_weight > 0``).
         L_v's objective weighs each pixel by the colour weights and, where ``vision_change_weight
@@ -406,9 +407,19 @@ class VPCNetwork(nn.Module):
                 ``vision_colour_weight``; training passes :meth:`VPCConfig.colour_weight_at`).
             encoder_frames: the frames the amortised encoder reads (default ``frames``; the hue
                 jitter passes the recorded ones, ``hue_jitter_deg``).
+            role_order: ``(B,)`` each sequence's goal order as an index into
+                :data:`vpc.model.layout.ROLE_ORDERS`, needed with ``role_inference``: the
+                encoder's block-ordered places go to the roles in that order
+                (:meth:`LayoutHead.role_orders`), and L_b reads the encoder's own output
+                (``layout_xy`` then in block order).
         """
         cfg = self.config
-        q = self.posterior(frames if encoder_frames is None else encoder_frames, motor, index)
+        q = read = self.posterior(frames if encoder_frames is None else encoder_frames, motor, index)
+        if cfg.role_inference:
+            if role_order is None:
+                raise ModelInputError("role_inference needs role_order, each sequence's goal order "
+                                      "(vpc.model.layout.role_order_index)")
+            q = Gaussian(self.layout.role_orders(q.mu)[torch.arange(len(q.mu)), role_order.to(q.mu.device)], q.sigma)
         s0 = self.intention.sample(q)
         record = LOSS_FIELDS + (("central", "attention") if cfg.central_weight > 0 else ())
         ro = self.training_rollout(s0, frames, motor, record=record, teacher_weight=teacher_weight)
@@ -434,7 +445,7 @@ class VPCNetwork(nn.Module):
         if self.layout is not None:
             if layout_xy is None:
                 raise ModelInputError("layout_weight > 0 needs layout_xy (the role-ordered initial block positions)")
-            lb = self.layout.loss(q.mu.float(), layout_xy).mean()
+            lb = self.layout.loss(read.mu.float(), layout_xy).mean()
             loss = loss + cfg.layout_weight * lb
         return Losses(loss, lv, lm, kl, lb, lc)
 

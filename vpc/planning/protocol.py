@@ -97,7 +97,9 @@ class Protocol:
             image. The planned motion follows the permuted places, so an encoder that reads the
             places but not the roles (a rule-free encoder on goal orders it never saw) can be
             corrected by inference. Needs a model with the layout read-out (``layout_weight > 0``).
-            ``start_loss`` stays L_p of the start's own mean.
+            ``start_loss`` stays L_p of the start's own mean. Always on for a model that
+            infers its roles (``config.role_inference``), whose start holds the places in
+            block order.
     """
 
     epochs: int | None = None
@@ -152,7 +154,7 @@ class Protocol:
             min_improvement=float(self.min_improvement),
             precision=str(self.precision),
             colour_weight=float(cfg.vision_colour_weight if self.colour_weight is None else self.colour_weight),
-            role_orders=bool(self.role_orders),
+            role_orders=bool(self.role_orders or cfg.role_inference),
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -42,7 +42,7 @@ from ..errors import ConfigError, NonFiniteLossError, RunDirError
 from ..hardware import cpu_has_native_bf16, thread_count
 from ..files import atomic_write_json, atomic_write_text, remove_stale_tmp
 from ..model.checkpoint import CHECKPOINT_NAME, read_checkpoint, save_checkpoint
-from ..model.layout import role_targets
+from ..model.layout import BLOCK_ORDER, role_order_index, role_targets
 from ..model.migrate import config_file_dict, read_config_file
 from ..model.motor import encoding_from_data
 from ..model.network import Losses, VPCNetwork
@@ -148,7 +148,9 @@ def pretrain_layout(
 
 
 def layout_targets(model: VPCNetwork, data: EpisodeSet) -> torch.Tensor | None:
-    """Role-ordered initial block xy ``(N, 3, 2)`` (m) for the layout read-out, or None when it is off.
+    """Role-ordered initial block xy ``(N, 3, 2)`` (m) for the layout read-out (in block order
+    for a ``role_inference`` model, whose encoder reads the places without the roles), or None
+    when it is off.
 
     Raises:
         ConfigError: ``layout_weight > 0`` but the dataset stores no block poses.
@@ -160,7 +162,16 @@ def layout_targets(model: VPCNetwork, data: EpisodeSet) -> torch.Tensor | None:
             "layout_weight > 0 needs the episodes' block poses (episodes/<i>/blocks), which this dataset "
             "lacks; re-collect it with `vpc-stack collect` or set layout_weight=0"
         )
-    return torch.from_numpy(role_targets(data.blocks0, data.goals))
+    goals = [BLOCK_ORDER] * len(data) if model.config.role_inference else data.goals
+    return torch.from_numpy(role_targets(data.blocks0, goals))
+
+
+def role_order_targets(model: VPCNetwork, data: EpisodeSet) -> torch.Tensor | None:
+    """Each episode's goal order as an index into :data:`~vpc.model.layout.ROLE_ORDERS` ``(N,)``
+    for a ``role_inference`` model (None otherwise)."""
+    if not model.config.role_inference:
+        return None
+    return torch.tensor([role_order_index(g) for g in data.goals], dtype=torch.long)
 
 
 def config_for_data(config: VPCConfig, data: EpisodeSet) -> VPCConfig:
@@ -457,6 +468,10 @@ class _Run:
     seed: int
     metrics: list[dict[str, Any]] = field(default_factory=list)
     probe_rows: list[dict[str, Any]] = field(default_factory=list)
+    roles_all: torch.Tensor | None = None  # the goal orders of a role_inference model (role_order_targets)
+
+    def __post_init__(self) -> None:
+        self.roles_all = role_order_targets(self.model, self.ds)
     changes: list[str] = field(default_factory=list)  # a branch's config changes
 
 
@@ -694,7 +709,8 @@ def _train_step(run: _Run, idx: torch.Tensor, motor_all: torch.Tensor, teacher: 
     motor = motor_all[idx].to(dev, non_blocking=True)
     layout = None if run.layout_all is None else run.layout_all[idx].to(dev)
     with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.autocast_bf16):
-        losses = run.net(frames, motor, idx.to(dev), layout, teacher, colour, recorded)
+        losses = run.net(frames, motor, idx.to(dev), layout, teacher, colour, recorded,
+                         None if run.roles_all is None else run.roles_all[idx])
     run.optimizer.zero_grad(set_to_none=True)
     losses.loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), cfg.grad_clip)
