@@ -51,6 +51,9 @@ COMMANDS = {
     "runs/planning_loss/shipped_val.json":
         "python bench/planning_loss.py runs/shipped --data data/val.h5 --episodes 30 "
         "--json runs/planning_loss/shipped_val.json",
+    "runs/planning_loss/shipped_perm_val.json":
+        "python bench/planning_loss.py runs/shipped --data data/val.h5 --episodes 45 --perm --threads 1 "
+        "--json runs/planning_loss/shipped_perm_val.json",
     "runs/planning_loss/inference_gain_test.json":
         "python bench/inference_gain.py runs/shipped --data data/test.h5 --episodes 45 "
         "--protocol 1x8x10 --colour-weights 20 --json runs/planning_loss/inference_gain_test.json",
@@ -222,7 +225,23 @@ def loss_rows(root: Path) -> list[Row]:
              f"paper's L_p {paper.get('grasp_xy_cm local'):.2f}; colour-weighted L_p (the default) "
              f"{colour.get('grasp_xy_cm local'):.2f}; the imagined last frame shows the tower the "
              f"motion builds in {100 * t.get('coupling', 'imagined_equals_motor'):.0f} %",
-             d.command())]
+             d.command()),
+            role_row(root)]
+
+
+def role_row(root: Path) -> Row:
+    """Can the goal image choose the roles? The default L_p on the shipped model's intention
+    against its role orders (``bench/planning_loss.py --perm``)."""
+    d = Result(root, "runs/planning_loss/shipped_perm_val.json")
+    seen, unseen = (d.at("representability", g) for g in ("seen", "unseen"))
+    c = [g.at("candidates", "colour 20") for g in (seen, unseen)]
+    return ("can the goal image choose the roles? the colour-weighted L_p (the default) on the intention's places "
+            f"given to the roles in all 6 orders, {seen.get('episodes')} + {unseen.get('episodes')} validation "
+            "episodes of the seen + unseen orders",
+            f"the tower's place (base) chosen right {100 * c[0].get('beats_other_bases'):.0f} / "
+            f"{100 * c[1].get('beats_other_bases'):.0f} %; the middle and top (only the imagined colours tell) "
+            f"{100 * c[0].get('beats_swap'):.0f} / {100 * c[1].get('beats_swap'):.0f} %",
+            d.command())
 
 
 def table(root: Path = ROOT) -> str:

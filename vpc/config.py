@@ -334,7 +334,9 @@ class Recipe:
             role, and the colours the mental simulation paints must come from the frames it
             observes, not from the goal order (in the demonstrations the order fixes the moved
             blocks' colours). At most 119: a 120-degree rotation maps the colours onto each
-            other and the training orders onto the unseen ones. 0: off (the paper).
+            other and the training orders onto the unseen ones; h brings them within 120 - h
+            degrees of hue, so at most 60 keeps the unseen orders unseen in the strict sense
+            (:mod:`vpc.training.augment`). 0: off (the paper).
         central_moves_window: whether L_g's gradient reaches the window's place alpha through the
             target glimpse STN_read(v~, alpha). False (the default): the target is read at a
             detached alpha, so L_g's gradient reaches the place only through the central

@@ -21,9 +21,12 @@ blocks change hue), then clipped to the colour cube:
     R_\theta = \cos\theta\, I + (1 - \cos\theta)\, u u^\top + \sin\theta\, [u]_\times
 
 on colours in [0, 1]. A 120-degree rotation maps red to green to blue (it is a cyclic channel
-permutation), so it would map the training orders onto the unseen ones (GRB -> BGR); ``h`` below
-120 keeps every such rotation out of reach, and the moved blocks' colours never form the unseen
-orders' pairs. Why: in the demonstrations the goal order fixes the colours of the moved blocks,
+permutation), so it maps the training orders onto the unseen ones (GBR -> BRG, GRB -> BGR):
+every unseen order is a training order turned by 120 or 240 degrees. A jitter of theta brings a
+training sequence to within 120 - |theta| degrees of hue of an unseen order's colours, so ``h``
+says how far the unseen orders stay from anything trained: ``h <= 60`` keeps every jittered
+sequence at least as near its own order as any unseen one (45: a margin of 30 degrees), while
+``h = 90`` trains on colours 30 degrees from the unseen orders'. Why: in the demonstrations the goal order fixes the colours of the moved blocks,
 so the mental simulation can paint the tower from the intention's order instead of carrying the
 colours it observed; a random hue per sequence makes the observed frames the only source of the
 colours (docs/planning_quality.md).
