@@ -537,3 +537,12 @@ def test_role_inference_reads_places_without_the_goal_and_gives_them_the_demonst
     assert all("role_order" in p.protocol for p in plans)
     with pytest.raises(ConfigError, match="role_inference needs"):
         VPCConfig.from_preset("tiny", encoder="conv", role_inference=True)
+
+
+def test_the_role_orders_pass_their_gradient_to_the_intention_only(data):
+    """LayoutHead.role_orders is differentiable in mu and leaves the read-out's weights to L_b."""
+    model = _model(data, layout_weight=1.0)
+    mu = torch.randn(2, model.config.s0_dim, requires_grad=True)
+    model.layout.role_orders(mu)[:, 3].sum().backward()
+    assert mu.grad is not None and mu.grad.abs().sum() > 0
+    assert model.layout.linear.weight.grad is None and model.layout.linear.bias.grad is None

@@ -96,9 +96,11 @@ class LayoutHead(nn.Module):
         so that W mu_pi + b = y[pi] exactly (W has full row rank 6 < S) and the rest of mu is
         kept. Index 0 is mu itself. Planning uses them as hypotheses of which place plays which
         role (``Protocol.role_orders``); the decoded plans follow the permuted places
-        (docs/planning_quality.md)."""
-        y = self(mu)  # (B, 3, 2)
-        pinv = torch.linalg.pinv(self.linear.weight)  # (S, 6)
+        (docs/planning_quality.md). The gradient reaches mu only: W and b are the read-out's,
+        trained by L_b alone (``role_inference`` training passes through here)."""
+        W, b = self.linear.weight.detach(), self.linear.bias.detach()
+        y = torch.nn.functional.linear(mu, W, b).view(-1, 3, 2)
+        pinv = torch.linalg.pinv(W)  # (S, 6)
         moved = torch.stack([y[:, list(pi)] - y for pi in ROLE_ORDERS], 1).flatten(2)  # (B, 6, 6)
         return mu[:, None] + moved @ pinv.T
 
