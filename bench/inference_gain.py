@@ -9,8 +9,13 @@ worse than the start (what a search that returned its best sample, as before, wo
 returned), the share that kept the start, and the planning seconds per episode (in the batch,
 and one episode alone).
 
+``--role-orders`` adds the role orders (``Protocol.role_orders``: the start's places given to
+the roles in every order, the lowest L_p kept) without a search and before every error
+regression. A model that infers its roles (``role_inference``) always plans so; its
+``encoder`` row is then the role orders without a search.
+
     MUJOCO_GL=egl python bench/inference_gain.py runs/shipped --data data/val.h5 --episodes 45 \\
-        [--protocol 1x8x10] [--colour-weights 0 20] [--threads 2] [--json FILE]
+        [--protocol 1x8x10] [--colour-weights 0 20] [--role-orders] [--threads 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ def main() -> int:
     ap.add_argument("--protocol", default="1x8x10", help="RESTARTSxSAMPLESxEPOCHS of the error regression")
     ap.add_argument("--colour-weights", type=float, nargs="+", default=[0.0, 20.0])
     ap.add_argument("--lr", type=float, default=None, help="Adam lr of the search (default: the protocol's)")
+    ap.add_argument("--role-orders", action="store_true",
+                    help="add the role orders without a search, and start every error regression from them")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
 
@@ -46,9 +53,11 @@ def main() -> int:
     R, S, E = (int(x) for x in a.protocol.split("x"))
     extra = {} if a.lr is None else {"lr": a.lr}
     runs = {"encoder": vpc.Protocol(epochs=0)}
+    if a.role_orders:
+        runs["role orders, no search"] = vpc.Protocol(epochs=0, role_orders=True)
     for w in a.colour_weights:
         runs[f"ER {a.protocol}, colour {w:g}"] = vpc.Protocol(epochs=E, samples=S, restarts=R, colour_weight=w,
-                                                             **extra)
+                                                             role_orders=a.role_orders, **extra)
     out: dict = {"run": a.run, "data": a.data, "episodes": ps.index, "threads": a.threads, "rows": {}}
     print(f"{a.run} on {len(ps.index)} episodes of {a.data}, seed {a.seed}, {a.threads} threads")
     for name, protocol in runs.items():

@@ -120,8 +120,6 @@ ERRORS = ("grasp_xy_cm", "release_xy_cm", "order_wrong")
 KINDS = ("encoder", "near", "wide", "path", "other")
 #: Intentions outside the rank table (the module docstring): the oracle fit and the permutations.
 EXTRA_KINDS = ("fit", "perm")
-#: The goal orders the training split never shows (../shared/DESIGN.md, section 3).
-UNSEEN = ("BRG", "BGR")
 
 
 def main() -> int:
@@ -474,6 +472,7 @@ def representability(rows: list[dict]) -> dict:
     ``argmin_order_right``: the order of its argmin over every intention, the extras included."""
     import numpy as np
 
+    from vpc.evaluation.evaluate import UNSEEN_COMBOS
     from vpc.model.layout import ROLE_ORDERS
 
     out: dict = {}
@@ -482,7 +481,7 @@ def representability(rows: list[dict]) -> dict:
         by_ep.setdefault(r["episode"], []).append(r)
     right = lambda r: not r["order_wrong"]  # noqa: E731
     for group, want in (("seen", False), ("unseen", True)):
-        eps = [rs for rs in by_ep.values() if (rs[0]["goal"] in UNSEEN) == want]
+        eps = [rs for rs in by_ep.values() if (rs[0]["goal"] in UNSEEN_COMBOS) == want]
         if not eps:
             continue
         enc = [next(r for r in rs if r["kind"] == "encoder") for rs in eps]

@@ -38,3 +38,30 @@ def test_the_oracle_terms_vanish_on_the_recorded_episode_and_grow_with_a_wrong_o
     assert float(own["oracle_motor"]) < 1e-4  # the softmax code decodes back to within its refs' resolution
     for k in own:
         assert float(other[k]) > float(own[k]) + 1e-6, k
+
+
+def test_representability_says_which_role_order_each_loss_picks():
+    """The perm rows of an episode, in ROLE_ORDERS' order after the encoder: a loss lowest at the
+    middle/top swap picks it (and does not beat the swap), one lowest at the encoder beats all;
+    perm_follows counts the permuted intentions whose motion builds the permuted tower."""
+    from vpc.model.layout import ROLE_ORDERS
+
+    terms = {k: 0.0 for w in bench.CANDIDATES.values() for k in w}
+
+    def rows(goal, lowest):
+        out = []
+        for i, pi in enumerate(ROLE_ORDERS):
+            tower = "".join(goal[j] for j in pi)
+            out.append({**terms, "episode": 0 if goal == "RGB" else 1, "goal": goal,
+                        "kind": "encoder" if i == 0 else "perm", "goal_vision": 0.0 if i == lowest else 1.0 + i, "order_wrong": float(tower != goal),
+                        "grasp_xy_cm": 2.0 + i, "motor_tower": tower, "imagined_tower": None})
+        return out
+
+    swap = ROLE_ORDERS.index((0, 2, 1))
+    t = bench.representability(rows("RGB", swap) + rows("BRG", 0))
+    seen, unseen = t["seen"], t["unseen"]
+    assert seen["perm_follows"] == 1.0 and seen["perm_any_right"] == 1.0
+    c_seen, c_unseen = seen["candidates"]["goal only"], unseen["candidates"]["goal only"]
+    assert c_seen["beats_swap"] == 0.0 and c_seen["perm_argmin_order_right"] == 0.0
+    assert c_seen["beats_other_bases"] == 1.0  # the swap keeps the base: every other base scores higher
+    assert c_unseen["beats_swap"] == 1.0 and c_unseen["perm_argmin_order_right"] == 1.0
