@@ -87,6 +87,7 @@ def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) ->
     import vpc
     from executor.execution.reading import attention_vs_tcp, tcp_pixels
     from executor.perception.localise import colour_masks
+    from vpc.model.layout import role_order_index
     from vpc.model.resample import downsample, upsample
     from vpc.model.stn import stn_read_many, window_pixels
 
@@ -98,6 +99,9 @@ def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) ->
         frames = vpc.frames_to_tensor(images)
         motor = model.encode_joints(torch.as_tensor(joints, dtype=torch.float32))
         s0 = model.intention_start(frames[:, :Tg], motor[:, :Tg], frames[:, -1]).mu
+        if cfg.role_inference:  # its places go to the roles by the episode's goal order, as in training
+            order = torch.tensor([role_order_index(ds.goals[i]) for i in episodes])
+            s0 = model.layout.role_orders(s0)[torch.arange(len(s0)), order]
         ro = model.training_rollout(s0, frames, motor)
         # the frame without the ventral write: w = up(pv) where the write gate was
         if ro.read_memory is not None:
@@ -268,6 +272,7 @@ def detail(ds, episodes: list[int], view: int, factors: tuple[int, ...] = (1, 2,
 
     import vpc
     from executor.perception.localise import colour_masks
+    from vpc.model.layout import role_order_index
     from vpc.model.resample import downsample, upsample
 
     images = ds.images[episodes, prefix:]
