@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import warnings
 
 import pytest
 import torch
@@ -314,7 +315,8 @@ def test_the_attention_head_restarts_after_its_epoch_and_a_resume_draws_it_alike
     cfg = tiny(attention_restart_epoch=1)
     one, two, plain = tmp_path / "one", tmp_path / "two", tmp_path / "plain"
     vpc.train(dataset, one, cfg, epochs=2, progress=False)
-    vpc.train(dataset, two, cfg, epochs=1, progress=False)
+    with pytest.warns(UserWarning, match="does not restart in this run"):
+        vpc.train(dataset, two, cfg, epochs=1, progress=False)
     vpc.train(dataset, two, cfg, epochs=2, resume=True, progress=False)
     vpc.train(dataset, plain, tiny(), epochs=2, progress=False)
     a, b, c = read_checkpoint(one), read_checkpoint(two), read_checkpoint(plain)
@@ -364,3 +366,13 @@ def test_a_branch_can_start_from_an_export_and_an_export_cannot_be_resumed(datas
     with pytest.raises(RunDirError, match="weights only .* cannot be resumed; branch from it instead"):
         vpc.train(dataset, exp, tiny(), epochs=2, resume=True, progress=False)
     assert snapshot(exp) == before
+
+
+def test_an_attention_restart_at_or_past_the_last_epoch_is_said(dataset, tmp_path):
+    """attention_restart_epoch >= --epochs: the head would not restart in this call, and the run
+    says so (one warning naming the field and the fix); below it, nothing is said."""
+    with pytest.warns(UserWarning, match=r"attention_restart_epoch=3 is not below --epochs 2.*more than 3 epochs"):
+        vpc.train(dataset, tmp_path / "late", tiny(attention_restart_epoch=3), epochs=2, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        vpc.train(dataset, tmp_path / "due", tiny(attention_restart_epoch=1), epochs=2, progress=False)

@@ -599,8 +599,12 @@ def _train_epochs(run: _Run, start: int, epochs: int, has_checkpoint: bool, bar:
     model, out, d = run.model, run.out, run.d
     motor_all = model.encode_joints(torch.from_numpy(run.ds.joints).to(run.dev)).cpu()
     saved = start if has_checkpoint else None
+    restart = run.cfg.attention_restart_epoch
+    if d.main and restart >= max(epochs, start) and restart > 0:
+        warnings.warn(f"attention_restart_epoch={restart} is not below --epochs {epochs}: the attention head does "
+                      f"not restart in this run; train to more than {restart} epochs", UserWarning, stacklevel=3)
     for epoch in range(start, epochs):
-        if epoch == run.cfg.attention_restart_epoch > 0:
+        if epoch == restart > 0:
             restart_attention_head(model, run.optimizer, run.seed, epoch)
             if d.main and not bar.disable:
                 bar.write(f"epoch {epoch + 1}: the attention head starts afresh (attention_restart_epoch={epoch})")
