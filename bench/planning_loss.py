@@ -179,6 +179,7 @@ def measure(model, ps, a) -> list[dict]:
     import vpc
     from executor.evaluation.probe import plan_metrics
     from vpc.model.intention import Gaussian
+    from vpc.model.layout import BLOCK_ORDER
     from vpc.planning.problem import generate, loss_terms, prepare, total
 
     cfg = model.config
@@ -249,6 +250,7 @@ def measure(model, ps, a) -> list[dict]:
                 "release_xy_cm": float(np.nanmean(np.where(np.isfinite(r), r, 30.0))),
                 "order_wrong": float(not m["order"]),
                 "motor_tower": motor_tower(m), "imagined_tower": imagined_tower(last[b]),
+                "start_roles": BLOCK_ORDER if cfg.role_inference else ps.goals[n],
             })
     return rows
 
@@ -416,7 +418,7 @@ def rank_table(rows: list[dict], episode) -> dict:
     local = np.asarray([r["kind"] != "other" for r in rows])
     err = {e: np.asarray([r[e] for r in rows]) for e in ERRORS}
     term_names = [k for k in rows[0] if k not in ("episode", "goal", "kind", "motor_tower", "imagined_tower",
-                                                  *ERRORS)]
+                                                  "start_roles", *ERRORS)]
     out: dict = {"terms": {}, "candidates": {}, "by_kind": {}}
 
     def rhos(v):
@@ -499,9 +501,14 @@ def representability(rows: list[dict]) -> dict:
                       "episodes_where_it_matters": int(sum(matters))})
         if has_perm:
             g["perm_any_right"] = float(np.mean([any(right(r) for r in p) for p in perms]))
-            g["perm_follows"] = float(np.mean([r["motor_tower"] == "".join(r["goal"][i] for i in pi)
+            # order pi's tower: the start's roles (the goal's; a role-inference model's start holds
+            # the block order) given out by pi
+            g["perm_follows"] = float(np.mean([r["motor_tower"] == "".join(r.get("start_roles", r["goal"])[i]
+                                                                          for i in pi)
                                                for p in perms for pi, r in zip(ROLE_ORDERS, p)]))
-            enc_right = [right(p[0]) for p in perms]
+            # per episode, the index of the order that plans the goal (None if none or several)
+            hits = [[i for i, r in enumerate(p) if right(r)] for p in perms]
+            truth = [h[0] if len(h) == 1 else None for h in hits]
         for name, w in CANDIDATES.items():
             picks = [rs[int(np.argmin(candidate_values(rs, w)))] for rs in eps]
             c = {"argmin_order_right": float(np.mean([right(r) for r in picks]))}
@@ -514,12 +521,17 @@ def representability(rows: list[dict]) -> dict:
                 pp = [p[int(np.argmin(candidate_values(p, w)))] for p in perms]
                 c["perm_argmin_order_right"] = float(np.mean([right(r) for r in pp]))
                 c["perm_argmin_grasp_xy_cm"] = float(np.mean([r["grasp_xy_cm"] for r in pp]))
-                # where the encoder is right: does the loss prefer it to its middle/top swap
+                # where one order plans the goal: does the loss prefer it to its middle/top swap
                 # (the colours decide) and to every order with another base (the places decide)?
-                v = [candidate_values(p, w) for p, ok in zip(perms, enc_right) if ok]
-                c["beats_swap"] = float(np.mean([x[0] < x[1] for x in v])) if v else None
-                c["beats_other_bases"] = (float(np.mean([x[0] < x[[i for i, pi in enumerate(ROLE_ORDERS) if pi[0]]].min()
-                                                         for x in v])) if v else None)
+                swap, other = [], []
+                for p, t in zip(perms, truth):
+                    if t is None:
+                        continue
+                    x, pi = candidate_values(p, w), ROLE_ORDERS[t]
+                    swap.append(x[t] < x[ROLE_ORDERS.index((pi[0], pi[2], pi[1]))])
+                    other.append(x[t] < min(x[i] for i, q in enumerate(ROLE_ORDERS) if q[0] != pi[0]))
+                c["beats_swap"] = float(np.mean(swap)) if swap else None
+                c["beats_other_bases"] = float(np.mean(other)) if other else None
             g["candidates"][name] = c
         out[group] = g
     return out
@@ -546,7 +558,7 @@ def print_representability(t: dict) -> None:
                          f"{'n/a' if m is None else f'{100 * m:.0f} %'})")
             if "perm_argmin_order_right" in c:
                 line += (f"; argmin over the permutations: order {100 * c['perm_argmin_order_right']:3.0f} %, "
-                         f"grasp {c['perm_argmin_grasp_xy_cm']:.2f} cm; the encoder below its swap "
+                         f"grasp {c['perm_argmin_grasp_xy_cm']:.2f} cm; the right order below its swap "
                          f"{_pct(c['beats_swap'])}, below the other bases {_pct(c['beats_other_bases'])}")
             print(line)
 
