@@ -100,8 +100,7 @@ def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) ->
         motor = model.encode_joints(torch.as_tensor(joints, dtype=torch.float32))
         s0 = model.intention_start(frames[:, :Tg], motor[:, :Tg], frames[:, -1]).mu
         if cfg.role_inference:  # its places go to the roles by the episode's goal order, as in training
-            order = torch.tensor([role_order_index(ds.goals[i]) for i in episodes])
-            s0 = model.layout.role_orders(s0)[torch.arange(len(s0)), order]
+            s0 = model.layout.in_role_order(s0, torch.tensor([role_order_index(ds.goals[i]) for i in episodes]))
         ro = model.training_rollout(s0, frames, motor)
         # the frame without the ventral write: w = up(pv) where the write gate was
         if ro.read_memory is not None:

@@ -248,8 +248,7 @@ def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.nd
         )
         mu = q.mu
         if model.config.role_inference:
-            order = torch.tensor([role_order_index(g) for g in ps.goals])
-            mu = model.layout.role_orders(mu)[torch.arange(len(mu)), order]
+            mu = model.layout.in_role_order(mu, torch.tensor([role_order_index(g) for g in ps.goals]))
     return mu.numpy()
 
 

@@ -104,6 +104,11 @@ class LayoutHead(nn.Module):
         moved = torch.stack([y[:, list(pi)] - y for pi in ROLE_ORDERS], 1).flatten(2)  # (B, 6, 6)
         return mu[:, None] + moved @ pinv.T
 
+    def in_role_order(self, mu: Tensor, order: Tensor) -> Tensor:
+        """``mu (B, S)`` with its places given to the roles by ``order`` ``(B,)`` (indices into
+        :data:`ROLE_ORDERS`): row b of :meth:`role_orders` at ``order[b]``."""
+        return self.role_orders(mu)[torch.arange(len(mu)), order.to(mu.device)]
+
     def standardise(self, xy: Tensor) -> Tensor:
         """Role-ordered xy in m ``(B, 3, 2)`` -> the read-out's units."""
         return (xy - self.center) / self.scale

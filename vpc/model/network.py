@@ -419,7 +419,7 @@ class VPCNetwork(nn.Module):
             if role_order is None:
                 raise ModelInputError("role_inference needs role_order, each sequence's goal order "
                                       "(vpc.model.layout.role_order_index)")
-            q = Gaussian(self.layout.role_orders(q.mu)[torch.arange(len(q.mu)), role_order.to(q.mu.device)], q.sigma)
+            q = Gaussian(self.layout.in_role_order(q.mu, role_order), q.sigma)
         s0 = self.intention.sample(q)
         record = LOSS_FIELDS + (("central", "attention") if cfg.central_weight > 0 else ())
         ro = self.training_rollout(s0, frames, motor, record=record, teacher_weight=teacher_weight)
