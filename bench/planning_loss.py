@@ -506,6 +506,10 @@ def representability(rows: list[dict]) -> dict:
             g["perm_follows"] = float(np.mean([r["motor_tower"] == "".join(r.get("start_roles", r["goal"])[i]
                                                                           for i in pi)
                                                for p in perms for pi, r in zip(ROLE_ORDERS, p)]))
+            # the coupling by role: the last imagined frame shows the tower the motion builds
+            g["perm_imagined_equals_motor"] = float(np.mean([r["imagined_tower"] is not None
+                                                             and r["imagined_tower"] == r["motor_tower"]
+                                                             for p in perms for r in p]))
             # per episode, the index of the order that plans the goal (None if none or several)
             hits = [[i for i, r in enumerate(p) if right(r)] for p in perms]
             truth = [h[0] if len(h) == 1 else None for h in hits]
@@ -548,7 +552,8 @@ def print_representability(t: dict) -> None:
                      f"encoder is wrong in {g['episodes_where_it_matters']}")
         if "perm_any_right" in g:
             line += (f"; some permutation in the goal order: {100 * g['perm_any_right']:.0f} %, the permuted "
-                     f"intentions build the permuted tower: {100 * g['perm_follows']:.0f} %")
+                     f"intentions build the permuted tower: {100 * g['perm_follows']:.0f} %, their last imagined "
+                     f"frame shows that tower: {100 * g['perm_imagined_equals_motor']:.0f} %")
         print(line)
         for name, c in g["candidates"].items():
             line = f"   {name:38s} argmin over all: order {100 * c['argmin_order_right']:3.0f} %"

@@ -43,7 +43,8 @@ def test_the_oracle_terms_vanish_on_the_recorded_episode_and_grow_with_a_wrong_o
 def test_representability_says_which_role_order_each_loss_picks():
     """The perm rows of an episode, in ROLE_ORDERS' order after the encoder: a loss lowest at the
     middle/top swap picks it (and does not beat the swap), one lowest at the encoder beats all;
-    perm_follows counts the permuted intentions whose motion builds the permuted tower."""
+    perm_follows counts the permuted intentions whose motion builds the permuted tower, and
+    perm_imagined_equals_motor those whose last imagined frame shows it."""
     from vpc.model.layout import ROLE_ORDERS
 
     terms = {k: 0.0 for w in bench.CANDIDATES.values() for k in w}
@@ -54,13 +55,14 @@ def test_representability_says_which_role_order_each_loss_picks():
             tower = "".join(goal[j] for j in pi)
             out.append({**terms, "episode": 0 if goal == "RGB" else 1, "goal": goal,
                         "kind": "encoder" if i == 0 else "perm", "goal_vision": 0.0 if i == lowest else 1.0 + i, "order_wrong": float(tower != goal),
-                        "grasp_xy_cm": 2.0 + i, "motor_tower": tower, "imagined_tower": None})
+                        "grasp_xy_cm": 2.0 + i, "motor_tower": tower, "imagined_tower": tower if i == lowest else None})
         return out
 
     swap = ROLE_ORDERS.index((0, 2, 1))
     t = bench.representability(rows("RGB", swap) + rows("BRG", 0))
     seen, unseen = t["seen"], t["unseen"]
     assert seen["perm_follows"] == 1.0 and seen["perm_any_right"] == 1.0
+    assert seen["perm_imagined_equals_motor"] == pytest.approx(1 / 6)  # only the lowest row imagines its tower
     c_seen, c_unseen = seen["candidates"]["goal only"], unseen["candidates"]["goal only"]
     assert c_seen["beats_swap"] == 0.0 and c_seen["perm_argmin_order_right"] == 0.0
     assert c_seen["beats_other_bases"] == 1.0  # the swap keeps the base: every other base scores higher
