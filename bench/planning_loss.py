@@ -206,7 +206,7 @@ def measure(model, ps, a) -> list[dict]:
         pick = np.random.default_rng(a.seed + n).choice(others, size=min(a.other, len(others)), replace=False)
         cands += [("other", mu[j]) for j in pick]
         cands += [("fit", fit[e, n]) for e in range(fit.shape[0])]
-        cands += [("perm", q) for q in (permuted_places(model, mu[n]) if a.perm else [])]
+        cands += [("perm", q) for q in (permuted_places(model, pb, Gaussian(mu, sigma), n) if a.perm else [])]
         s0 = torch.stack([c for _, c in cands])
         B = s0.shape[0]
         ep = torch.full((B,), n, dtype=torch.long)
@@ -354,12 +354,17 @@ def oracle_fit_path(model, pb, mu, joints, lr: float, steps: int, keep: list[int
     return torch.stack(out)
 
 
-def permuted_places(model, mu):
-    """The 5 intentions of the non-identity role orders of the encoder's mean ``mu`` (S,)
-    (:meth:`vpc.model.layout.LayoutHead.role_orders`). Needs a model with the layout read-out."""
+def permuted_places(model, pb, q, n):
+    """The 5 intentions of the non-identity role orders of episode ``n``'s start ``q`` (K, S)
+    (:meth:`vpc.model.network.VPCNetwork.role_orders`). Needs a model with the layout read-out."""
+    import torch
+
     if model.layout is None:
         raise SystemExit("--perm needs a model with the layout read-out (layout_weight > 0)")
-    return list(model.layout.role_orders(mu[None])[0, 1:])
+    e = slice(n, n + 1)
+    q = type(q)(q.mu[e], q.sigma[e])
+    with torch.no_grad():
+        return list(model.role_orders(q, pb.obs_frames[e, -1], pb.goal[e], pb.obs_motor[e])[0, 1:])
 
 
 def _motor_only(motor_logp):

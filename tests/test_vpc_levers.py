@@ -546,3 +546,48 @@ def test_the_role_orders_pass_their_gradient_to_the_intention_only(data):
     model.layout.role_orders(mu)[:, 3].sum().backward()
     assert mu.grad is not None and mu.grad.abs().sum() > 0
     assert model.layout.linear.weight.grad is None and model.layout.linear.bias.grad is None
+
+
+def test_an_encoder_of_places_gives_the_roles_exactly_the_permuted_places(data, tmp_path):
+    """encoder='places': the intention is a function of the block-ordered places P alone (and
+    the prefix joints), so a role order re-encodes the permuted places: order pi of a scene is
+    the identity of a scene whose blocks stand at P[pi]. Training passes through it, L_b reads P
+    as well as s0 (the warm start included), planning picks among the six re-encodings, and the
+    encoder needs role_inference."""
+    from vpc.model.layout import ROLE_ORDERS, role_order_index
+    from vpc.model.place_encoder import PlaceEncoder
+    from vpc.training.loop import role_order_targets
+
+    cfg = VPCConfig.from_preset("tiny", encoder="places", layout_weight=1.0, role_inference=True,
+                                layout_pretrain_steps=5, batch_size=4)
+    model = _model(data, **{k: getattr(cfg, k) for k in ("encoder", "layout_weight", "role_inference")})
+    enc = model.intention.encoder
+    assert isinstance(enc, PlaceEncoder)
+    torch.nn.init.normal_(enc.mlp[-1].weight, std=0.1)  # a trained-like map, not the zero start
+    frames, motor, idx = _batch(model, data)
+    Tg = model.config.prefix_len
+    last, goal = frames[:, Tg - 1], frames[:, -1]
+    with torch.no_grad():
+        q = model.intention_start(frames[:, :Tg], motor[:, :Tg], goal)
+        all6 = model.role_orders(q, last, goal, motor[:, :Tg])  # (2, 6, S)
+        torch.testing.assert_close(all6[:, 0], q.mu)  # the identity first: the encoder's own intention
+        o = ROLE_ORDERS.index((2, 0, 1))
+        P = enc.places(last)[:, list(ROLE_ORDERS[o])]  # the blocks' places given out by that order
+        h = enc.mlp(torch.cat([P.flatten(1), motor[:, :Tg].flatten(1)], -1))
+        torch.testing.assert_close(all6[:, o], h.chunk(2, -1)[0])
+        assert not torch.allclose(all6[:, o], all6[:, 0])
+    lay = layout_targets(model, data)
+    roles = role_order_targets(model, data)
+    lb_s0 = model.layout.loss(q.mu, lay[:2])
+    with torch.no_grad():
+        lb = model.layout_loss(q.mu, last, lay[:2])
+    assert torch.all(lb > lb_s0)  # P's error is added to the read-out's
+    losses = model(frames, motor, idx, lay[:2], role_order=roles[:2])
+    losses.loss.backward()
+    assert enc.read.weight.grad is not None and enc.read.weight.grad.abs().sum() > 0
+    run = train(data, tmp_path / "p", cfg, epochs=1, progress=False)
+    plans = vpc.plan_batch(run.model.eval(), data.images[:2], data.joints[:2], data.images[:2, -1], epochs=0)
+    assert all(p.protocol["role_order"] in [list(r) for r in ROLE_ORDERS] for p in plans)
+    assert role_order_index("RGB") == 0
+    with pytest.raises(ConfigError, match="needs role_inference"):
+        VPCConfig.from_preset("tiny", encoder="places")

@@ -190,8 +190,10 @@ class Architecture:
         encoder_channels, encoder_hidden: the amortised intention encoder (unused if ``intention="free"``).
         encoder: ``"conv"`` (two strided convolutions,
             :class:`vpc.model.intention.IntentionEncoder`), ``"keypoints"`` (spatial-softmax
-            keypoints, :class:`vpc.model.intention.KeypointEncoder`) or ``"roles"`` (keypoints
-            with channel-symmetric role attention, :class:`vpc.model.role_encoder.RoleEncoder`).
+            keypoints, :class:`vpc.model.intention.KeypointEncoder`), ``"roles"`` (keypoints
+            with channel-symmetric role attention, :class:`vpc.model.role_encoder.RoleEncoder`)
+            or ``"places"`` (with ``role_inference``: the intention made of the blocks' places
+            alone, given to the roles exactly, :class:`vpc.model.place_encoder.PlaceEncoder`).
 
     Fixed geometry:
         image_size: side of the input/predicted frames (64 in the paper and the datasets).
@@ -223,11 +225,11 @@ class Architecture:
         sigma_floor: lower bound on every sigma (sigma = floor + exp(raw)).
         learn_prior: learn the shared prior's mu and sigma (paper) or keep N(0, I).
         role_inference: True: the roles are inferred, not encoded. The amortised keypoint
-            encoder reads the last observed frame alone (no goal frame), and its layout
-            read-out gives the blocks' places in the dataset's block order (R, G, B): what the
-            scene shows, no roles and no task rules. Training gives those places to the roles
+            (or places) encoder reads the last observed frame alone (no goal frame), and its
+            layout read-out gives the blocks' places in the dataset's block order (R, G, B): what
+            the scene shows, no roles and no task rules. Training gives those places to the roles
             (base, middle, top) by the demonstration's goal order
-            (:meth:`vpc.model.layout.LayoutHead.role_orders`); planning infers the order from
+            (:meth:`vpc.model.network.VPCNetwork.in_role_order`); planning infers the order from
             the goal image (``Protocol.role_orders`` is always on: the best of the six under
             L_p). False (default): the encoder maps (scene, goal) to role-ordered places.
 
@@ -485,15 +487,19 @@ class VPCConfig:
             problems.append("motor_range needs lo < hi for every joint")
         if self.motor_sigma and len(self.motor_sigma) != self.n_joints:
             problems.append(f"motor_sigma needs {self.n_joints} values")
-        if self.encoder not in ("conv", "keypoints", "roles"):
-            problems.append(f"encoder must be 'conv', 'keypoints' or 'roles', not {self.encoder!r}")
+        if self.encoder not in ("conv", "keypoints", "roles", "places"):
+            problems.append(f"encoder must be 'conv', 'keypoints', 'roles' or 'places', not {self.encoder!r}")
+        if self.encoder == "places" and not self.role_inference:
+            problems.append("encoder='places' reads the places in block order and needs role_inference=true "
+                            "(the roles are inferred)")
         if self.attention_place not in ("tanh", "linear"):
             problems.append(f"attention_place must be 'tanh' or 'linear', not {self.attention_place!r}")
         if self.memory_init not in ("grey", "observed"):
             problems.append(f"memory_init must be 'grey' or 'observed', not {self.memory_init!r}")
-        if self.role_inference and not (self.intention == "amortised" and self.encoder == "keypoints"
+        if self.role_inference and not (self.intention == "amortised" and self.encoder in ("keypoints", "places")
                                         and self.layout_weight > 0 and not self.layout_pretrain_permute):
-            problems.append("role_inference needs intention='amortised', encoder='keypoints', layout_weight > 0 and "
+            problems.append("role_inference needs intention='amortised', encoder='keypoints' or 'places', "
+                            "layout_weight > 0 and "
                             "layout_pretrain_permute=false (the places are read in block order, which a colour "
                             "permutation would scramble)")
         if self.optimizer not in ("adam", "adamw"):

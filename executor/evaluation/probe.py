@@ -241,15 +241,13 @@ def _own_intentions(model, ps: ProbeSet, train_index: list[int] | None) -> np.nd
                                Protocol(epochs=0))
         return np.stack([p.mu for p in plans])
     with torch.no_grad():
-        q = model.intention_start(
-            vpc.frames_to_tensor(ps.images[:, :Tg]),
-            model.encode_joints(torch.as_tensor(ps.joints[:, :Tg])),
-            vpc.frames_to_tensor(ps.images[:, -1]),
-        )
-        mu = q.mu
+        frames, goal = vpc.frames_to_tensor(ps.images[:, :Tg]), vpc.frames_to_tensor(ps.images[:, -1])
+        motor = model.encode_joints(torch.as_tensor(ps.joints[:, :Tg]))
+        q = model.intention_start(frames, motor, goal)
         if model.config.role_inference:
-            mu = model.layout.in_role_order(mu, torch.tensor([role_order_index(g) for g in ps.goals]))
-    return mu.numpy()
+            q = model.in_role_order(q, frames[:, -1], goal, motor,
+                                    torch.tensor([role_order_index(g) for g in ps.goals]))
+    return q.mu.numpy()
 
 
 def _score(q: np.ndarray, ps: ProbeSet) -> tuple[list[dict[str, Any]], list[float]]:

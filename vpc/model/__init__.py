@@ -9,6 +9,8 @@ From the whole to its parts:
 - :mod:`~vpc.model.heads`: the attention and motor read-out heads;
 - :mod:`~vpc.model.intention`: the intention s0, its prior and posteriors (free or amortised);
 - :mod:`~vpc.model.role_encoder`: the colour-symmetric amortised encoder (``encoder="roles"``);
+- :mod:`~vpc.model.place_encoder`: the intention made of the blocks' places alone, in any role
+  order (``encoder="places"``, with ``role_inference``);
 - :mod:`~vpc.model.layout`: the layout read-out, an auxiliary loss on the intention;
 - :mod:`~vpc.model.motor`: the sparse (softmax) motor encoding of joint vectors;
 - building blocks: :mod:`~vpc.model.convlstm` (the ConvLSTM cell), :mod:`~vpc.model.deconv`

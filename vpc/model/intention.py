@@ -152,7 +152,9 @@ class KeypointEncoder(nn.Module):
 
 
 def _encoder_classes() -> dict[str, type[nn.Module]]:
-    return {"conv": IntentionEncoder, "keypoints": KeypointEncoder, "roles": RoleEncoder}
+    from .place_encoder import PlaceEncoder  # it builds on KeypointEncoder, above
+
+    return {"conv": IntentionEncoder, "keypoints": KeypointEncoder, "roles": RoleEncoder, "places": PlaceEncoder}
 
 
 class Intention(nn.Module):
@@ -212,13 +214,17 @@ class Intention(nn.Module):
         prefix_frame: Tensor | None = None,
         goal_frame: Tensor | None = None,
         prefix_motor: Tensor | None = None,
+        order: Tensor | None = None,
     ) -> Gaussian:
         """q(s0 | sequence): the free posterior of training sequences ``index`` (B,), or the
-        amortised encoder's output for (prefix frame, goal frame, prefix motor)."""
+        amortised encoder's output for (prefix frame, goal frame, prefix motor); ``order``
+        ``(B,)``: the role order an encoder of places gives them in
+        (:class:`vpc.model.place_encoder.PlaceEncoder`; None: its block order)."""
         if self.amortised:
             if prefix_frame is None or goal_frame is None or prefix_motor is None:
                 raise ModelInputError("the amortised intention needs prefix_frame, goal_frame and prefix_motor")
-            mu, raw = self.encoder(prefix_frame, goal_frame, prefix_motor)
+            extra = {} if order is None else {"order": order}
+            mu, raw = self.encoder(prefix_frame, goal_frame, prefix_motor, **extra)
             return Gaussian(mu, self.sigma(raw + self.raw_init, mu))
         if index is None:
             raise ModelInputError("the free intention needs the training sequences' index")

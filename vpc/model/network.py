@@ -44,9 +44,10 @@ from ..errors import ConfigError, ModelInputError
 from .heads import AttentionHead, MotorHead
 from .integration import IntegrationLSTM
 from .intention import Gaussian, Intention
-from .layout import LayoutHead
+from .layout import ROLE_ORDERS, LayoutHead
 from .memory import VisualPredictionModule
 from .pixel_weight import change_weights, colour_weights
+from .place_encoder import PlaceEncoder
 from .motor import SparseMotorEncoding, encoding_from_data
 from .stn import stn_read
 from .streams import DorsalStream, StreamState, VentralStream, layer_sizes
@@ -387,6 +388,37 @@ class VPCNetwork(nn.Module):
         Tg = self.config.prefix_len
         return self.intention.posterior(index, frames[:, Tg - 1], frames[:, -1], motor[:, :Tg])
 
+    def in_role_order(self, q: Gaussian, prefix_frame: Tensor, goal_frame: Tensor, prefix_motor: Tensor,
+                      order: Tensor) -> Gaussian:
+        """A ``role_inference`` model's posterior ``q`` (its places in block order) with the places
+        given to the roles by ``order`` ``(B,)`` (indices into :data:`vpc.model.layout.ROLE_ORDERS`).
+        An encoder of places re-encodes them permuted, with its own sigma
+        (:class:`vpc.model.place_encoder.PlaceEncoder`); otherwise the least change of mu
+        (:meth:`LayoutHead.in_role_order`), sigma kept. The inputs are the encoder's, as for
+        :meth:`intention_start` (``prefix_frame`` the last observed frame)."""
+        if isinstance(self.intention.encoder, PlaceEncoder):
+            return self.intention.posterior(prefix_frame=prefix_frame, goal_frame=goal_frame,
+                                            prefix_motor=prefix_motor, order=order)
+        return Gaussian(self.layout.in_role_order(q.mu, order), q.sigma)
+
+    def role_orders(self, q: Gaussian, prefix_frame: Tensor, goal_frame: Tensor, prefix_motor: Tensor) -> Tensor:
+        """The means of :meth:`in_role_order` for all six orders, ``(B, 6, S)`` (the identity first)."""
+        if not isinstance(self.intention.encoder, PlaceEncoder):
+            return self.layout.role_orders(q.mu)
+        B = len(prefix_frame)
+        return torch.stack([self.in_role_order(q, prefix_frame, goal_frame, prefix_motor,
+                                               torch.full((B,), i, dtype=torch.long)).mu
+                            for i in range(len(ROLE_ORDERS))], 1)
+
+    def layout_loss(self, mu: Tensor, prefix_frame: Tensor, xy: Tensor) -> Tensor:
+        """L_b per sequence ``(B,)`` (:mod:`vpc.model.layout`) of the read-out of ``mu`` against the
+        initial block xy ``xy`` ``(B, 3, 2)`` (m), plus, for an encoder of places, the same error
+        of its places P (:meth:`PlaceEncoder.place_loss`), both in block order there."""
+        lb = self.layout.loss(mu.float(), xy)
+        if isinstance(self.intention.encoder, PlaceEncoder):
+            lb = lb + self.intention.encoder.place_loss(prefix_frame, self.layout.standardise(xy)).float()
+        return lb
+
     def forward(self, frames: Tensor, motor: Tensor, index: Tensor | None = None,
                 layout_xy: Tensor | None = None, teacher_weight: float | None = None,
                 colour_weight: float | None = None, encoder_frames: Tensor | None = None,
@@ -410,16 +442,18 @@ class VPCNetwork(nn.Module):
             role_order: ``(B,)`` each sequence's goal order as an index into
                 :data:`vpc.model.layout.ROLE_ORDERS`, needed with ``role_inference``: the
                 encoder's block-ordered places go to the roles in that order
-                (:meth:`LayoutHead.role_orders`), and L_b reads the encoder's own output
-                (``layout_xy`` then in block order).
+                (:meth:`in_role_order`), and L_b reads the encoder's own output
+                (``layout_xy`` then in block order; :meth:`layout_loss`).
         """
         cfg = self.config
-        q = read = self.posterior(frames if encoder_frames is None else encoder_frames, motor, index)
+        seen = frames if encoder_frames is None else encoder_frames
+        Tg = cfg.prefix_len
+        q = read = self.posterior(seen, motor, index)
         if cfg.role_inference:
             if role_order is None:
                 raise ModelInputError("role_inference needs role_order, each sequence's goal order "
                                       "(vpc.model.layout.role_order_index)")
-            q = Gaussian(self.layout.in_role_order(q.mu, role_order), q.sigma)
+            q = self.in_role_order(q, seen[:, Tg - 1], seen[:, -1], motor[:, :Tg], role_order)
         s0 = self.intention.sample(q)
         record = LOSS_FIELDS + (("central", "attention") if cfg.central_weight > 0 else ())
         ro = self.training_rollout(s0, frames, motor, record=record, teacher_weight=teacher_weight)
@@ -445,7 +479,7 @@ class VPCNetwork(nn.Module):
         if self.layout is not None:
             if layout_xy is None:
                 raise ModelInputError("layout_weight > 0 needs layout_xy (the role-ordered initial block positions)")
-            lb = self.layout.loss(read.mu.float(), layout_xy).mean()
+            lb = self.layout_loss(read.mu, seen[:, Tg - 1], layout_xy).mean()
             loss = loss + cfg.layout_weight * lb
         return Losses(loss, lv, lm, kl, lb, lc)
 

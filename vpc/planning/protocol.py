@@ -91,7 +91,7 @@ class Protocol:
             errors better than the unweighted one (docs/planning_quality.md, "What the planning
             loss sees").
         role_orders: the search starts from the best, under L_p, of the start's intention and
-            its 5 role orders (:meth:`vpc.model.layout.LayoutHead.role_orders`: the places its
+            its 5 role orders (:meth:`vpc.model.network.VPCNetwork.role_orders`: the places its
             layout read-out gives to base, middle and top, given to the roles in every other
             order): a hypothesis test of which place plays which role, decided by the goal
             image. The planned motion follows the permuted places, so an encoder that reads the

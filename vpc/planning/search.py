@@ -17,7 +17,7 @@ deterministic model's restarts 1..R-1 start at mu + N(0, 1) noise, restart 0 at 
 With ``epochs=0`` the plan is the start's mean, evaluated once.
 
 ``role_orders`` (:class:`Protocol`): before the search, the start's mean and its 5 role orders
-(:meth:`vpc.model.layout.LayoutHead.role_orders`) are evaluated under L_p, and the lowest is
+(:meth:`vpc.model.network.VPCNetwork.role_orders`) are evaluated under L_p, and the lowest is
 the start of every restart (and the first candidate). ``start_loss`` stays the start's own mean's;
 the plan's protocol records the order chosen (``role_order``, e.g. ``[0, 2, 1]``: middle and
 top swapped).
@@ -264,7 +264,7 @@ def _best_role_order(model: VPCNetwork, pb: Problem, q0: Gaussian) -> tuple[Gaus
     N, D = pb.N, q0.mu.shape[-1]
     mu, sigma = q0.mu.expand(N, D), q0.sigma.expand(N, D)
     with torch.no_grad():
-        cands = model.layout.role_orders(mu)  # (N, 6, D)
+        cands = model.role_orders(Gaussian(mu, sigma), pb.obs_frames[:, -1], pb.goal, pb.obs_motor)  # (N, 6, D)
         O = cands.shape[1]
         kl = model.intention.kl(Gaussian(cands.reshape(N * O, D), sigma.repeat_interleave(O, 0))).reshape(N, O)
         losses = restart_losses(model, pb, cands, kl).float().cpu()  # (N, 6)

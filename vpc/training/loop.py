@@ -138,7 +138,7 @@ def pretrain_layout(
             perm = random_permutations(len(idx), gen)
             lf, gf = permute_colours(lf, perm), permute_colours(gf, perm)
         mu, _ = enc(lf, gf, motor[idx])
-        loss = head.loss(mu, layout_all[idx].to(dev)).mean()
+        loss = model.layout_loss(mu, lf, layout_all[idx].to(dev)).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
