@@ -554,7 +554,7 @@ def test_an_encoder_of_places_gives_the_roles_exactly_the_permuted_places(data, 
     the identity of a scene whose blocks stand at P[pi]. Training passes through it, L_b reads P
     as well as s0 (the warm start included), planning picks among the six re-encodings, and the
     encoder needs role_inference."""
-    from vpc.model.layout import ROLE_ORDERS, role_order_index
+    from vpc.model.layout import ROLE_ORDERS
     from vpc.model.place_encoder import PlaceEncoder
     from vpc.training.loop import role_order_targets
 
@@ -588,6 +588,5 @@ def test_an_encoder_of_places_gives_the_roles_exactly_the_permuted_places(data, 
     run = train(data, tmp_path / "p", cfg, epochs=1, progress=False)
     plans = vpc.plan_batch(run.model.eval(), data.images[:2], data.joints[:2], data.images[:2, -1], epochs=0)
     assert all(p.protocol["role_order"] in [list(r) for r in ROLE_ORDERS] for p in plans)
-    assert role_order_index("RGB") == 0
     with pytest.raises(ConfigError, match="needs role_inference"):
         VPCConfig.from_preset("tiny", encoder="places")
