@@ -98,9 +98,11 @@ def diagnose(run: str, ds, episodes: list[int], halves: tuple[int, ...] = ()) ->
     with torch.no_grad():
         frames = vpc.frames_to_tensor(images)
         motor = model.encode_joints(torch.as_tensor(joints, dtype=torch.float32))
-        s0 = model.intention_start(frames[:, :Tg], motor[:, :Tg], frames[:, -1]).mu
+        q = model.intention_start(frames[:, :Tg], motor[:, :Tg], frames[:, -1])
         if cfg.role_inference:  # its places go to the roles by the episode's goal order, as in training
-            s0 = model.layout.in_role_order(s0, torch.tensor([role_order_index(ds.goals[i]) for i in episodes]))
+            q = model.in_role_order(q, frames[:, Tg - 1], frames[:, -1], motor[:, :Tg],
+                                    torch.tensor([role_order_index(ds.goals[i]) for i in episodes]))
+        s0 = q.mu
         ro = model.training_rollout(s0, frames, motor)
         # the frame without the ventral write: w = up(pv) where the write gate was
         if ro.read_memory is not None:

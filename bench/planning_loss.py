@@ -359,10 +359,12 @@ def permuted_places(model, pb, q, n):
     (:meth:`vpc.model.network.VPCNetwork.role_orders`). Needs a model with the layout read-out."""
     import torch
 
+    from vpc.model.intention import Gaussian
+
     if model.layout is None:
         raise SystemExit("--perm needs a model with the layout read-out (layout_weight > 0)")
     e = slice(n, n + 1)
-    q = type(q)(q.mu[e], q.sigma[e])
+    q = Gaussian(q.mu[e], q.sigma[e])
     with torch.no_grad():
         return list(model.role_orders(q, pb.obs_frames[e, -1], pb.goal[e], pb.obs_motor[e])[0, 1:])
 

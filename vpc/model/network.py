@@ -44,7 +44,7 @@ from ..errors import ConfigError, ModelInputError
 from .heads import AttentionHead, MotorHead
 from .integration import IntegrationLSTM
 from .intention import Gaussian, Intention
-from .layout import ROLE_ORDERS, LayoutHead
+from .layout import LayoutHead
 from .memory import VisualPredictionModule
 from .pixel_weight import change_weights, colour_weights
 from .place_encoder import PlaceEncoder
@@ -403,12 +403,9 @@ class VPCNetwork(nn.Module):
 
     def role_orders(self, q: Gaussian, prefix_frame: Tensor, goal_frame: Tensor, prefix_motor: Tensor) -> Tensor:
         """The means of :meth:`in_role_order` for all six orders, ``(B, 6, S)`` (the identity first)."""
-        if not isinstance(self.intention.encoder, PlaceEncoder):
-            return self.layout.role_orders(q.mu)
-        B = len(prefix_frame)
-        return torch.stack([self.in_role_order(q, prefix_frame, goal_frame, prefix_motor,
-                                               torch.full((B,), i, dtype=torch.long)).mu
-                            for i in range(len(ROLE_ORDERS))], 1)
+        if isinstance(self.intention.encoder, PlaceEncoder):
+            return self.intention.encoder.all_orders(prefix_frame, prefix_motor)
+        return self.layout.role_orders(q.mu)
 
     def layout_loss(self, mu: Tensor, prefix_frame: Tensor, xy: Tensor) -> Tensor:
         """L_b per sequence ``(B,)`` (:mod:`vpc.model.layout`) of the read-out of ``mu`` against the

@@ -74,8 +74,20 @@ class PlaceEncoder(KeypointEncoder):
         if order is not None:
             idx = self.orders[order.to(p.device)]  # (B, 3): role r takes block idx[b, r]'s place
             p = torch.gather(p, 1, idx[..., None].expand(-1, -1, 2))
-        mu, raw = self.mlp(torch.cat([p.flatten(1), prefix_motor.flatten(1)], -1)).chunk(2, -1)
-        return mu, raw
+        return self._encode(p, prefix_motor)
+
+    def all_orders(self, prefix_frame: Tensor, prefix_motor: Tensor) -> Tensor:
+        """The means of :meth:`forward` in all six orders, ``(B, 6, S)`` (the identity first),
+        the places read once."""
+        p = self.places(prefix_frame)[:, self.orders]  # (B, 6, 3, 2)
+        B, O = p.shape[:2]
+        motor = prefix_motor.flatten(1).repeat_interleave(O, 0)
+        mu, _ = self._encode(p.reshape(B * O, N_PLACES, 2), motor)
+        return mu.view(B, O, -1)
+
+    def _encode(self, p: Tensor, prefix_motor: Tensor) -> tuple[Tensor, Tensor]:
+        """Role-ordered places ``(B, 3, 2)`` and motor codes -> (mu, raw)."""
+        return self.mlp(torch.cat([p.flatten(1), prefix_motor.flatten(1)], -1)).chunk(2, -1)
 
     def place_loss(self, prefix_frame: Tensor, xy_std: Tensor) -> Tensor:
         """Per sequence ``(B,)``: the squared error of P against block-ordered standardised xy
