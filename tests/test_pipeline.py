@@ -115,3 +115,7 @@ def test_eval_execute_cli(tiny_run, tmp_path):
     assert again["plan_seconds"] < 0.05 < row["plan_seconds"]
     assert again["attention_mean_px"] == row["attention_mean_px"] and again["picks"] == row["picks"]
     assert "success" in r.stdout and "centre px" in r.stdout
+    # the plain evaluation carries the task's scores too (the executor's CLI gives it the FK)
+    planned = doc["runs"][0]["episodes"][0]
+    assert isinstance(planned["order"], bool) and isinstance(planned["picks"], list)
+    assert "order seen" in r.stdout and "grasp xy cm" in r.stdout

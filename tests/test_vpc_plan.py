@@ -463,6 +463,33 @@ def test_eval_cli_compares_two_runs(trained, tmp_path, capsys):
         cli("eval", "--run", trained["run"], "--run", tmp_path / "missing", "--data", test, "--json", out)
 
 
+def test_eval_reports_the_task_metrics_a_caller_gives(trained, tmp_path):
+    from vpc.evaluation import comparison_table, evaluate_run
+
+    test = write_synthetic_dataset(tmp_path / "test.h5", n_episodes=6, T=T, image_size=SIZE, seed=3,
+                                   split="test", combos=SIX)
+    ds = vpc.read_dataset(test)
+    seen_plans = {}
+
+    def score(i, plan):
+        seen_plans[i] = plan
+        return {"order": i % 2 == 0, "grasp_xy_cm": float(i), "release_xy_cm": None}
+
+    res = evaluate_run(trained["run"], ds, range(6), vpc.Protocol(epochs=0), task_metrics=score)
+    assert sorted(seen_plans) == list(range(6))
+    assert all(seen_plans[r["episode"]].joints.shape[-1] == 8 for r in res["episodes"])
+    agg = res["aggregate"]
+    assert agg["all"]["order"]["mean"] == pytest.approx(0.5)
+    assert agg["all"]["grasp_xy_cm"]["mean"] == pytest.approx(2.5)
+    assert np.isnan(agg["all"]["release_xy_cm"]["mean"])  # no plan had a release: no number
+    unseen = [r["episode"] for r in res["episodes"] if not r["seen"]]
+    assert agg["unseen"]["grasp_xy_cm"]["mean"] == pytest.approx(np.mean(unseen))
+    header = comparison_table([res]).splitlines()[0]
+    assert "order seen" in header and "grasp xy cm" in header
+    plain = evaluate_run(trained["run"], ds, range(2), vpc.Protocol(epochs=0))
+    assert "order" not in plain["aggregate"]["all"] and "order" not in comparison_table([plain])
+
+
 def test_episode_selection_covers_every_combo():
     goals = ["RGB"] * 5 + ["BGR"] * 2 + ["GBR"]
     assert select_episodes(goals, 3) == [0, 5, 7]

@@ -396,7 +396,8 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    """Plan every test episode and score the plans (DTW, RMSE, SSIM, PSNR).
+    """Plan every test episode and score the plans (DTW, RMSE, SSIM, PSNR; with the executor's
+    command line also the pick-and-place order and the grasp error).
 
     The paper's evaluation: plan each episode from its first Tg steps and its last frame;
     per-episode and aggregate scores (seen / unseen goal combos) per run, and a comparison
@@ -418,9 +419,14 @@ def run_eval(args: argparse.Namespace) -> int:
             warn("eval", f"--data {args.data} is no held-out test of {run}: {why}; its scores flatter the model")
     episodes = select_episodes(ds.goals, args.episodes)
     say = None if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    scorer = getattr(args, "task_metrics", None)  # set by executor's CLI: it has the FK
+    task_metrics = scorer(ds) if scorer is not None else None
+    if scorer is not None and task_metrics is None:
+        warn("eval", f"--data {args.data} stores no block poses: no order or grasp scores (re-collect it for them)")
     results = [
         evaluate_run(run, ds, episodes, protocol_from_args(args), seed=args.seed,
-                     batch_episodes=args.batch_episodes, progress=say, device=args.device)
+                     batch_episodes=args.batch_episodes, progress=say, device=args.device,
+                     task_metrics=task_metrics)
         for run in args.run
     ]
     names = [r["name"] for r in results]

@@ -325,7 +325,7 @@ def _add_eval_parser(sub) -> None:
     e.add_argument("--ground", choices=["off", "on", "both"], default="both",
                    help="with --execute: grounding switch (default both: each plan executed raw "
                         "and grounded)")
-    e.set_defaults(func=_eval_with_execute(e.get_default("func")))
+    e.set_defaults(func=_eval_with_execute(e.get_default("func")), task_metrics=probe.task_metrics)
 
 
 def _add_run_parser(sub) -> None:

@@ -106,6 +106,25 @@ def plan_metrics(joints: np.ndarray, blocks0: np.ndarray, goal: str) -> dict[str
             "picks": gi["picks"], "places": gi["places"]}
 
 
+def task_metrics(ds) -> Callable[[int, Any], dict[str, Any]] | None:
+    """The task scores of ``vpc-stack eval`` (:data:`vpc.evaluation.evaluate.TASK_METRICS`) for
+    the plans of dataset ``ds``: per plan, the order right and the mean |grasp| / |release| xy
+    error in cm (None where the plan has no such keyframe) of :func:`plan_metrics`, against the
+    blocks' recorded poses at t = 0 (verification only: the planner never sees them). ``None``
+    for a dataset that stores no block poses."""
+    if len(ds.blocks0) != len(ds):
+        return None
+
+    def score(episode: int, plan) -> dict[str, Any]:
+        m = plan_metrics(plan.joints, ds.blocks0[episode], ds.goals[episode])
+        err = {k: np.abs(np.asarray(m[k], float)) for k in ("grasp_xy_cm", "release_xy_cm")}
+        return {"order": bool(m["order"]),
+                **{k: float(np.nanmean(v)) if np.isfinite(v).any() else None for k, v in err.items()},
+                "picks": m["picks"], "places": m["places"]}
+
+    return score
+
+
 def summarise(
     rows: list[dict[str, Any]], dtws: list[float] | None = None, seen: list[bool] | None = None
 ) -> dict[str, float]:

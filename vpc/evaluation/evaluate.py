@@ -6,6 +6,12 @@ whole sequence and the final frame), the planning loss and the planning time. Ag
 episodes and split into the goal combos seen in training (RGB, RBG, GRB, GBR) and the unseen
 ones (BRG, BGR). Several runs give one comparison table (e.g. proposed / no background memory /
 deterministic).
+
+The task's own scores (is the pick-and-place order right, how far the grasp is from the block)
+need the forward kinematics, which this layer does not know: a caller that has it passes
+``task_metrics`` (the ``vpc-stack`` command line passes the executor's, so ``vpc-stack eval``
+reports ``order`` and ``grasp_xy_cm`` beside DTW), and their numbers join the rows, the
+aggregates and the table.
 """
 
 from __future__ import annotations
@@ -26,6 +32,12 @@ from .metrics import frame_scores, joint_dtw, joint_rmse
 SEEN_COMBOS = ("RGB", "RBG", "GRB", "GBR")
 UNSEEN_COMBOS = ("BRG", "BGR")
 METRICS = ("dtw", "rmse", "ssim", "psnr", "ssim_final", "psnr_final", "seconds", "loss")
+
+#: The task scores a ``task_metrics`` callable returns, in the order the table shows them.
+TASK_METRICS = ("order", "grasp_xy_cm", "release_xy_cm")
+
+#: ``task_metrics(episode, plan) -> {name: number}``: a plan's task scores (:data:`TASK_METRICS`).
+TaskMetrics = Callable[[int, Plan], dict[str, float]]
 
 
 def select_episodes(goals: Sequence[str], k: int | None) -> list[int]:
@@ -63,7 +75,8 @@ def _stats(values: list[float]) -> dict[str, float]:
 
 
 def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Mean / std / median of every metric over all, seen and unseen episodes."""
+    """Mean / std / median of every metric (and of every task metric the rows have) over all,
+    seen and unseen episodes."""
     groups = {
         "all": rows,
         "seen": [r for r in rows if r["goal"] in SEEN_COMBOS],
@@ -72,8 +85,8 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, rs in groups.items():
         g: dict[str, Any] = {"n": len(rs)}
-        for m in METRICS:
-            g[m] = _stats([r[m] for r in rs if m in r])
+        for m in METRICS + tuple(m for m in TASK_METRICS if any(m in r for r in rows)):
+            g[m] = _stats([r[m] for r in rs if m in r and r[m] is not None])
         out[name] = g
     return out
 
@@ -88,11 +101,13 @@ def evaluate_run(
     batch_episodes: int = 1,
     progress: Callable[[str], None] | None = None,
     device: str = "cpu",
+    task_metrics: TaskMetrics | None = None,
 ) -> dict[str, Any]:
     """Plan ``episodes`` of ``data`` with the model of ``run``; per-episode rows and aggregates.
 
     ``protocol`` (default: the model's, :class:`~vpc.planning.Protocol`) and ``seed`` go to
-    :func:`vpc.plan_batch`.
+    :func:`vpc.plan_batch`. ``task_metrics(episode, plan)`` adds the task's scores to each row
+    (:data:`TASK_METRICS`; ``None``: the paper's scores only).
     With ``batch_episodes > 1`` episodes are planned together; each row's ``seconds`` is then
     the batch's time divided by its size.
     """
@@ -125,6 +140,7 @@ def evaluate_run(
                 "start_loss": p.start_loss,
                 "best_epoch": p.best_epoch,
                 "loss_terms": p.loss_terms,
+                **(task_metrics(int(i), p) if task_metrics is not None else {}),
             }
             rows.append(row)
             if progress is not None:
@@ -157,18 +173,22 @@ def _seconds(aggregate: dict[str, Any]) -> str:
 
 def comparison_table(results: list[dict[str, Any]]) -> str:
     """One row per run: DTW (all / seen / unseen), RMSE, SSIM, PSNR (sequence and final frame),
-    planning seconds per episode (means; +- the standard deviation for DTW over all)."""
+    planning seconds per episode (means; +- the standard deviation for DTW over all); where the
+    rows have task metrics, also the order right (seen / unseen) and the grasp error."""
+    task = any("order" in r["aggregate"]["all"] for r in results)
     head = ["run", "epoch", "n", "DTW all", "DTW seen", "DTW unseen", "RMSE", "SSIM", "PSNR",
-            "SSIM@Te", "PSNR@Te", "s/episode"]
+            "SSIM@Te", "PSNR@Te", *(["order seen", "order unseen", "grasp xy cm"] if task else []), "s/episode"]
     lines = []
     for r in results:
         a = r["aggregate"]
-        f = lambda g, m, d=3: "-" if a[g]["n"] == 0 else f"{a[g][m]['mean']:.{d}f}"  # noqa: E731
+        f = lambda g, m, d=3: "-" if a[g]["n"] == 0 or m not in a[g] else f"{a[g][m]['mean']:.{d}f}"  # noqa: E731
         lines.append([
             r["name"], str(r["checkpoint_epoch"]), str(a["all"]["n"]),
             f"{f('all', 'dtw')} +- {a['all']['dtw']['std']:.3f}" if a["all"]["n"] else "-",
             f("seen", "dtw"), f("unseen", "dtw"), f("all", "rmse"), f("all", "ssim"), f("all", "psnr", 2),
-            f("all", "ssim_final"), f("all", "psnr_final", 2), _seconds(a),
+            f("all", "ssim_final"), f("all", "psnr_final", 2),
+            *([f("seen", "order", 2), f("unseen", "order", 2), f("all", "grasp_xy_cm", 2)] if task else []),
+            _seconds(a),
         ])
     widths = [max(len(h), *(len(x[i]) for x in lines)) if lines else len(h) for i, h in enumerate(head)]
     fmt = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
