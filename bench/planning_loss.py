@@ -137,7 +137,8 @@ def main() -> int:
                     help="add the encoder's mean with its layout read-out's places permuted among the roles")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rows-from", default=None, metavar="JSON",
-                    help="rank the candidates on the rows an earlier run wrote (no rollouts)")
+                    help="rank the candidates on the rows an earlier run wrote (no rollouts; RUN is then "
+                         "only the label written to --json, and the earlier file's run and data are kept)")
     a = ap.parse_args()
 
     import json
@@ -148,6 +149,7 @@ def main() -> int:
         with open(a.rows_from) as f:
             earlier = json.load(f)
         rows, index, wall = earlier["rows"], earlier["episodes"], earlier["wall_s"]
+        a.data = earlier.get("data", a.data)
     else:
         model, ps = _episodes.model_and_episodes(a)
         for q in model.parameters():

@@ -67,3 +67,18 @@ def test_representability_says_which_role_order_each_loss_picks():
     assert c_seen["beats_swap"] == 0.0 and c_seen["perm_argmin_order_right"] == 0.0
     assert c_seen["beats_other_bases"] == 1.0  # the swap keeps the base: every other base scores higher
     assert c_unseen["beats_swap"] == 1.0 and c_unseen["perm_argmin_order_right"] == 1.0
+
+
+def test_rows_from_reproduces_the_table_of_the_run_that_wrote_them(tmp_path, monkeypatch):
+    """Re-ranking an earlier run's rows gives that run's tables again, and the new file keeps the
+    earlier file's data (RUN is only a label then)."""
+    import json
+
+    earlier = Path(__file__).parents[1] / "runs" / "planning_loss" / "shipped_perm_val.json"
+    out = tmp_path / "again.json"
+    monkeypatch.setattr(sys, "argv", ["planning_loss.py", "again", "--data", "elsewhere.h5",
+                                      "--rows-from", str(earlier), "--json", str(out)])
+    assert bench.main() == 0
+    old, new = json.loads(earlier.read_text()), json.loads(out.read_text())
+    assert new["run"] == "again" and new["data"] == old["data"] != "elsewhere.h5"
+    assert new["table"] == old["table"] and new["representability"] == old["representability"]
