@@ -59,11 +59,13 @@ from executor.sim.expert import GRASP_BELOW_CENTRE, RELEASE_GAP, stored_ticks
 from kinematics import JointTrajectory
 from robots.panda import tcp_positions
 from robots.scene import BLOCK_NAMES, BLOCK_SIZE, CONTROL_DT
+from vpc.data import EpisodeSet
 from vpc.errors import DatasetError
 from vpc.model.stn import window_pixels
 from vpc.evaluation.evaluate import select_episodes
 from vpc.evaluation.metrics import joint_dtw
 from vpc.model.layout import role_order_index, role_targets
+from vpc.planning.plan import Plan
 from vpc.planning.protocol import Protocol
 
 #: The cheap error-regression protocol of the probe.
@@ -106,7 +108,7 @@ def plan_metrics(joints: np.ndarray, blocks0: np.ndarray, goal: str) -> dict[str
             "picks": gi["picks"], "places": gi["places"]}
 
 
-def task_metrics(ds) -> Callable[[int, Any], dict[str, Any]] | None:
+def task_metrics(ds: EpisodeSet) -> Callable[[int, Plan], dict[str, Any]] | None:
     """The task scores of ``vpc-stack eval`` (:data:`vpc.evaluation.evaluate.TASK_METRICS`) for
     the plans of dataset ``ds``: per plan, the order right and the mean |grasp| / |release| xy
     error in cm (None where the plan has no such keyframe) of :func:`plan_metrics`, against the
@@ -115,7 +117,7 @@ def task_metrics(ds) -> Callable[[int, Any], dict[str, Any]] | None:
     if len(ds.blocks0) != len(ds):
         return None
 
-    def score(episode: int, plan) -> dict[str, Any]:
+    def score(episode: int, plan: Plan) -> dict[str, Any]:
         m = plan_metrics(plan.joints, ds.blocks0[episode], ds.goals[episode])
         err = {k: np.abs(np.asarray(m[k], float)) for k in ("grasp_xy_cm", "release_xy_cm")}
         return {"order": bool(m["order"]),

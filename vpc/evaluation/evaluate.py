@@ -36,8 +36,9 @@ METRICS = ("dtw", "rmse", "ssim", "psnr", "ssim_final", "psnr_final", "seconds",
 #: The task scores a ``task_metrics`` callable returns, in the order the table shows them.
 TASK_METRICS = ("order", "grasp_xy_cm", "release_xy_cm")
 
-#: ``task_metrics(episode, plan) -> {name: number}``: a plan's task scores (:data:`TASK_METRICS`).
-TaskMetrics = Callable[[int, Plan], dict[str, float]]
+#: ``task_metrics(episode, plan) -> {name: value}``: a plan's task scores (:data:`TASK_METRICS`,
+#: aggregated; other keys, such as which blocks it picks, are kept in the row only).
+TaskMetrics = Callable[[int, Plan], dict[str, Any]]
 
 
 def select_episodes(goals: Sequence[str], k: int | None) -> list[int]:
