@@ -376,3 +376,56 @@ def test_an_attention_restart_at_or_past_the_last_epoch_is_said(dataset, tmp_pat
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         vpc.train(dataset, tmp_path / "due", tiny(attention_restart_epoch=1), epochs=2, progress=False)
+
+
+def test_a_branch_can_go_on_with_more_scenes_under_the_sources_motor_encoding(dataset, tmp_path):
+    """--branch-from onto other episodes of the same format (more scenes): an amortised source's
+    branch starts from its weights, keeps its motor encoding (not the new data's refit), trains
+    on the new episodes, says so in branch.json and resumes. A free-posterior source, data of
+    another format, or joints beyond the encoded span: each one error, nothing written."""
+    import h5py
+    import numpy as np
+
+    from vpc.data import read_dataset
+    from vpc.model.motor import encoding_from_data
+
+    src, br = tmp_path / "src", tmp_path / "br"
+    amortised = tiny(intention="amortised")
+    vpc.train(dataset, src, amortised, epochs=1, progress=False)
+    span = np.asarray(read_checkpoint(src)["config"]["motor_range"], dtype=np.float32)
+    more = write_synthetic_dataset(tmp_path / "more.h5", n_episodes=6, T=10, seed=5)
+    with h5py.File(more, "r+") as f:  # other scenes whose joints stay inside the source's range
+        for g in f["episodes"].values():
+            g["joints"][...] = np.clip(g["joints"][...], span[:, 0], span[:, 1])
+    refit = encoding_from_data(read_dataset(more).joints, amortised.n_refs, amortised.motor_margin)
+    a = read_checkpoint(src)
+    assert [list(r) for r in refit[0]] != a["config"]["motor_range"]  # the new data alone would refit it
+    vpc.train(more, br, amortised, epochs=2, branch_from=src, progress=False)
+    b = read_checkpoint(br)
+    assert b["epoch"] == 2 and b["config"]["n_sequences"] == 6
+    for k in ("motor_range", "motor_sigma"):
+        assert b["config"][k] == a["config"][k], k
+    assert b["fingerprint"]["fields"]["n_episodes"] == 6
+    info = json.loads((br / "branch.json").read_text())
+    assert "n_episodes: 4 vs 6" in info["data_changes"] and "n_sequences: 4 vs 6" in info["config_changes"]
+    assert not torch.equal(a["model"]["motor_head.net.3.weight"], b["model"]["motor_head.net.3.weight"])
+    vpc.train(more, br, amortised, epochs=3, resume=True, progress=False)
+    c = read_checkpoint(br)
+    assert c["epoch"] == 3 and c["config"]["motor_range"] == a["config"]["motor_range"]
+
+    free = tmp_path / "free"
+    vpc.train(dataset, free, tiny(), epochs=1, progress=False)
+    with pytest.raises(RunDirError, match="free posteriors are one parameter row per training episode"):
+        vpc.train(more, tmp_path / "b1", tiny(), epochs=2, branch_from=free, progress=False)
+    longer = write_synthetic_dataset(tmp_path / "longer.h5", n_episodes=4, T=12, seed=5)
+    with pytest.raises(RunDirError, match=r"data of another format \(T: 10 vs 12"):
+        vpc.train(longer, tmp_path / "b2", amortised, epochs=2, branch_from=src, progress=False)
+    wide = write_synthetic_dataset(tmp_path / "wide.h5", n_episodes=4, T=10, seed=6)
+    lo, hi = a["config"]["motor_range"][0]
+    far = hi + 0.5 * (hi - lo)  # beyond the 0.2-margin span, inside the Panda's range
+    with h5py.File(wide, "r+") as f:
+        assert far < f.attrs["joint_ranges"][0][1]
+        f["episodes/0/joints"][3, 0] = far
+    with pytest.raises(RunDirError, match=r"joints leave the span of the run's motor encoding \(panda_joint1"):
+        vpc.train(wide, tmp_path / "b3", amortised, epochs=2, branch_from=src, progress=False)
+    assert not any((tmp_path / d).exists() for d in ("b1", "b2", "b3"))

@@ -13,6 +13,8 @@ of its own: it may not import the simulation layers that the tree's other subcom
 (e.g. ``--set memory_init=observed``): a fine-tune that keeps RUN's epoch count and history;
 ``--reinit attention_head`` (or ``motor_head``) starts that head afresh in the branch. RUN may
 be an export with weights only (``runs/shipped``): the branch's optimiser then starts afresh.
+The branch's ``--data`` may hold other episodes in the same format (more scenes) where RUN's
+intention is amortised; it keeps RUN's motor encoding.
 ``--deterministic`` is the paper's deterministic ablation (``stochastic=False``: s0 = mu, no
 sampling). Data-parallel: ``torchrun --nproc_per_node N --no-python vpc-stack train ...``.
 
@@ -77,7 +79,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="start --out from RUN's last checkpoint (weights, optimiser, epochs, metrics) under "
                         "RUN's config with this command's flags on top, e.g. --set memory_init=observed; the "
                         "changes go to OUT/branch.json; from an export with weights only (runs/shipped) the "
-                        "optimiser starts afresh")
+                        "optimiser starts afresh; --data may hold other episodes (more scenes) of an amortised RUN")
     p.add_argument("--reinit", metavar="PART", action="append", default=[], choices=list(REINIT),
                    help="with --branch-from: start this part of the network from a fresh initialisation, "
                         "its optimiser state dropped (repeatable), e.g. attention_head for a window whose "

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from tqdm.auto import tqdm
@@ -267,13 +268,17 @@ def _check_run_dir(
                           if branch else
                           f"--resume: {out} has no {CHECKPOINT_NAME} to resume; drop --resume to start a new run")
     ck = read_checkpoint(ck_path)
-    fp_diff = Fingerprint.from_dict(ck["fingerprint"]).diff(fingerprint, "episodes")
-    if fp_diff:
+    trained_on = Fingerprint.from_dict(ck["fingerprint"])
+    fp_diff = trained_on.diff(fingerprint, "episodes")
+    if fp_diff and not branch:
         raise RunDirError(
-            f"{flag}: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
-            f"{'branch' if branch else 'resume'} with the same --data"
+            f"--resume: {out} was trained on other data ({'; '.join(fp_diff)}; run vs given); "
+            "resume with the same --data, or --branch-from the run into another --out to go on with new episodes"
         )
-    diff = VPCConfig.from_dict(ck["config"]).diff(config)
+    if fp_diff:
+        _check_new_episodes(out, ck, trained_on, fingerprint, fp_diff)
+    # the motor encoding is the run's own (:func:`_run_encoding`), whatever the data's ranges
+    diff = VPCConfig.from_dict(ck["config"]).diff(config, ignore=ENCODING_FIELDS)
     if diff and not branch:
         raise RunDirError(
             f"--resume: {out} was trained with another config ({'; '.join(diff)}; run vs requested); "
@@ -286,6 +291,50 @@ def _check_run_dir(
             f"total, not the number to add: pass --epochs {int(ck['epoch']) + epochs} to train {epochs} more"
         )
     return ck
+
+
+#: The config's data-derived motor encoding: fixed by a run's first epoch, kept by every resume and branch.
+ENCODING_FIELDS = ("motor_range", "motor_sigma")
+
+
+def _check_new_episodes(source: Path, ck: dict[str, Any], trained_on: Fingerprint, given: Fingerprint,
+                        fp_diff: list[str]) -> None:
+    """A branch onto other episodes than its source's (e.g. more scenes of the same task): allowed
+    where the weights do not depend on which episodes they were: the same data format, and an
+    amortised intention (free posteriors are one parameter row per training episode)."""
+    fmt = trained_on.diff(given, "format")
+    if fmt:
+        raise RunDirError(f"--branch-from: {source} was trained on data of another format ({'; '.join(fmt)}; "
+                          "run vs given); a model fits one format: collect the data in the source's format")
+    if ck["config"].get("intention") == "free":
+        raise RunDirError(f"--branch-from: {source} was trained on other episodes ({'; '.join(fp_diff)}; run vs "
+                          "given) and its free posteriors are one parameter row per training episode; branch with "
+                          "the same --data, or train an amortised run for new episodes")
+
+
+def _run_encoding(cfg: VPCConfig, ck: dict[str, Any], ds: EpisodeSet, source: Path) -> VPCConfig:
+    """``cfg`` with the motor encoding (:data:`ENCODING_FIELDS`) of the run it continues: the
+    network's motor layers are trained on those reference points, so a resume or a branch onto
+    new episodes keeps them rather than refitting them to the data. The data's joints must lie
+    within the span the reference points cover, ``[lo - m w, hi + m w]`` per joint (``m`` the
+    run's ``motor_margin``, ``w = hi - lo``), else their codes would be clipped.
+
+    Raises:
+        RunDirError: a joint of the data outside that span (names the joint and the fix).
+    """
+    run = VPCConfig.from_dict(ck["config"])
+    rng = np.asarray(run.motor_range, dtype=np.float64)
+    w = rng[:, 1] - rng[:, 0]
+    lo, hi = rng[:, 0] - run.motor_margin * w, rng[:, 1] + run.motor_margin * w
+    flat = np.asarray(ds.joints, dtype=np.float64).reshape(-1, rng.shape[0])
+    dmin, dmax = flat.min(0), flat.max(0)
+    names = [str(n) for n in ds.attrs.get("joint_names", range(rng.shape[0]))]
+    out = [f"{names[j]} [{dmin[j]:.3f}, {dmax[j]:.3f}] vs [{lo[j]:.3f}, {hi[j]:.3f}]"
+           for j in range(rng.shape[0]) if dmin[j] < lo[j] or dmax[j] > hi[j]]
+    if out:
+        raise RunDirError(f"{source}: the data's joints leave the span of the run's motor encoding "
+                          f"({'; '.join(out)}; data vs encoded); train a new run on this data")
+    return cfg.replace(motor_range=run.motor_range, motor_sigma=run.motor_sigma)
 
 
 #: The parts of the network a branch may re-initialise (``train(reinit=...)``): its output heads.
@@ -400,8 +449,10 @@ def train(
         branch_from: start the new run ``out`` from another run's last checkpoint (weights,
             optimiser state, epoch count, metrics and probe rows) under a changed ``config``
             (e.g. a recipe or ``memory_init`` change; not one that changes the parameters): a
-            fine-tune whose history stays one line of epochs. ``RUN_DIR/branch.json`` names the
-            source, its epoch and the config changes. Not with ``resume``.
+            fine-tune whose history stays one line of epochs. The branch may train on other
+            episodes of the same format (more scenes), an amortised intention only; it keeps
+            the source's motor encoding (:func:`_run_encoding`). ``RUN_DIR/branch.json`` names
+            the source, its epoch, the config changes and the data changes. Not with ``resume``.
         reinit: with ``branch_from``, heads (:data:`REINIT`) that start the branch freshly
             initialised, their optimiser moments dropped (e.g. a saturated attention head).
 
@@ -419,6 +470,8 @@ def train(
     source = None if branch_from is None else Path(branch_from)
     reinit = _check_reinit(reinit, branch_from)
     ck = _starting_checkpoint(out, source, cfg, ds.fingerprint, resume, epochs)
+    if ck is not None:
+        cfg = _run_encoding(cfg, ck, ds, out if source is None else source)
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
@@ -473,6 +526,7 @@ class _Run:
     def __post_init__(self) -> None:
         self.roles_all = role_order_targets(self.model, self.ds)
     changes: list[str] = field(default_factory=list)  # a branch's config changes
+    data_changes: list[str] = field(default_factory=list)  # a branch's new episodes (source vs branch)
 
 
 def _start_processes(config: VPCConfig, device: str, threads: int | None) -> tuple[_Dist, torch.device]:
@@ -554,6 +608,7 @@ def _restore(run: _Run, ck: dict[str, Any] | None, source: Path | None, reinit: 
         return 0
     if source is not None:
         run.changes = _branch(run.model, run.optimizer, ck, run.cfg, source, reinit)
+        run.data_changes = Fingerprint.from_dict(ck["fingerprint"]).diff(run.ds.fingerprint, "episodes")
     else:
         if ck.get("optimizer") is None:
             raise RunDirError(f"--resume {run.out}: its checkpoint has weights only (an export, no optimiser "
@@ -581,14 +636,17 @@ def _write_start(run: _Run, source: Path | None, start: int, progress: bool) -> 
     atomic_write_json(out / CONFIG_NAME, config_file_dict(run.cfg))
     if source is None:
         return
-    atomic_write_json(out / BRANCH_NAME, {"from": str(source), "epoch": start, "config_changes": run.changes})
+    atomic_write_json(out / BRANCH_NAME, {"from": str(source), "epoch": start, "config_changes": run.changes,
+                                          "data_changes": run.data_changes})
     _write_rows(out / METRICS_NAME, run.metrics)
     if run.probe_rows:
         _write_rows(out / PROBE_NAME, run.probe_rows)
     save_checkpoint(out / CHECKPOINT_NAME, run.model, run.cfg, run.ds.fingerprint, start, run.optimizer, run.seed)
     if progress:
         print(f"branch of {source} at epoch {start}; config changes (source vs branch): "
-              f"{'; '.join(run.changes) or 'none'}", file=sys.stderr)
+              f"{'; '.join(run.changes) or 'none'}"
+              + (f"; on other episodes ({'; '.join(run.data_changes)}), under the source's motor encoding"
+                 if run.data_changes else ""), file=sys.stderr)
 
 
 def _train_epochs(run: _Run, start: int, epochs: int, has_checkpoint: bool, bar: tqdm,
