@@ -449,10 +449,8 @@ def train(
         branch_from: start the new run ``out`` from another run's last checkpoint (weights,
             optimiser state, epoch count, metrics and probe rows) under a changed ``config``
             (e.g. a recipe or ``memory_init`` change; not one that changes the parameters): a
-            fine-tune whose history stays one line of epochs. The branch may train on other
-            episodes of the same format (more scenes), an amortised intention only; it keeps
-            the source's motor encoding (:func:`_run_encoding`). ``RUN_DIR/branch.json`` names
-            the source, its epoch, the config changes and the data changes. Not with ``resume``.
+            fine-tune whose history stays one line of epochs; on new episodes if amortised
+            (:func:`_check_new_episodes`); ``RUN_DIR/branch.json`` says what changed. Not with ``resume``.
         reinit: with ``branch_from``, heads (:data:`REINIT`) that start the branch freshly
             initialised, their optimiser moments dropped (e.g. a saturated attention head).
 
@@ -469,9 +467,7 @@ def train(
     out = Path(out)
     source = None if branch_from is None else Path(branch_from)
     reinit = _check_reinit(reinit, branch_from)
-    ck = _starting_checkpoint(out, source, cfg, ds.fingerprint, resume, epochs)
-    if ck is not None:
-        cfg = _run_encoding(cfg, ck, ds, out if source is None else source)
+    ck, cfg = _starting_checkpoint(out, source, cfg, ds, resume, epochs)
 
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
@@ -559,18 +555,19 @@ def _training_data(data: str | Path | EpisodeSet, config: VPCConfig, main: bool)
     return ds
 
 
-def _starting_checkpoint(out: Path, source: Path | None, cfg: VPCConfig, fingerprint: Fingerprint, resume: bool,
-                         epochs: int) -> dict[str, Any] | None:
-    """The checkpoint training continues from (``out``'s on resume, ``source``'s for a branch),
-    None for a new run; every run directory is checked before anything is written."""
+def _starting_checkpoint(out: Path, source: Path | None, cfg: VPCConfig, ds: EpisodeSet, resume: bool,
+                         epochs: int) -> tuple[dict[str, Any] | None, VPCConfig]:
+    """The checkpoint training continues from (``out``'s on resume, ``source``'s for a branch;
+    None for a new run) and the config to train under (with the checkpoint's motor encoding,
+    :func:`_run_encoding`); every run directory is checked before anything is written."""
     if source is not None and resume:
         raise RunDirError("--branch-from starts a new run from another one; drop --resume (or --branch-from)")
-    ck = _check_run_dir(out, cfg, fingerprint, resume, epochs)
-    if source is None:
-        return ck
-    if source.resolve() == out.resolve():
-        raise RunDirError(f"--branch-from {source} is --out itself; choose another --out for the branch")
-    return _check_run_dir(source, cfg, fingerprint, True, epochs, branch=True)
+    ck = _check_run_dir(out, cfg, ds.fingerprint, resume, epochs)
+    if source is not None:
+        if source.resolve() == out.resolve():
+            raise RunDirError(f"--branch-from {source} is --out itself; choose another --out for the branch")
+        ck = _check_run_dir(source, cfg, ds.fingerprint, True, epochs, branch=True)
+    return ck, (cfg if ck is None else _run_encoding(cfg, ck, ds, out if source is None else source))
 
 
 def warm_starts(model: VPCNetwork) -> bool:
