@@ -313,7 +313,7 @@ def _check_new_episodes(source: Path, ck: dict[str, Any], trained_on: Fingerprin
 
 
 def _run_encoding(cfg: VPCConfig, ck: dict[str, Any], ds: EpisodeSet, source: Path) -> VPCConfig:
-    """``cfg`` with the motor encoding (:data:`ENCODING_FIELDS`) of the run it continues: the
+    """``cfg`` (fitted to ``ds``) with the motor encoding (:data:`ENCODING_FIELDS`) of the run it continues: the
     network's motor layers are trained on those reference points, so a resume or a branch onto
     new episodes keeps them rather than refitting them to the data. The data's joints must lie
     within the span the reference points cover, ``[lo - m w, hi + m w]`` per joint (``m`` the
@@ -326,8 +326,7 @@ def _run_encoding(cfg: VPCConfig, ck: dict[str, Any], ds: EpisodeSet, source: Pa
     rng = np.asarray(run.motor_range, dtype=np.float64)
     w = rng[:, 1] - rng[:, 0]
     lo, hi = rng[:, 0] - run.motor_margin * w, rng[:, 1] + run.motor_margin * w
-    flat = np.asarray(ds.joints, dtype=np.float64).reshape(-1, rng.shape[0])
-    dmin, dmax = flat.min(0), flat.max(0)
+    dmin, dmax = np.asarray(cfg.motor_range, dtype=np.float64).T  # the data's own, fitted by config_for_data
     names = [str(n) for n in ds.attrs.get("joint_names", range(rng.shape[0]))]
     out = [f"{names[j]} [{dmin[j]:.3f}, {dmax[j]:.3f}] vs [{lo[j]:.3f}, {hi[j]:.3f}]"
            for j in range(rng.shape[0]) if dmin[j] < lo[j] or dmax[j] > hi[j]]
