@@ -3,7 +3,8 @@
 Plans the same episodes with the amortised encoder's intention alone (0 epochs) and with error
 regression from it, under each given planning-loss colour weight, with the same checkpoint and
 seed, in one run. Per protocol: the pick-and-place order (seen / unseen combos), the grasp and
-release xy errors (:func:`executor.evaluation.probe.plan_metrics`), the share of plans with
+release xy errors (:func:`executor.evaluation.probe.plan_metrics`; the JSON keeps them per episode
+too, with L_p of the start and of the plan, so flips can be counted), the share of plans with
 L_p(plan) <= L_p(start) (the sound search: always), the share where the best *sample* alone was
 worse than the start (what a search that returned its best sample, as before, would have
 returned), the share that kept the start, and the planning seconds per episode (in the batch,
@@ -15,7 +16,7 @@ regression. A model that infers its roles (``role_inference``) always plans so; 
 ``encoder`` row is then the role orders without a search.
 
     MUJOCO_GL=egl python bench/inference_gain.py runs/shipped --data data/val.h5 --episodes 45 \\
-        [--protocol 1x8x10] [--colour-weights 0 20] [--role-orders] [--threads 2] [--json FILE]
+        [--protocol 1x8x10] [--colour-weights 0 20] [--lr 0.1 0.03] [--role-orders] [--threads 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ def main() -> int:
     ap = _episodes.parser(__doc__, episodes=45)
     ap.add_argument("--protocol", default="1x8x10", help="RESTARTSxSAMPLESxEPOCHS of the error regression")
     ap.add_argument("--colour-weights", type=float, nargs="+", default=[0.0, 20.0])
-    ap.add_argument("--lr", type=float, default=None, help="Adam lr of the search (default: the protocol's)")
+    ap.add_argument("--lr", type=float, nargs="+", default=None,
+                    help="Adam lr of the search, one row per value and colour weight (default: the protocol's)")
     ap.add_argument("--role-orders", action="store_true",
                     help="add the role orders without a search, and start every error regression from them")
     ap.add_argument("--seed", type=int, default=0)
@@ -51,13 +53,14 @@ def main() -> int:
     Tg = model.config.prefix_len
     args = (list(ps.images[:, :Tg]), list(ps.joints[:, :Tg]), list(ps.images[:, -1]))
     R, S, E = (int(x) for x in a.protocol.split("x"))
-    extra = {} if a.lr is None else {"lr": a.lr}
     runs = {"encoder": vpc.Protocol(epochs=0)}
     if a.role_orders:
         runs["role orders, no search"] = vpc.Protocol(epochs=0, role_orders=True)
     for w in a.colour_weights:
-        runs[f"ER {a.protocol}, colour {w:g}"] = vpc.Protocol(epochs=E, samples=S, restarts=R, colour_weight=w,
-                                                             role_orders=a.role_orders, **extra)
+        for lr in a.lr or [None]:
+            name = f"ER {a.protocol}, colour {w:g}" + ("" if a.lr is None or len(a.lr) == 1 else f", lr {lr:g}")
+            runs[name] = vpc.Protocol(epochs=E, samples=S, restarts=R, colour_weight=w, role_orders=a.role_orders,
+                                      **({} if lr is None else {"lr": lr}))
     out: dict = {"run": a.run, "data": a.data, "episodes": ps.index, "threads": a.threads, "rows": {}}
     print(f"{a.run} on {len(ps.index)} episodes of {a.data}, seed {a.seed}, {a.threads} threads")
     for name, protocol in runs.items():
@@ -82,6 +85,9 @@ def main() -> int:
             "lp_start_mean": float(start.mean()), "lp_plan_mean": float(lp.mean()),
             "seconds_per_episode_in_batch": wall / len(plans), "seconds_one_episode_alone": alone,
             "protocol": plans[0].protocol,
+            "per_episode": [{"order": m["order"], "grasp_xy_cm": float(np.nanmean(m["grasp_xy_cm"])),
+                             "lp_start": float(p.start_loss), "lp_plan": float(p.loss),
+                             "role_order": p.protocol.get("role_order")} for m, p in zip(rows, plans)],
         }
         pct = lambda x: "n/a" if x is None else f"{100 * x:.0f}"  # noqa: E731  (no episode of that kind)
         print(f"{name:26s} order {100 * r['order']:5.1f} % (seen {pct(r['order_seen'])}, unseen "

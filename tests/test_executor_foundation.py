@@ -117,6 +117,29 @@ def small_split(tmp_path_factory):
     return out, stats
 
 
+def test_goals_per_scene_shows_each_scene_with_different_goals_and_keeps_the_one_goal_files_episodes(tmp_path):
+    from executor.sim.collect import episode_scene_goal
+
+    # the mapping: K = 1 is today's (scene i, goal combos[i % 4]); K = 2's even episodes are K = 1's
+    one = [episode_scene_goal("train", 0, i, 0) for i in range(4)]
+    two = [episode_scene_goal("train", 0, i, 0, goals_per_scene=2) for i in range(8)]
+    assert [g for _, g in one] == ["RGB", "RBG", "GRB", "GBR"]
+    for s in range(4):
+        assert np.array_equal(two[2 * s][0].cells, one[s][0].cells) and two[2 * s][1] == one[s][1]
+        assert np.array_equal(two[2 * s + 1][0].cells, two[2 * s][0].cells) and two[2 * s + 1][1] != two[2 * s][1]
+    # the file: one scene, two goals, the setting recorded; a resume with another K is refused
+    out = tmp_path / "pairs.h5"
+    collect("train", 2, 0, out, T=20, workers=1, progress=False, goals_per_scene=2)
+    attrs, eps = read_split(out)
+    assert attrs["goals_per_scene"] == 2
+    assert eps["0"]["attrs"]["goal"] != eps["1"]["attrs"]["goal"]
+    assert np.array_equal(eps["0"]["blocks"][0], eps["1"]["blocks"][0])
+    with pytest.raises(CollectError, match="goals_per_scene is 2, not 1; resume with --goals-per-scene 2"):
+        collect("train", 4, 0, out, T=20, workers=1, progress=False, resume=True)
+    with pytest.raises(CollectError, match="--goals-per-scene must be an integer from 1 to 4"):
+        collect("train", 4, 0, tmp_path / "x.h5", workers=1, progress=False, goals_per_scene=5)
+
+
 def test_collect_creates_a_missing_output_directory(small_split):
     out, stats = small_split
     assert out.is_file() and stats["episodes"] == 3

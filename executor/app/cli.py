@@ -80,7 +80,8 @@ def _cmd_collect(args) -> int:
     """
 
     stats = collect.collect(args.split, args.episodes, args.seed, args.out, T=args.T, workers=args.workers,
-                    resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
+                            resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
+                            goals_per_scene=args.goals_per_scene)
     reasons = stats.pop("failure_reasons")
     print(json.dumps(stats))
     if reasons:
@@ -294,7 +295,11 @@ def _add_collect_parser(sub) -> None:
     c.add_argument("--split", required=True, help="train (10x10 grid, 4 combos) or test (8x8, 6)")
     c.add_argument("--episodes", type=int, required=True, help="number of successful episodes (the total)")
     c.add_argument("--seed", type=int, default=0,
-                   help="seeds every episode's scene (episode i, attempt a: rng([seed, i, a])); default 0")
+                   help="seeds every episode's scene (episode i, attempt a: rng([seed, i // K, a]), K of "
+                        "--goals-per-scene); default 0")
+    c.add_argument("--goals-per-scene", type=int, default=1, metavar="K",
+                   help="show each scene with K different goal orders, in consecutive episodes (episode i: "
+                        "scene i // K), so that a scene's tower cannot be recalled from the scene; default 1")
     c.add_argument("--out", required=True, help="output FILE.h5")
     c.add_argument("--T", type=int, default=50, help="stored steps per episode (default 50)")
     c.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")

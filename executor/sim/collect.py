@@ -2,13 +2,20 @@
 
 Layout (read by :mod:`vpc.data`):
   root attrs  version, split, seed, grid_n, T, dt, image_size, joint_names, joint_ranges,
-              combos, camera (JSON), control_dt, failed_attempts, code_fingerprint
+              combos, camera (JSON), control_dt, failed_attempts, code_fingerprint,
+              goals_per_scene
   episodes/<i>/images uint8 (T, 64, 64, 3), joints float32 (T, 8), blocks float32 (T, 3, 7)
   episodes/<i> attrs  goal, cells (3, 2), success, attempt, seed
 
-Determinism: episode ``i`` gets goal ``combos[i % len(combos)]`` and, on attempt ``a``, its
-scene from ``numpy.random.default_rng([seed, i, a])``. Workers therefore give the same file as
-a serial run. Failed expert attempts are resampled and counted.
+Determinism: with ``goals_per_scene`` K (default 1), episode ``i`` shows scene ``s = i // K``
+with goal ``combos[(s + i % K) % len(combos)]``, and on attempt ``a`` its scene comes from
+``numpy.random.default_rng([seed, s, a])``. K = 1 is one goal per scene (episode i: scene i,
+goal ``combos[i % len(combos)]``). K > 1 shows each scene with K different goals, so the goal
+order is the only thing that tells those episodes apart: a network cannot paint a scene's tower
+from memory of the scene. The K episodes of a scene share it as long as the expert succeeds on
+the first attempt (a resampled episode gets a scene of its own; ``attempt`` says which), and
+with K = 2 the even episodes are the K = 1 file's episodes 0, 1, 2, ... Workers give the same
+file as a serial run. Failed expert attempts are resampled and counted.
 
 Atomicity (:func:`vpc.files.atomic_write`): each finished episode is written as
 ``<out>.parts/<i>.npz``; the HDF5 file is assembled into ``<out>.<pid>.tmp`` and renamed onto
@@ -58,6 +65,15 @@ def episode_seed_scene(split: str, seed: int, index: int, attempt: int) -> Scene
     return Scene.sample(split, np.random.default_rng([seed, index, attempt]))
 
 
+def episode_scene_goal(split: str, seed: int, index: int, attempt: int,
+                       goals_per_scene: int = 1) -> tuple[Scene, str]:
+    """Episode ``index``'s scene on ``attempt`` and its goal (module docstring, Determinism)."""
+    combos = COMBOS[split]
+    scene = index // goals_per_scene
+    return (episode_seed_scene(split, seed, scene, attempt),
+            combos[(scene + index % goals_per_scene) % len(combos)])
+
+
 def _write_part(path: Path, **arrays) -> None:
     """One episode's part file, written atomically (a killed worker leaves no half file)."""
 
@@ -74,15 +90,13 @@ _EXPERT = None
 def _collect_one(job: tuple) -> dict:
     """Worker: one episode (with resampling on failure), written to its part file."""
     global _EXPERT
-    split, seed, index, T, parts_dir = job
+    split, seed, index, T, parts_dir, goals_per_scene = job
 
     if _EXPERT is None:
         _EXPERT = Expert()
-    combos = COMBOS[split]
-    goal = combos[index % len(combos)]
     failures = []
     for attempt in range(MAX_ATTEMPTS):
-        scene = episode_seed_scene(split, seed, index, attempt)
+        scene, goal = episode_scene_goal(split, seed, index, attempt, goals_per_scene)
         demo = _EXPERT.run(scene, goal, T=T)
         if demo.outcome.success:
             ep = demo.downsample(T)
@@ -94,7 +108,7 @@ def _collect_one(job: tuple) -> dict:
                        "collect with another --seed")
 
 
-def root_attrs(split: str, seed: int, T: int) -> dict:
+def root_attrs(split: str, seed: int, T: int, goals_per_scene: int = 1) -> dict:
     return {
         "version": DATASET_VERSION, "split": split, "seed": int(seed), "grid_n": GRID_N[split],
         "T": int(T), "dt": float(stored_dt(T)), "image_size": IMAGE_SIZE,
@@ -102,8 +116,12 @@ def root_attrs(split: str, seed: int, T: int) -> dict:
         "combos": list(COMBOS[split]), "control_dt": CONTROL_DT,
         "camera": json.dumps({"pos": CAMERA_POS.tolist(), "target": CAMERA_TARGET.tolist(),
                               "fovy": CAMERA_FOVY, "name": "front"}),
-        "code_fingerprint": code_fingerprint(),
+        "code_fingerprint": code_fingerprint(), "goals_per_scene": int(goals_per_scene),
     }
+
+
+# Settings that files and parts collected before they existed hold implicitly.
+_SETTING_DEFAULTS = {"goals_per_scene": 1}
 
 
 def check_target(out: Path) -> None:
@@ -174,7 +192,8 @@ def _check_parts(parts: Path, manifest: dict, episodes: int) -> None:
         except (OSError, ValueError) as e:
             raise CollectError(f"cannot resume {parts}: its manifest.json is unreadable ({e}); "
                                "pass --overwrite to start again") from e
-        diff = {k: old.get(k) for k, v in manifest.items() if old.get(k) != v}
+        diff = {k: old.get(k, _SETTING_DEFAULTS.get(k)) for k, v in manifest.items()
+                if old.get(k, _SETTING_DEFAULTS.get(k)) != v}
         if diff:
             raise CollectError(f"cannot resume {parts}: its episodes were collected with {diff}; "
                                "resume with those settings, or pass --overwrite to discard them")
@@ -191,9 +210,12 @@ def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
     try:
         with h5py.File(out, "r") as f:
             for k, v in manifest.items():
-                if k != "code_fingerprint" and f.attrs.get(k) != v:
-                    raise CollectError(f"cannot resume {out}: its {k} is {f.attrs.get(k)!r}, not {v!r}; "
-                                       f"resume with --{k} {f.attrs.get(k)} or choose another --out")
+                had = f.attrs.get(k, _SETTING_DEFAULTS.get(k))
+                had = had.item() if isinstance(had, np.generic) else had  # 2, not np.int64(2)
+                if k != "code_fingerprint" and had != v:
+                    flag = k.replace("_", "-")
+                    raise CollectError(f"cannot resume {out}: its {k} is {had!r}, not {v!r}; "
+                                       f"resume with --{flag} {had} or choose another --out")
             n = len(f["episodes"])
     except CollectError:
         raise
@@ -254,7 +276,7 @@ def _assemble(parts: Path, out: Path, attrs: dict, episodes: int) -> int:
 
 def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 50,
             workers: int | None = None, resume: bool = False, overwrite: bool = False,
-            progress: bool = True) -> dict:
+            progress: bool = True, goals_per_scene: int = 1) -> dict:
     """Collect ``episodes`` successful expert demonstrations into ``out`` (HDF5). Returns stats.
 
     Everything is checked before any work; a refused call leaves the files as they were.
@@ -264,6 +286,11 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
     """
 
     check_split(split)
+    n_combos = len(COMBOS[split])
+    if isinstance(goals_per_scene, bool) or not isinstance(goals_per_scene, (int, np.integer)) \
+            or not 1 <= goals_per_scene <= n_combos:
+        raise CollectError(f"--goals-per-scene must be an integer from 1 to {n_combos} (the {split} split's "
+                           f"goal orders), not {goals_per_scene!r}")
     if int(episodes) < 1:
         raise CollectError(f"--episodes must be at least 1, got {episodes}")
     if int(T) < 10:
@@ -278,7 +305,7 @@ def collect(split: str, episodes: int, seed: int, out: str | Path, *, T: int = 5
                             f"{out} is being written by another collect; wait for it or choose another --out"):
             try:
                 return _collect_locked(split, int(episodes), int(seed), out, int(T), workers, resume,
-                                       overwrite, progress)
+                                       overwrite, progress, int(goals_per_scene))
             except Exception as e:
                 if not is_disk_full(e):
                     raise
@@ -303,12 +330,12 @@ def _disk_full_note(out: Path) -> str:
 
 
 def _collect_locked(split: str, episodes: int, seed: int, out: Path, T: int, workers: int | None,
-                    resume: bool, overwrite: bool, progress: bool) -> dict:
+                    resume: bool, overwrite: bool, progress: bool, goals_per_scene: int) -> dict:
 
     check_output(out, resume, overwrite)  # again: another collect may have finished meanwhile
     parts = parts_dir(out)
-    attrs = root_attrs(split, seed, T)
-    manifest = {k: attrs[k] for k in ("split", "seed", "T", "code_fingerprint")}
+    attrs = root_attrs(split, seed, T, goals_per_scene)
+    manifest = {k: attrs[k] for k in ("split", "seed", "T", "code_fingerprint", "goals_per_scene")}
     if resume:  # read-only checks first: a refused resume writes nothing
         _check_parts(parts, manifest, episodes)
         if out.exists():
@@ -330,7 +357,7 @@ def _collect_locked(split: str, episodes: int, seed: int, out: Path, T: int, wor
     if workers is None:  # all cores, but a few episodes are not worth the process start-up
         workers = (os.cpu_count() or 1) if len(todo) >= 8 else 1
     workers = max(1, min(int(workers), max(len(todo), 1)))
-    jobs = [(split, int(seed), i, int(T), str(parts)) for i in todo]
+    jobs = [(split, int(seed), i, int(T), str(parts), goals_per_scene) for i in todo]
     failures: list[str] = []
     t0 = time.time()
     bar = tqdm(total=int(episodes), initial=int(episodes) - len(todo), disable=not progress,
