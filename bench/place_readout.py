@@ -22,10 +22,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import _episodes  # noqa: E402  (bench/_episodes.py, beside this script)
+from planning_loss import candidate_values  # noqa: E402  (bench/planning_loss.py, beside it)
 
-#: The default planning loss of bench/planning_loss.py's rows ("colour 20").
-COLOUR_20 = {"goal_colour": 20, "goal_vision": 1, "kl": 1e-05, "prefix_colour": 20, "prefix_motor": 1,
-             "prefix_vision": 1}
+#: The planning loss whose argmin is the role choice: the default, colour-weighted L_p, as the
+#: ``--perm-json`` file's own ``candidates`` define it.
+LOSS = "colour 20"
 BINS_CM = ((0.0, 2.0), (2.0, 4.0), (4.0, float("inf")))
 
 
@@ -68,7 +69,8 @@ def main() -> int:
 
 def _by_worst_block(worst, index: list[int], perm: dict) -> list[dict]:
     """Per error bin of the episodes' worst block: the share whose lowest-L_p role order (the
-    encoder's intention and its 5 permutations, ``perm``'s rows) builds the goal tower."""
+    encoder's intention and its 5 permutations, ``perm``'s rows; L_p its candidate :data:`LOSS`)
+    builds the goal tower."""
     import numpy as np
 
     if perm["episodes"] != list(index):
@@ -77,8 +79,9 @@ def _by_worst_block(worst, index: list[int], perm: dict) -> list[dict]:
     for r in perm["rows"]:
         if r["kind"] in ("encoder", "perm"):
             rows.setdefault(r["episode"], []).append(r)
-    right = np.array([(lambda b: b["motor_tower"] == b["goal"])(
-        min(rows[i], key=lambda r: sum(w * r[t] for t, w in COLOUR_20.items()))) for i in index])
+    weights = perm["candidates"][LOSS]
+    best = [rows[i][int(np.argmin(candidate_values(rows[i], weights)))] for i in index]
+    right = np.array([b["motor_tower"] == b["goal"] for b in best])
     out = []
     for lo, hi in BINS_CM:
         sel = (worst >= lo) & (worst < hi)

@@ -14,8 +14,11 @@ bench = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(bench)
 
 
+LOSSES = {bench.LOSS: {"goal_vision": 1.0, "kl": 1e-5}}
+
+
 def _row(episode, goal, built, loss):
-    terms = dict.fromkeys(bench.COLOUR_20, 0.0) | {"goal_vision": loss}
+    terms = {"goal_vision": loss, "kl": 0.0}
     return {"episode": episode, "goal": goal, "kind": "perm", "motor_tower": built, **terms}
 
 
@@ -24,9 +27,11 @@ def test_each_bin_counts_the_episodes_whose_lowest_loss_order_builds_the_goal():
     rows = [_row(4, "RGB", "RGB", 1.0), _row(4, "RGB", "RBG", 2.0),      # right: the goal's order is lowest
             _row(7, "GRB", "GBR", 1.0), _row(7, "GRB", "GRB", 3.0),      # wrong
             _row(9, "BGR", "BGR", 0.5), _row(9, "BGR", "BRG", 0.7),      # right
-            {"episode": 7, "goal": "GRB", "kind": "near", "motor_tower": "GRB", **dict.fromkeys(bench.COLOUR_20, 0.0)}]
-    bins = bench._by_worst_block(np.array([1.0, 3.0, 9.0]), index, {"episodes": index, "rows": rows})
+            {"episode": 7, "goal": "GRB", "kind": "near", "motor_tower": "GRB", "goal_vision": 0.0, "kl": 0.0}]
+    bins = bench._by_worst_block(np.array([1.0, 3.0, 9.0]), index,
+                                 {"episodes": index, "rows": rows, "candidates": LOSSES})
     assert [b["episodes"] for b in bins] == [1, 1, 1]  # a "near" row is not a role order
     assert [b["argmin_right"] for b in bins] == [1.0, 0.0, 1.0]
     with pytest.raises(SystemExit, match="other episodes"):
-        bench._by_worst_block(np.array([1.0, 3.0, 9.0]), index, {"episodes": [0, 1, 2], "rows": rows})
+        bench._by_worst_block(np.array([1.0, 3.0, 9.0]), index,
+                              {"episodes": [0, 1, 2], "rows": rows, "candidates": LOSSES})

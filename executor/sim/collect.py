@@ -124,6 +124,13 @@ def root_attrs(split: str, seed: int, T: int, goals_per_scene: int = 1) -> dict:
 _SETTING_DEFAULTS = {"goals_per_scene": 1}
 
 
+def _setting(stored, key: str):
+    """``key``'s value in a manifest or a file's attrs, its default where they predate it (a
+    numpy scalar as a plain one: 2, not np.int64(2))."""
+    v = stored.get(key, _SETTING_DEFAULTS.get(key))
+    return v.item() if isinstance(v, np.generic) else v
+
+
 def check_target(out: Path) -> None:
     """``out`` must be a file path whose nearest existing ancestor is a directory in which a
     file can be created (:func:`vpc.files.probe_writable`; missing directories are created when
@@ -192,8 +199,7 @@ def _check_parts(parts: Path, manifest: dict, episodes: int) -> None:
         except (OSError, ValueError) as e:
             raise CollectError(f"cannot resume {parts}: its manifest.json is unreadable ({e}); "
                                "pass --overwrite to start again") from e
-        diff = {k: old.get(k, _SETTING_DEFAULTS.get(k)) for k, v in manifest.items()
-                if old.get(k, _SETTING_DEFAULTS.get(k)) != v}
+        diff = {k: _setting(old, k) for k, v in manifest.items() if _setting(old, k) != v}
         if diff:
             raise CollectError(f"cannot resume {parts}: its episodes were collected with {diff}; "
                                "resume with those settings, or pass --overwrite to discard them")
@@ -210,8 +216,7 @@ def _check_finished(out: Path, manifest: dict, episodes: int) -> int:
     try:
         with h5py.File(out, "r") as f:
             for k, v in manifest.items():
-                had = f.attrs.get(k, _SETTING_DEFAULTS.get(k))
-                had = had.item() if isinstance(had, np.generic) else had  # 2, not np.int64(2)
+                had = _setting(f.attrs, k)
                 if k != "code_fingerprint" and had != v:
                     flag = k.replace("_", "-")
                     raise CollectError(f"cannot resume {out}: its {k} is {had!r}, not {v!r}; "
