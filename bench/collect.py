@@ -19,9 +19,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tqdm import tqdm  # noqa: E402
 
-from executor.sim.collect import collect, episode_seed_scene  # noqa: E402
+from executor.sim.collect import collect, episode_scene_goal  # noqa: E402
 from executor.sim.expert import Expert  # noqa: E402
-from robots.scene import ALL_COMBOS  # noqa: E402
 
 
 def success_rate(split: str, n: int, seed: int = 123) -> dict:
@@ -29,8 +28,8 @@ def success_rate(split: str, n: int, seed: int = 123) -> dict:
     fails = []
     per = collections.Counter()
     for i in tqdm(range(n), desc=f"expert {split}"):
-        goal = ALL_COMBOS[i % 6]
-        demo = expert.run(episode_seed_scene(split, seed, i, 0), goal)
+        scene, goal = episode_scene_goal(split, seed, i, 0)
+        demo = expert.run(scene, goal)
         per[goal] += demo.outcome.success
         if not demo.outcome.success:
             fails.append((i, goal, demo.outcome.reason))

@@ -25,13 +25,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tqdm import tqdm  # noqa: E402
 
-from executor.sim.collect import episode_seed_scene  # noqa: E402
+from executor.sim.collect import episode_scene_goal  # noqa: E402
 from executor.sim.env import Env  # noqa: E402
 from executor.sim.expert import Expert  # noqa: E402
 from executor.sim.track import track  # noqa: E402
 from executor.sim.verify import verify  # noqa: E402
 from kinematics.trajectory import JointTrajectory  # noqa: E402
-from robots.scene import ALL_COMBOS, CONTROL_DT  # noqa: E402
+from robots.scene import CONTROL_DT  # noqa: E402
 
 
 def main() -> int:
@@ -43,8 +43,8 @@ def main() -> int:
     expert, env = Expert(), Env()
     rows, t0 = [], time.perf_counter()
     for i in tqdm(range(a.scenes), desc="expert replay"):
-        goal = ALL_COMBOS[i % 6]
-        demo = expert.run(episode_seed_scene("test", a.seed, i, 0), goal, render=False)
+        scene, goal = episode_scene_goal("test", a.seed, i, 0)
+        demo = expert.run(scene, goal, render=False)
         env.reset(demo.scene)
         r = track(env, JointTrajectory.uniform(demo.targets, CONTROL_DT), render_every=0)
         out = verify(env.blocks(), goal, env.block_velocities())

@@ -34,12 +34,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from executor.sim.collect import episode_seed_scene  # noqa: E402
+from executor.sim.collect import episode_scene_goal  # noqa: E402
 from executor.sim.env import Env  # noqa: E402
 from executor.sim.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
 from executor.execution.pipeline import ExecuteOptions, execute_planned, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
-from robots.scene import ALL_COMBOS  # noqa: E402
 
 T, TG = 50, 5
 
@@ -61,8 +60,7 @@ def main() -> int:
     expert, env = Expert(Env()), Env()
     rows, t0 = [], time.perf_counter()
     for i in range(a.scenes):
-        goal = ALL_COMBOS[i % 6]
-        scene = episode_seed_scene("test", a.seed, i, 0)
+        scene, goal = episode_scene_goal("test", a.seed, i, 0)
         demo = expert.run(scene, goal, render=False)
         frames, joints = observe(env, scene, T, TG)
         plan = stored_trajectory(demo.joints[stored_ticks(T)], observed=joints)

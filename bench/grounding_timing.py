@@ -20,14 +20,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from executor.sim.collect import episode_seed_scene  # noqa: E402
+from executor.sim.collect import episode_scene_goal  # noqa: E402
 from executor.execution.contact import ground_contacts  # noqa: E402
 from executor.sim.env import Env  # noqa: E402
 from executor.sim.expert import Expert, stored_ticks, stored_trajectory  # noqa: E402
 from executor.perception.localise import perceive_scene  # noqa: E402
 from executor.execution.pipeline import grasp_windows, make_trajectory, observe  # noqa: E402
 from kinematics.perturb import perturb_plan  # noqa: E402
-from robots.scene import ALL_COMBOS  # noqa: E402
 
 
 def main() -> int:
@@ -39,8 +38,7 @@ def main() -> int:
     expert, env = Expert(Env()), Env()
     first, ground_s, feasible_s, total = None, [], [], []
     for i in range(a.scenes):
-        goal = ALL_COMBOS[i % 6]
-        scene = episode_seed_scene("test", a.seed, i, 0)
+        scene, goal = episode_scene_goal("test", a.seed, i, 0)
         demo = expert.run(scene, goal, render=False)
         frames, joints = observe(env, scene, 50, 5)
         plan = stored_trajectory(demo.joints[stored_ticks(50)], observed=joints)

@@ -109,6 +109,9 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE", default=[],
                    help="override any config field, e.g. --set lr_posterior=0.03 (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="write the checkpoint every K epochs")
+    p.add_argument("--snapshot-every", type=at_least(0), default=0, metavar="K",
+                   help="also keep every K-th epoch's weights in OUT/snapshots/ for vpc-stack average "
+                        "(weight averaging); default 0: none")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's choice; more than the CPU cores is capped there, with "
                    "a warning); on a machine whose cores other jobs share, --threads 1 (or torchrun with 1 "
@@ -284,6 +287,7 @@ def run_train(args: argparse.Namespace) -> int:
             seed=args.seed,
             progress=not args.no_progress,
             checkpoint_every=args.checkpoint_every,
+            snapshot_every=args.snapshot_every,
             threads=args.threads,
             probe=getattr(args, "probe", None),  # set by executor's CLI (--probe-every/--probe-data)
             probe_every=getattr(args, "probe_every", 0) or 0,
@@ -327,6 +331,36 @@ def setup_torch(args: argparse.Namespace) -> None:
         torch.set_num_threads(thread_count(args.threads, warn=lambda message: warn(command, message)))
     if getattr(args, "device", "cpu") == "cuda" and not torch.cuda.is_available():
         raise VPCError("--device cuda was asked for but no CUDA device is available; use --device cpu")
+
+
+def add_average_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``average`` on an ``argparse`` subparsers object."""
+    p = add_subcommand(subparsers, "average", run_average)
+    p.add_argument("--run", required=True, help="run directory trained with --snapshot-every")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--last", type=at_least(1), default=None, metavar="K", help="average the last K snapshots")
+    which.add_argument("--snapshots", type=int, nargs="+", default=None, metavar="EPOCH",
+                       help="average the snapshots of these epochs")
+    p.add_argument("--out", required=True, help="output run directory (weights only: it plans and branches, "
+                                                "it does not resume)")
+    add_progress_flag(p)
+    return p
+
+
+def run_average(args: argparse.Namespace) -> int:
+    """Average a run's weight snapshots into a new run (stochastic weight averaging).
+
+    The uniform mean of the network's parameters over the snapshots that training kept
+    (vpc-stack train --snapshot-every K), written as a weights-only run directory that plans,
+    evaluates and branches like any run.
+    """
+    from .training.average import average_run
+
+    check_out("average", args.out, "--out", "dir")
+    path = average_run(args.run, args.out, epochs=args.snapshots, last=args.last)
+    if not args.no_progress:
+        print(f"averaged -> {path}", file=sys.stderr)
+    return 0
 
 
 def add_plan_parser(subparsers: Any) -> argparse.ArgumentParser:

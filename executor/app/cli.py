@@ -27,7 +27,7 @@ from kinematics.errors import KinematicsError  # noqa: E402
 from robots import panda  # noqa: E402
 from robots.errors import RobotsError  # noqa: E402
 from robots.scene import Scene  # noqa: E402
-from vpc.cli import (add_eval_parser, add_plan_parser, add_progress_flag,  # noqa: E402
+from vpc.cli import (add_average_parser, add_eval_parser, add_plan_parser, add_progress_flag,  # noqa: E402
                      add_search_flags, add_subcommand, add_train_parser, check_out,
                      protocol_from_args, setup_torch)
 from vpc.errors import VPCError, first_line  # noqa: E402
@@ -375,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     _add_collect_parser(sub)
     _add_train_parser(sub)
+    add_average_parser(sub)
     add_plan_parser(sub)
     _add_eval_parser(sub)
     _add_run_parser(sub)

@@ -48,6 +48,7 @@ from ..model.migrate import config_file_dict, read_config_file
 from ..model.motor import encoding_from_data
 from ..model.network import Losses, VPCNetwork
 from .augment import jitter_hue, permute_colours, random_permutations
+from .average import snapshot_path
 
 METRICS_NAME = "metrics.jsonl"
 PROBE_NAME = "probe.jsonl"
@@ -236,11 +237,11 @@ def run_config(out: str | Path) -> VPCConfig | None:
                           f"holds the run (git show REV:{path})") from None
 
 
-def _check_counts(**counts: int | None) -> None:
-    """Every given count (``epochs=...``, ``threads=...``) is an int >= 1 (None: not given)."""
+def _check_counts(low: int = 1, **counts: int | None) -> None:
+    """Every given count (``epochs=...``, ``threads=...``) is an int >= ``low`` (None: not given)."""
     for name, v in counts.items():
-        if v is not None and (not isinstance(v, int) or v < 1):
-            raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= 1, not {v}")
+        if v is not None and (not isinstance(v, int) or v < low):
+            raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= {low}, not {v}")
 
 
 def _check_run_dir(
@@ -420,6 +421,7 @@ def train(
     seed: int = 0,
     progress: bool = True,
     checkpoint_every: int = 1,
+    snapshot_every: int = 0,
     threads: int | None = None,
     probe: Callable[[VPCNetwork, int], dict[str, Any]] | None = None,
     probe_every: int = 0,
@@ -439,6 +441,7 @@ def train(
         seed: seeds the initial weights, the shuffling and the noise.
         progress: show a tqdm progress bar (rank 0).
         checkpoint_every: write the checkpoint every k epochs (and always after the last).
+        snapshot_every: keep every k-th epoch's weights too (0: none), for :mod:`vpc.training.average`.
         threads: ``torch.set_num_threads`` (default: leave torch's choice; 1 per process under DDP on CPU);
             more than the cores (per process) is capped there, with a warning (:func:`vpc.hardware.thread_count`).
         probe: ``probe(model, epoch) -> row`` (e.g. :func:`executor.evaluation.probe.make_probe`: planning
@@ -460,14 +463,12 @@ def train(
         NonFiniteLossError: a NaN/inf loss or gradient; the last good checkpoint is kept.
     """
     _check_counts(epochs=epochs, checkpoint_every=checkpoint_every, threads=threads, batch_size=config.batch_size)
+    _check_counts(0, snapshot_every=snapshot_every)
     d, dev = _start_processes(config, device, threads)
     ds = _training_data(data, config, d.main)
-    cfg = config_for_data(config, ds)
-    out = Path(out)
-    source = None if branch_from is None else Path(branch_from)
+    cfg, out, source = config_for_data(config, ds), Path(out), None if branch_from is None else Path(branch_from)
     reinit = _check_reinit(reinit, branch_from)
     ck, cfg = _starting_checkpoint(out, source, cfg, ds, resume, epochs)
-
     torch.manual_seed(seed)
     model = VPCNetwork(cfg).to(dev)
     layout_all = layout_start(model, ds, warm_start=ck is None, seed=seed, progress=progress and d.main, world=d.world)
@@ -483,7 +484,7 @@ def train(
     bar = tqdm(total=(epochs - start) * math.ceil(len(ds) / cfg.batch_size), disable=not (progress and d.main),
                unit="batch", dynamic_ncols=True)
     try:
-        _train_epochs(run, start, epochs, ck is not None, bar, probe, probe_every, checkpoint_every)
+        _train_epochs(run, start, epochs, ck is not None, bar, probe, probe_every, checkpoint_every, snapshot_every)
     finally:
         bar.close()
         if d.world > 1 and dist.is_initialized():
@@ -647,9 +648,10 @@ def _write_start(run: _Run, source: Path | None, start: int, progress: bool) -> 
 
 def _train_epochs(run: _Run, start: int, epochs: int, has_checkpoint: bool, bar: tqdm,
                   probe: Callable[[VPCNetwork, int], dict[str, Any]] | None, probe_every: int,
-                  checkpoint_every: int) -> None:
-    """Epochs ``start`` .. ``epochs - 1``: each appends its metrics row; the probe and the
-    checkpoint (metrics first: the checkpoint's epoch commits them) follow on their schedule."""
+                  checkpoint_every: int, snapshot_every: int = 0) -> None:
+    """Epochs ``start`` .. ``epochs - 1``: each appends its metrics row; the probe, the weight
+    snapshot and the checkpoint (metrics first: the checkpoint's epoch commits them) follow on
+    their schedule."""
     model, out, d = run.model, run.out, run.d
     motor_all = model.encode_joints(torch.from_numpy(run.ds.joints).to(run.dev)).cpu()
     saved = start if has_checkpoint else None
@@ -681,6 +683,10 @@ def _train_epochs(run: _Run, start: int, epochs: int, has_checkpoint: bool, bar:
                         train_seconds=sum(r["seconds"] for r in run.metrics))
             run.probe_rows.append(prow)
             _write_rows(out / PROBE_NAME, run.probe_rows)
+        if d.main and snapshot_every > 0 and done % snapshot_every == 0:
+            snap = snapshot_path(out, done)
+            snap.parent.mkdir(exist_ok=True)
+            save_checkpoint(snap, model, run.cfg, run.ds.fingerprint, done, None, run.seed)
         if done % checkpoint_every == 0 or done == epochs:
             if d.main:
                 _write_rows(out / METRICS_NAME, run.metrics)
