@@ -16,7 +16,7 @@ regression. A model that infers its roles (``role_inference``) always plans so; 
 ``encoder`` row is then the role orders without a search.
 
     MUJOCO_GL=egl python bench/inference_gain.py runs/shipped --data data/val.h5 --episodes 45 \\
-        [--protocol 1x8x10] [--colour-weights 0 20] [--lr 0.1 0.03] [--role-orders] [--threads 2] [--json FILE]
+        [--protocol 1x8x10] [--colour-weights 0 20] [--lr 0.1 0.03] [--anchor 0 100] [--role-orders] [--threads 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -37,6 +37,8 @@ def main() -> int:
     ap.add_argument("--colour-weights", type=float, nargs="+", default=[0.0, 20.0])
     ap.add_argument("--lr", type=float, nargs="+", default=None,
                     help="Adam lr of the search, one row per value and colour weight (default: the protocol's)")
+    ap.add_argument("--anchor", type=float, nargs="+", default=[0.0],
+                    help="weight of KL(q || start) in the search's objective, one row per value (default 0)")
     ap.add_argument("--role-orders", action="store_true",
                     help="add the role orders without a search, and start every error regression from them")
     ap.add_argument("--seed", type=int, default=0)
@@ -58,9 +60,11 @@ def main() -> int:
         runs["role orders, no search"] = vpc.Protocol(epochs=0, role_orders=True)
     for w in a.colour_weights:
         for lr in a.lr or [None]:
-            name = f"ER {a.protocol}, colour {w:g}" + ("" if a.lr is None or len(a.lr) == 1 else f", lr {lr:g}")
-            runs[name] = vpc.Protocol(epochs=E, samples=S, restarts=R, colour_weight=w, role_orders=a.role_orders,
-                                      **({} if lr is None else {"lr": lr}))
+            for anchor in a.anchor:
+                name = (f"ER {a.protocol}, colour {w:g}" + ("" if a.lr is None or len(a.lr) == 1 else f", lr {lr:g}")
+                        + (f", anchor {anchor:g}" if anchor else ""))
+                runs[name] = vpc.Protocol(epochs=E, samples=S, restarts=R, colour_weight=w, role_orders=a.role_orders,
+                                          anchor=anchor, **({} if lr is None else {"lr": lr}))
     out: dict = {"run": a.run, "data": a.data, "episodes": ps.index, "threads": a.threads, "rows": {}}
     print(f"{a.run} on {len(ps.index)} episodes of {a.data}, seed {a.seed}, {a.threads} threads")
     for name, protocol in runs.items():

@@ -559,3 +559,30 @@ def test_role_orders_on_the_command_line_reach_the_protocol(trained, tmp_path):
     assert cli("plan", "--run", trained["run"], "--data", trained["data"], "--episode", 0, "--out", out,
                "--epochs", 0, "--role-orders") == 0
     assert out.exists()
+
+
+def test_the_anchor_keeps_error_regression_near_its_start_and_the_search_sound(untrained):
+    """Protocol.anchor adds lambda_a KL(q || q_start) to the search's objective: with the anchor
+    the plans' intentions end nearer their start than without (same seed, same step), the
+    objective of the plan is still <= its start's, and 0 leaves the search as it was. A
+    negative anchor is refused with the fix."""
+    from vpc.model.intention import kl_normal
+
+    model, ds = untrained
+    args = (model, ds.images[:2], ds.joints[:2], ds.images[:2, -1])
+    prior = model.intention.prior()
+    mu0, sigma0 = prior.mu[0].detach(), prior.sigma[0].detach()
+
+    def moved(plans):
+        return [float(kl_normal(torch.as_tensor(p.mu), torch.as_tensor(p.sigma), mu0, sigma0)) for p in plans]
+
+    common = dict(epochs=6, samples=3, restarts=2, seed=1, lr=0.5)
+    free, anchored = vpc.plan_batch(*args, **common), vpc.plan_batch(*args, anchor=1e6, **common)
+    assert all(p.protocol["anchor"] == 1e6 for p in anchored) and free[0].protocol["anchor"] == 0
+    assert max(moved(free)) > 0 and sum(moved(anchored)) < 0.5 * sum(moved(free))
+    assert all(p.loss <= p.start_loss for p in anchored)
+    same = vpc.plan_batch(*args, anchor=0.0, **common)
+    for a, b in zip(same, free):
+        np.testing.assert_array_equal(a.s0, b.s0)
+    with pytest.raises(PlanningError, match="anchor must be >= 0"):
+        vpc.plan_batch(*args, anchor=-1.0, **common)

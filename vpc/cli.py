@@ -182,6 +182,9 @@ def add_search_flags(p: Any, defaults: Protocol | None = None) -> None:
                    help="start from the best, under the planning loss, of the intention and its 5 role orders "
                         "(its layout read-out's places given to base, middle and top in every order): the goal "
                         "image decides which place plays which role; needs a model with the layout read-out")
+    p.add_argument("--anchor", type=at_least(0, float, " (0: no anchor)"), default=base.anchor, metavar="W",
+                   help="weight of KL(q || start) in the search's objective: error regression refines its start "
+                        f"instead of leaving it (default {base.anchor:g}: none, the paper's objective)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for planning (default: torch's choice, all cores; 1 when other "
                         "jobs share the cores; more than the cores is capped there, with a warning)")
@@ -192,7 +195,8 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
     ``--lr``/``--beta`` where the subcommand has them)."""
     fields = {"epochs": args.plan_epochs, "samples": args.samples, "restarts": args.restarts,
               "patience": getattr(args, "patience", 0), "precision": getattr(args, "precision", "float32"),
-              "colour_weight": getattr(args, "colour_weight", None), "role_orders": getattr(args, "role_orders", False)}
+              "colour_weight": getattr(args, "colour_weight", None), "role_orders": getattr(args, "role_orders", False),
+              "anchor": getattr(args, "anchor", 0.0)}
     fields.update({k: getattr(args, k) for k in ("lr", "beta") if hasattr(args, k)})
     return Protocol(**fields)
 

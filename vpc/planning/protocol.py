@@ -54,6 +54,7 @@ class ProtocolFields(TypedDict, total=False):
     precision: str
     colour_weight: float | None
     role_orders: bool
+    anchor: float
 
 
 #: The arithmetic a search can run in (:attr:`Protocol.precision`).
@@ -100,6 +101,14 @@ class Protocol:
             ``start_loss`` stays L_p of the start's own mean. Always on for a model that
             infers its roles (``config.role_inference``), whose start holds the places in
             block order.
+        anchor: weight lambda_a of KL(q || q_start) in the search's objective,
+            ``L_p(s0) + lambda_a KL(q || q_start)``, where q_start is the search's start (the
+            encoder's posterior for the prefix and goal, after the role orders): the start as
+            the prior of the refinement, so that error regression refines the intention it
+            starts from instead of leaving it. Per restart like the prior's KL, so it steers the
+            updates and the comparison of candidates across epochs, not the choice among one
+            epoch's samples; the start's mean has KL 0. 0 (default): no anchor, the paper's
+            objective. Measured on validation in docs/planning_quality.md ("Weight averaging").
     """
 
     epochs: int | None = None
@@ -114,6 +123,7 @@ class Protocol:
     precision: str = "float32"
     colour_weight: float | None = None
     role_orders: bool = False
+    anchor: float = 0.0
 
     def with_fields(self, **changes: Any) -> Protocol:
         """This protocol with ``changes`` (field names of :class:`ProtocolFields`); an unknown
@@ -155,6 +165,7 @@ class Protocol:
             precision=str(self.precision),
             colour_weight=float(cfg.vision_colour_weight if self.colour_weight is None else self.colour_weight),
             role_orders=bool(self.role_orders or cfg.role_inference),
+            anchor=float(self.anchor),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -180,6 +191,8 @@ class Protocol:
             raise PlanningError(f"colour_weight must be >= 0 (0: the paper's unweighted vision loss), not {self.colour_weight}")
         if not self.beta >= 0:
             raise PlanningError(f"beta must be >= 0, not {self.beta}")
+        if not self.anchor >= 0:
+            raise PlanningError(f"anchor must be >= 0 (0: no anchor to the start), not {self.anchor}")
         if self.role_orders and getattr(model, "layout", None) is None:
             raise PlanningError("role_orders needs a model with the layout read-out (trained with layout_weight > 0); "
                                 "plan without --role-orders")

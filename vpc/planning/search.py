@@ -16,6 +16,10 @@ stochastic restart starts at that same (mu, sigma) (the samples make them differ
 deterministic model's restarts 1..R-1 start at mu + N(0, 1) noise, restart 0 at mu itself.
 With ``epochs=0`` the plan is the start's mean, evaluated once.
 
+``anchor`` (:class:`Protocol`): the search's objective becomes L_p(s0) + lambda_a KL(q || q_start),
+q_start its start, so that the refinement stays near the intention it starts from; every
+comparison above (the start's mean, with KL 0, included) is under that objective.
+
 ``role_orders`` (:class:`Protocol`): before the search, the start's mean and its 5 role orders
 (:meth:`vpc.model.network.VPCNetwork.role_orders`) are evaluated under L_p, and the lowest is
 the start of every restart (and the first candidate). ``start_loss`` stays the start's own mean's;
@@ -310,6 +314,7 @@ def _regress(
     if not stochastic and R > 1:
         mu0 = mu0.clone()
         mu0[:, 1:] += torch.randn((N, R - 1, D), generator=gen).to(dev)
+    q_start = Gaussian(q0.mu.expand(N, D)[:, None], q0.sigma.expand(N, D)[:, None])  # (N, 1, D): the anchor
     mu = mu0.clone().requires_grad_(True)
     params = [mu]
     raw = None
@@ -336,6 +341,9 @@ def _regress(
                 eps = torch.zeros((N, R, 1, D), device=dev)
             step = one_epoch(model, pb, q, eps, kl) if bool(active.all()) else \
                 _active_pass(one_epoch, model, pb, q, eps, kl, active)
+            anchor = p.anchor * q.kl(q_start) if p.anchor else None  # (N, R), with its graph
+            if anchor is not None:  # per restart: it moves no sample choice, every comparison after it
+                step = replace(step, sample_losses=step.sample_losses + anchor.detach()[..., None])
             if not torch.isfinite(step.loss).all():
                 raise PlanningError(f"the planning loss became non-finite at epoch {epoch + 1}; lower lr (now {p.lr})")
             restart_best = step.sample_losses.min(-1).values.cpu()  # (N, R); inf where stopped
@@ -343,7 +351,7 @@ def _regress(
             restart_epochs += active.numpy()
             best.update(restart_best, step, q, epoch)
             opt.zero_grad(set_to_none=True)
-            step.loss.sum().backward()
+            (step.loss.sum() + (0 if anchor is None else anchor[active.to(anchor.device)].sum())).backward()
             opt.step()
             mean_best = float(best.loss.mean())
             if bar is not None:
