@@ -91,7 +91,8 @@ def main() -> int:
             "protocol": plans[0].protocol,
             "per_episode": [{"order": m["order"], "grasp_xy_cm": float(np.nanmean(m["grasp_xy_cm"])),
                              "lp_start": float(p.start_loss), "lp_plan": float(p.loss),
-                             "role_order": p.protocol.get("role_order")} for m, p in zip(rows, plans)],
+                             "best_epoch": int(p.best_epoch), "role_order": p.protocol.get("role_order")}
+                            for m, p in zip(rows, plans)],
         }
         pct = lambda x: "n/a" if x is None else f"{100 * x:.0f}"  # noqa: E731  (no episode of that kind)
         print(f"{name:26s} order {100 * r['order']:5.1f} % (seen {pct(r['order_seen'])}, unseen "
