@@ -20,7 +20,7 @@ def run(tmp_path_factory):
     """A tiny run of 3 epochs with a snapshot after each, resumed for a 4th: the resume keeps them."""
     d = tmp_path_factory.mktemp("avg")
     data = write_synthetic_dataset(d / "train.h5", n_episodes=4, T=10, seed=0)
-    cfg = vpc.VPCConfig.from_preset("tiny")
+    cfg = vpc.VPCConfig.from_preset("tiny", intention="amortised", layout_weight=1.0)  # with the layout's buffers
     vpc.train(data, d / "run", cfg, epochs=3, snapshot_every=1, progress=False)
     vpc.train(data, d / "run", cfg, epochs=4, snapshot_every=2, resume=True, progress=False)
     return d / "run"
@@ -40,6 +40,7 @@ def test_the_average_is_the_mean_of_the_parameters_and_keeps_the_newest_buffers(
     model = vpc.load(out).model  # plans like any run
     params = {n for n, _ in model.named_parameters()}
     buffers = set(model.state_dict()) - params
+    assert buffers  # the layout read-out's fit
     assert avg["averaged_from"]["epochs"] == [2, 3, 4] and avg["epoch"] == 4 and avg["optimizer"] is None
     moved = 0
     for name in params:
