@@ -12,14 +12,13 @@ circle a minimum), the mean lies nearer its centre. Only the network's parameter
 averaged; its buffers (the layout read-out's fit, the motor encoding) are the newest
 snapshot's. There are no batch-norm statistics to recompute: the network has none.
 
-The average is written as a weights-only run directory (like :mod:`vpc.training.export`) that
+The average is written as a weights-only run directory (:func:`vpc.training.export.write_weights_run`) that
 plans, evaluates and branches like any run.
 """
 
 from __future__ import annotations
 
 import re
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -28,9 +27,7 @@ import torch
 
 from ..config import VPCConfig
 from ..errors import CheckpointError, RunDirError
-from ..files import atomic_write, atomic_write_json
-from ..model.checkpoint import CHECKPOINT_NAME, checkpoint_path, read_checkpoint
-from ..model.migrate import config_file_dict
+from ..model.checkpoint import read_checkpoint
 from ..model.network import VPCNetwork
 
 SNAPSHOT_DIR = "snapshots"
@@ -98,10 +95,6 @@ def average_run(run: str | Path, out: str | Path, *, epochs: Sequence[int] | Non
         state[name] = torch.stack([ck["model"][name].float() for ck in cks]).mean(0)
     avg = dict(newest, model=state, optimizer=None,
                averaged_from={"run": str(run), "epochs": chosen, "rule": "uniform mean of the parameters"})
-    out.mkdir(parents=True, exist_ok=True)
-    path = atomic_write(out / CHECKPOINT_NAME, lambda tmp: torch.save(avg, tmp))
-    atomic_write_json(out / "config.json", config_file_dict(cfg))
-    for name in ("metrics.jsonl", "probe.jsonl", "branch.json"):
-        if (run / name).exists():
-            shutil.copyfile(run / name, out / name)
-    return checkpoint_path(path)
+    from .export import write_weights_run  # here: the package must not import the export command's module
+
+    return write_weights_run(avg, run, out)

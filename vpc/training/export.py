@@ -27,14 +27,21 @@ def export_run(run: str | Path, out: str | Path, half: bool = True) -> Path:
     if half:
         ck["model"] = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["model"].items()}
     ck["exported_from"] = {"run": str(Path(run)), "epoch": int(ck["epoch"]), "half": bool(half)}
+    return write_weights_run(ck, src.parent, out)
+
+
+def write_weights_run(ck: dict, history: Path, out: str | Path) -> Path:
+    """Write the checkpoint dict ``ck`` (weights, no optimiser state) as the run directory
+    ``out``: ``checkpoint.pt``, its ``config.json``, and the metrics.jsonl, probe.jsonl and
+    branch.json of the run directory ``history`` where it has them. Returns the checkpoint's path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "checkpoint.pt", lambda tmp: torch.save(ck, tmp))
+    path = atomic_write(out / "checkpoint.pt", lambda tmp: torch.save(ck, tmp))
     atomic_write_json(out / "config.json", config_file_dict(VPCConfig.from_dict(ck["config"])))
     for name in ("metrics.jsonl", "probe.jsonl", "branch.json"):
-        if (src.parent / name).exists():
-            shutil.copyfile(src.parent / name, out / name)
-    return out / "checkpoint.pt"
+        if (history / name).exists():
+            shutil.copyfile(history / name, out / name)
+    return path
 
 
 if __name__ == "__main__":
