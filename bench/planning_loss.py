@@ -7,7 +7,11 @@ candidate terms that are not in L_p today, and by the plan's task error
 (:func:`executor.evaluation.probe.plan_metrics`: the grasp and release xy error to the blocks in cm, the
 pick-and-place order). The intentions of one episode:
 
-- ``encoder``: the amortised encoder's mean (for a free model, the prior's mean);
+- ``encoder``: the amortised encoder's mean (for a free model, the prior's mean); with
+  ``--start role-orders`` the search's own start instead, the best under the default protocol's
+  L_p of that mean and its 5 role orders (:func:`vpc.planning.search.best_role_order`: what a
+  ``role_inference`` model's error regression starts from), and every intention below is drawn
+  around it;
 - ``near``: samples mu + eps sigma of the encoder's own sigma;
 - ``wide``: samples mu + eps d, d a quarter of the encoder means' spread over the episodes;
 - ``path``: the points of an error regression from the encoder's mean (Adam on s0, the paper's
@@ -135,6 +139,9 @@ def main() -> int:
                     help="the fit's steps kept as intentions (default: N/4, N/2 and N)")
     ap.add_argument("--perm", action="store_true",
                     help="add the encoder's mean with its layout read-out's places permuted among the roles")
+    ap.add_argument("--start", choices=("encoder", "role-orders"), default="encoder",
+                    help="centre of the intentions: the encoder's mean, or the best of its role orders "
+                         "under the default L_p (the search's start for a role_inference model)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rows-from", default=None, metavar="JSON",
                     help="rank the candidates on the rows an earlier run wrote (no rollouts; RUN is then "
@@ -194,6 +201,7 @@ def measure(model, ps, a) -> list[dict]:
         q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)
         mu = q0.mu.expand(K, -1).clone()
         sigma = q0.sigma.expand(K, -1).clone()
+        mu = search_start(model, pb, mu, sigma, a.start)
     spread = mu.std(0) if K > 1 else torch.ones_like(mu[0])
     path = error_regression_path(model, pb, mu, sigma, p.beta, p.lr, a.path)  # (steps, K, D)
     keep = a.fit_record or sorted({max(1, a.fit // 4), max(1, a.fit // 2), a.fit})
@@ -255,6 +263,22 @@ def measure(model, ps, a) -> list[dict]:
                 "start_roles": BLOCK_ORDER if cfg.role_inference else ps.goals[n],
             })
     return rows
+
+
+def search_start(model, pb, mu, sigma, start: str):
+    """The intentions' centre ``(K, D)``: the encoder's means ``mu``, or for ``start='role-orders'``
+    each episode's best of ``mu`` and its 5 role orders under the default protocol's L_p (its
+    colour weight; ``pb`` may carry another), the start of that protocol's search."""
+    if start == "encoder":
+        return mu
+    from dataclasses import replace
+
+    import vpc
+    from vpc.model.intention import Gaussian
+    from vpc.planning.search import best_role_order
+
+    w = vpc.Protocol().resolved(model).colour_weight
+    return best_role_order(model, replace(pb, colour_weight=w), Gaussian(mu, sigma))[0].mu.clone()
 
 
 def oracle_terms(ro, images, joints, model, Tg: int) -> dict:

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 
@@ -82,3 +83,29 @@ def test_rows_from_reproduces_the_table_of_the_run_that_wrote_them(tmp_path, mon
     old, new = json.loads(earlier.read_text()), json.loads(out.read_text())
     assert new["run"] == "again" and new["data"] == old["data"] != "elsewhere.h5"
     assert new["table"] == old["table"] and new["representability"] == old["representability"]
+
+
+def test_the_role_orders_start_is_the_searchs_own_start(tmp_path):
+    """--start role-orders centres the intentions where the default search of a model with the
+    layout read-out starts (plan_batch's role-order choice, epochs=0); --start encoder keeps the
+    encoder's means."""
+    from vpc.planning.problem import prepare
+
+    ds = vpc.read_dataset(write_synthetic_dataset(tmp_path / "d.h5", n_episodes=2, T=8, image_size=32, seed=1))
+    cfg = vpc.VPCConfig.from_preset("tiny", image_size=32, view_size=16, intention="amortised", layout_weight=1.0)
+    torch.manual_seed(0)
+    model = vpc.VPCNetwork.for_data(cfg, ds.joints).eval()
+    with torch.no_grad():
+        model.layout.linear.weight.normal_()  # places that differ, so the role orders differ
+    Tg = cfg.prefix_len
+    pb, _ = prepare(model, list(ds.images[:, :Tg]), list(ds.joints[:, :Tg]), list(ds.images[:, -1]),
+                    vpc.Protocol(epochs=1, colour_weight=0.0))
+    with torch.no_grad():
+        q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)
+        mu, sigma = q0.mu.expand(2, -1).clone(), q0.sigma.expand(2, -1).clone()
+        started = bench.search_start(model, pb, mu, sigma, "role-orders")
+    plans = vpc.plan_batch(model, ds.images[:2], ds.joints[:2], ds.images[:2, -1], epochs=0, role_orders=True)
+    torch.testing.assert_close(started, torch.as_tensor(np.stack([p.mu for p in plans])), atol=1e-5, rtol=1e-5)
+    moved = [n for n, p in enumerate(plans) if tuple(p.protocol["role_order"]) != (0, 1, 2)]
+    assert moved and all(not torch.allclose(started[n], mu[n]) for n in moved)  # the choice moved a start
+    assert torch.equal(bench.search_start(model, pb, mu, sigma, "encoder"), mu)

@@ -225,7 +225,7 @@ def _search(
         start_loss = None
         order = torch.zeros(N, dtype=torch.long)
         if p.role_orders:
-            q0, order, start_loss = _best_role_order(model, pb, q0)
+            q0, order, start_loss = best_role_order(model, pb, q0)
         best = _Best.start(model, pb, q0)
         if start_loss is None:
             start_loss = best.loss.clone()  # (N,) L_p of the start's mean
@@ -261,7 +261,7 @@ def _search(
     return plans
 
 
-def _best_role_order(model: VPCNetwork, pb: Problem, q0: Gaussian) -> tuple[Gaussian, Tensor, Tensor]:
+def best_role_order(model: VPCNetwork, pb: Problem, q0: Gaussian) -> tuple[Gaussian, Tensor, Tensor]:
     """The lowest-L_p of each episode's start mean and its role orders (module docstring):
     the new start ``(N, D)`` with the start's sigma, the chosen order's index into
     :data:`~vpc.model.layout.ROLE_ORDERS` ``(N,)`` and L_p of the start's own mean ``(N,)``."""
