@@ -271,6 +271,9 @@ def search_start(model, pb, mu, sigma, start: str):
     colour weight; ``pb`` may carry another), the start of that protocol's search."""
     if start == "encoder":
         return mu
+    if getattr(model, "layout", None) is None:
+        raise SystemExit("--start role-orders needs a model with the layout read-out (trained with "
+                         "layout_weight > 0); use --start encoder for this one")
     from dataclasses import replace
 
     import vpc

@@ -109,3 +109,7 @@ def test_the_role_orders_start_is_the_searchs_own_start(tmp_path):
     moved = [n for n, p in enumerate(plans) if tuple(p.protocol["role_order"]) != (0, 1, 2)]
     assert moved and all(not torch.allclose(started[n], mu[n]) for n in moved)  # the choice moved a start
     assert torch.equal(bench.search_start(model, pb, mu, sigma, "encoder"), mu)
+    without = vpc.VPCNetwork.for_data(vpc.VPCConfig.from_preset("tiny", image_size=32, view_size=16, layout_weight=0.0),
+                                      ds.joints)
+    with pytest.raises(SystemExit, match="layout read-out"):
+        bench.search_start(without, pb, mu, sigma, "role-orders")
