@@ -69,10 +69,10 @@ def main() -> int:
     print(f"{a.run} on {len(ps.index)} episodes of {a.data}, seed {a.seed}, {a.threads} threads")
     for name, protocol in runs.items():
         t0 = time.perf_counter()
-        plans = vpc.plan_batch(model, *args, protocol, seed=a.seed, progress=True)
+        plans = vpc.plan_batch(model, *args, protocol, seed=vpc.episode_seeds(a.seed, ps.index), progress=True)
         wall = time.perf_counter() - t0
         t1 = time.perf_counter()
-        vpc.plan(model, args[0][0], args[1][0], args[2][0], protocol, seed=a.seed)
+        vpc.plan(model, args[0][0], args[1][0], args[2][0], protocol, seed=vpc.episode_seeds(a.seed, ps.index[:1])[0])
         alone = time.perf_counter() - t1
         rows = [plan_metrics(p.joints, b, g) for p, b, g in zip(plans, ps.blocks0, ps.goals)]
         s = summarise(rows, seen=seen)

@@ -177,6 +177,27 @@ def test_plan_batch_plans_episodes_independently(untrained):
     assert not np.array_equal(plans[0].frames, plans[1].frames)
 
 
+def test_a_plan_does_not_depend_on_its_batch(untrained):
+    """Episode n of a batch seeded with s draws the noise of that episode planned alone with
+    seed s + n (and a sequence of seeds seeds each episode), so a batched evaluation and one
+    that plans episode by episode plan alike; the plan records its seed."""
+    model, ds = untrained
+    kw = dict(epochs=3, samples=3, restarts=2)
+    batch = vpc.plan_batch(model, ds.images[:2], ds.joints[:2], ds.images[:2, -1], seed=7, **kw)
+    for n in range(2):
+        alone = vpc.plan(model, ds.images[n], ds.joints[n], ds.images[n, -1], seed=7 + n, **kw)
+        np.testing.assert_allclose(batch[n].s0, alone.s0, rtol=1e-4, atol=1e-5)
+        assert batch[n].loss == pytest.approx(alone.loss, rel=1e-4)
+        assert batch[n].protocol["seed"] == alone.protocol["seed"] == 7 + n
+    swapped = vpc.plan_batch(model, ds.images[1::-1], ds.joints[1::-1], ds.images[1::-1, -1],
+                             seed=vpc.episode_seeds(7, [1, 0]), **kw)
+    np.testing.assert_allclose(swapped[0].s0, batch[1].s0, rtol=1e-4, atol=1e-5)
+    other = vpc.plan(model, ds.images[1], ds.joints[1], ds.images[1, -1], seed=7, **kw)
+    assert not np.allclose(other.s0, batch[1].s0)  # the seed matters, so the check above can fail
+    with pytest.raises(vpc.PlanningError, match="one seed per episode"):
+        vpc.plan_batch(model, ds.images[:2], ds.joints[:2], ds.images[:2, -1], seed=[1], **kw)
+
+
 def test_error_regression_returns_its_start_when_no_evaluated_sample_beats_it(untrained, monkeypatch):
     """The start's mean is the search's first candidate: the plan is the best of the start and
     every sample. With every sample made worse than the start (the selection's losses raised by

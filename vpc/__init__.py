@@ -66,7 +66,7 @@ from .model import (
     load,
     save_checkpoint,
 )
-from .planning import Plan, PlanningError, Protocol, paper_protocol, plan, plan_batch, simulate
+from .planning import Plan, PlanningError, Protocol, episode_seeds, paper_protocol, plan, plan_batch, simulate
 from .training import TrainResult, train
 
 __all__ = [
@@ -93,6 +93,7 @@ __all__ = [
     "VPCNetwork",
     "frames_to_tensor",
     "kl_normal",
+    "episode_seeds",
     "load",
     "plan",
     "plan_batch",

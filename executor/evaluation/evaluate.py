@@ -21,7 +21,7 @@ import numpy as np
 from executor.execution.pipeline import ExecuteOptions, load_model, plan_then_execute
 from executor.sim.env import Env
 from robots.scene import COMBOS, Scene
-from vpc import Protocol
+from vpc import Protocol, episode_seeds
 
 SEEN = set(COMBOS["train"])
 
@@ -46,7 +46,8 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
     budget): a verdict must not depend on how loaded the machine was; no frames are kept for
     figures (``render_every=0``: the verdict does not read them). ``plans`` ({episode:
     :class:`vpc.Plan`} made by this run for these episodes) are executed as they are, without
-    planning again.
+    planning again. Episode i is planned with ``seed + i`` (:func:`vpc.episode_seeds`), as in
+    ``vpc-stack eval``'s batched planning, so both plan each episode alike.
 
     Every stage before execution (planning, grounding, kinematics and its verdict) sees only
     the camera, the joints and the blocks perceived in the first frame; the dataset's cells
@@ -63,7 +64,8 @@ def execute_episodes(run, data: str, episodes: list[int], *, grounds: tuple[bool
         plan = (plans or {}).get(i)
         for g in grounds:
             t = time.perf_counter()
-            options = ExecuteOptions(ground=g, seed=seed, kinematics_budget=math.inf, render_every=0)
+            options = ExecuteOptions(ground=g, seed=episode_seeds(seed, [i])[0], kinematics_budget=math.inf,
+                                     render_every=0)
             res = plan_then_execute(Scene(cells=cells, split=split), goal=goal, model=model,
                                     options=options, protocol=protocol, env=env, plan=plan)
             plan = res.plan

@@ -361,7 +361,7 @@ def probe(
         if p.epochs > 0:
             Tg = model.config.prefix_len
             plans = vpc.plan_batch(model, list(val.images[:, :Tg]), list(val.joints[:, :Tg]), list(val.images[:, -1]),
-                                   p, seed=seed)
+                                   p, seed=vpc.episode_seeds(seed, val.index) if val.index else seed)
             qe = np.stack([pl.joints for pl in plans]).astype(np.float64)
             rows, dtws = _score(qe, val)
             row.update({f"val_er_{k}": v for k, v in summarise(rows, dtws, seen).items()})

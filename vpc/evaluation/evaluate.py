@@ -26,7 +26,7 @@ import numpy as np
 from ..data import EpisodeSet
 from ..errors import VPCError
 from ..model.checkpoint import load
-from ..planning import Plan, Protocol, plan_batch
+from ..planning import Plan, Protocol, episode_seeds, plan_batch
 from .metrics import frame_scores, joint_dtw, joint_rmse
 
 SEEN_COMBOS = ("RGB", "RBG", "GRB", "GBR")
@@ -106,8 +106,9 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Plan ``episodes`` of ``data`` with the model of ``run``; per-episode rows and aggregates.
 
-    ``protocol`` (default: the model's, :class:`~vpc.planning.Protocol`) and ``seed`` go to
-    :func:`vpc.plan_batch`. ``task_metrics(episode, plan)`` adds the task's scores to each row
+    ``protocol`` (default: the model's, :class:`~vpc.planning.Protocol`) goes to
+    :func:`vpc.plan_batch`, and episode i is seeded with ``seed + i`` (:func:`vpc.episode_seeds`),
+    so its plan does not depend on ``batch_episodes``. ``task_metrics(episode, plan)`` adds the task's scores to each row
     (:data:`TASK_METRICS`; ``None``: the paper's scores only).
     With ``batch_episodes > 1`` episodes are planned together; each row's ``seconds`` is then
     the batch's time divided by its size.
@@ -127,7 +128,7 @@ def evaluate_run(
             [data.joints[i] for i in chunk],
             [data.images[i, -1] for i in chunk],
             protocol,
-            seed=seed,
+            seed=episode_seeds(seed, chunk),
         )
         for i, p in zip(chunk, plans):
             row = {

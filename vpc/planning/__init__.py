@@ -25,8 +25,8 @@ from ..errors import PlanningError
 from .plan import Plan
 from .problem import PLAN_LOSS_FIELDS, Problem
 from .protocol import PAPER_EPOCHS, Protocol, ProtocolFields, default_epochs, paper_protocol
-from .search import plan, plan_batch
+from .search import episode_seeds, plan, plan_batch
 from .simulate import simulate
 
 __all__ = ["PAPER_EPOCHS", "PLAN_LOSS_FIELDS", "Plan", "PlanningError", "Problem", "Protocol", "ProtocolFields", "default_epochs",
-           "paper_protocol", "plan", "plan_batch", "simulate"]
+           "episode_seeds", "paper_protocol", "plan", "plan_batch", "simulate"]

@@ -35,7 +35,11 @@ One epoch is one of two passes:
 - one sample per restart (a deterministic model, or ``samples=1``): no selection.
 
 Several episodes can be planned in one batch (:func:`plan_batch`), which is what ``vpc-stack
-eval`` does.
+eval`` does. **A plan does not depend on its batch:** each episode draws its noise from a
+generator of its own seed, so episode n of a batch planned with ``seed=s`` (or with the n-th of
+a sequence of seeds) is the plan of that episode alone with seed ``s + n`` (that seed), up to
+floating-point rounding. The evaluations key the seed by the dataset's episode index
+(:func:`episode_seeds`), so a batched and an executed evaluation plan each episode alike.
 """
 
 from __future__ import annotations
@@ -64,7 +68,7 @@ from .protocol import Protocol, ProtocolFields
 class SearchOptions(ProtocolFields, total=False):
     """The keywords of :func:`plan` and :func:`plan_batch` besides ``protocol``."""
 
-    seed: int
+    seed: int | Sequence[int]
     progress: bool
     callback: Callable[[int, float], None] | None
 
@@ -88,7 +92,7 @@ def plan_batch(
     goal_images: Sequence[np.ndarray],
     protocol: Protocol | None = None,
     *,
-    seed: int = 0,
+    seed: int | Sequence[int] = 0,
     progress: bool = False,
     callback: Callable[[int, float], None] | None = None,
     **fields: Unpack[ProtocolFields],
@@ -108,7 +112,9 @@ def plan_batch(
             at Te = T - 1.
         protocol: the numbers of the search (default :class:`Protocol`: the paper's, with the
             epochs of :func:`~vpc.planning.protocol.default_epochs`).
-        seed: seeds the samples (the plans are reproducible).
+        seed: seeds the samples, per episode (the plans are reproducible and independent of
+            the batch): an int ``s`` seeds episode n with ``s + n``; a sequence gives each
+            episode its own seed (:func:`episode_seeds`).
         progress: show a tqdm bar with the epoch and the mean over episodes of the best loss.
         callback: called as ``callback(epoch, mean best loss)`` after every epoch (from 1).
         **fields: :class:`Protocol` fields that replace ``protocol``'s (``epochs=10``).
@@ -210,14 +216,17 @@ def _search(
     model: VPCNetwork,
     pb: Problem,
     p: Protocol,
-    seed: int,
+    seed: int | Sequence[int],
     progress: bool,
     callback: Callable[[int, float], None] | None,
     t_start: float,
 ) -> list[Plan]:
     intention = model.intention
     N, dev = pb.N, pb.goal.device
-    gen = torch.Generator(device="cpu").manual_seed(int(seed))
+    seeds = [int(seed) + n for n in range(N)] if isinstance(seed, (int, np.integer)) else [int(x) for x in seed]
+    if len(seeds) != N:
+        raise PlanningError(f"{len(seeds)} seeds for {N} episodes: give one seed per episode, or one int")
+    gens = [torch.Generator(device="cpu").manual_seed(s) for s in seeds]
     with _precision(p, dev):
         with torch.no_grad():
             q0 = model.intention_start(pb.obs_frames, pb.obs_motor, pb.goal)  # (1 or N, D)
@@ -233,9 +242,9 @@ def _search(
             history = start_loss.numpy()[None, :, None].repeat(p.restarts, -1)
             restart_epochs = np.zeros((N, p.restarts), dtype=int)
         else:
-            history, restart_epochs = _regress(model, pb, p, q0, best, gen, progress, callback)
+            history, restart_epochs = _regress(model, pb, p, q0, best, gens, progress, callback)
     seconds = (time.perf_counter() - t_start) / N
-    proto = {**p.to_dict(), "seed": int(seed),
+    proto = {**p.to_dict(),
              "start": "encoder" if intention.amortised else "prior", "episodes_in_batch": N,
              "epochs_run": int(history.shape[0]) if p.epochs else 0}
     ep_index = torch.arange(N, device=dev)
@@ -254,7 +263,7 @@ def _search(
                 restart_loss_history=history[:, n], mu=best.mu[n].numpy(), sigma=best.sigma[n].numpy(),
                 s0=best.s0[n].numpy(), best_epoch=int(best.epoch[n]), best_restart=int(best.restart[n]),
                 start_loss=float(start_loss[n]), seconds=seconds, prefix_len=pb.prefix_len,
-                protocol={**proto, "restart_epochs_run": restart_epochs[n].tolist(),
+                protocol={**proto, "seed": seeds[n], "restart_epochs_run": restart_epochs[n].tolist(),
                           **({"role_order": list(ROLE_ORDERS[int(order[n])])} if p.role_orders else {})},
             )
         )
@@ -298,7 +307,7 @@ def _regress(
     p: Protocol,
     q0: Gaussian,
     best: _Best,
-    gen: torch.Generator,
+    gens: list[torch.Generator],
     progress: bool,
     callback: Callable[[int, float], None] | None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -313,7 +322,7 @@ def _regress(
     mu0 = q0.mu.expand(N, D)[:, None].repeat(1, R, 1)  # (N, R, D)
     if not stochastic and R > 1:
         mu0 = mu0.clone()
-        mu0[:, 1:] += torch.randn((N, R - 1, D), generator=gen).to(dev)
+        mu0[:, 1:] += _draw(gens, (R - 1, D)).to(dev)
     q_start = Gaussian(q0.mu.expand(N, D)[:, None], q0.sigma.expand(N, D)[:, None])  # (N, 1, D): the anchor
     mu = mu0.clone().requires_grad_(True)
     params = [mu]
@@ -336,7 +345,7 @@ def _regress(
             q = Gaussian(mu, intention.sigma(raw, mu))  # (N, R, D)
             kl = intention.kl(Gaussian(q.mu.reshape(N * R, D), q.sigma.reshape(N * R, D))).reshape(N, R)
             if stochastic:
-                eps = torch.randn((N, R, S, D), generator=gen).to(dev)
+                eps = _draw(gens, (R, S, D)).to(dev)
             else:
                 eps = torch.zeros((N, R, 1, D), device=dev)
             step = one_epoch(model, pb, q, eps, kl) if bool(active.all()) else \
@@ -368,6 +377,17 @@ def _regress(
         if bar is not None:
             bar.close()
     return history, restart_epochs
+
+
+def _draw(gens: list[torch.Generator], shape: tuple[int, ...]) -> Tensor:
+    """Standard normal noise ``(N, *shape)``, episode n's from its own generator ``gens[n]``."""
+    return torch.stack([torch.randn(shape, generator=g) for g in gens])
+
+
+def episode_seeds(seed: int, episodes: Sequence[int]) -> list[int]:
+    """The search's seeds for ``episodes`` (indices into a dataset) of an evaluation seeded
+    with ``seed``: ``seed + i`` for episode i, whichever episodes are planned together."""
+    return [int(seed) + int(i) for i in episodes]
 
 
 def _active_pass(one_epoch: Callable[..., _Step], model: VPCNetwork, pb: Problem, q: Gaussian, eps: Tensor,
