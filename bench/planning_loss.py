@@ -435,6 +435,8 @@ def pooled_spearman(x, y, episode) -> float:
         a, b = rankdata(x[sel]), rankdata(y[sel])
         rx.append(a - a.mean())
         ry.append(b - b.mean())
+    if not rx:  # no episode with three values to rank
+        return float("nan")
     rx, ry = np.concatenate(rx), np.concatenate(ry)
     d = np.sqrt((rx ** 2).sum() * (ry ** 2).sum())
     return float((rx * ry).sum() / d) if d > 0 else float("nan")
