@@ -19,8 +19,10 @@ pixels, plus ``colour_weight`` times the same over the goal's block pixels).
 
 Reported: Spearman's rho pooled within scenes between the goal term and the grasp error (the
 mean of the two grasps' xy errors), over the executed plans and over those that stacked (a
-verified tower: where a plan's grasp error no longer shows as a fallen block); how often the
-unshifted plan (the expert's) scores the lowest goal term of its scene, and the grasp error of
+verified tower: where a plan's grasp error no longer shows as a fallen block). Beside the goal
+term, the simulator's own answer: the mean xy distance of the three blocks' final positions from
+the goal's (``final_pose_cm``, the most that any loss on an image of the final scene could read).
+Also: how often the unshifted plan (the expert's) scores the lowest goal term of its scene, and the grasp error of
 each scene's lowest. A rho far below 0.5 says that no planning loss on the goal image can rank
 the grasps to the issue's threshold, for any model: the world does not show them.
 
@@ -110,13 +112,15 @@ def main() -> int:
     rows, t0 = [], time.perf_counter()
     bar = tqdm(total=a.scenes * (a.shifts + 1), desc="executions", unit="plan")
 
-    def execute(p, scene, goal, first_frame, goal_image) -> dict:
+    def execute(p, scene, goal, first_frame, goal_image, goal_blocks) -> dict:
         ex = execute_planned(p, scene, goal, env, first_frame, prefix=TG,
                              options=ExecuteOptions(ground=False, render_every=0, execute_infeasible=True))
         final = env.render() if ex.executed else None  # an infeasible plan leaves no frame of its own
         bar.update(1)
+        pose = None if final is None else float(
+            100 * np.linalg.norm(env.blocks()[:, :2] - np.asarray(goal_blocks)[:, :2], axis=1).mean())
         return {"stacked": bool(ex.outcome.success), "executed": bool(ex.executed), "feasible": bool(ex.report.ok),
-                "reason": ex.outcome.reason,
+                "reason": ex.outcome.reason, "final_pose_cm": pose,
                 "goal_term": None if final is None else goal_terms(final, goal_image, a.colour_weight),
                 "goal_term_unweighted": None if final is None else goal_terms(final, goal_image, 0.0)}
 
@@ -126,7 +130,8 @@ def main() -> int:
     for i in range(a.scenes if a.run is None else 0):
         scene, goal = episode_scene_goal("test", a.seed, i, 0)
         demo = expert.run(scene, goal)
-        goal_image = demo.downsample(T)["images"][-1]
+        stored = demo.downsample(T)
+        goal_image, goal_blocks = stored["images"][-1], stored["blocks"][-1]
         frames, joints = observe(env, scene, T, TG)
         plan = stored_trajectory(demo.joints[stored_ticks(T)], observed=joints)
         kinds = [k.kind for k in plan.keyframes()]
@@ -136,7 +141,8 @@ def main() -> int:
             p = plan if j == 0 else shift_contacts(plan, shifts, prefix=TG)
             grasp_cm = 100 * np.linalg.norm(shifts[[k == "grasp" for k in kinds], :2], axis=1)
             rows.append({"scene": i, "goal": goal, "plan": j, "grasp_shift_cm": grasp_cm.round(3).tolist(),
-                         "grasp_error_cm": float(grasp_cm.mean()), **execute(p, scene, goal, frames[0], goal_image)})
+                         "grasp_error_cm": float(grasp_cm.mean()),
+                         **execute(p, scene, goal, frames[0], goal_image, goal_blocks)})
     bar.close()
     done = [r for r in rows if r["executed"]]  # the ranks are over the executed plans
     scene_of = np.array([r["scene"] for r in done])
@@ -149,7 +155,7 @@ def main() -> int:
            "executed": len(done) / len(rows), "feasible": float(np.mean([r["feasible"] for r in rows])),
            "stacked": float(np.mean([r["stacked"] for r in rows])),
            "stacked_plan0": float(np.mean([r["stacked"] for r in plan0_rows]))}
-    for key in ("goal_term", "goal_term_unweighted"):
+    for key in ("goal_term", "goal_term_unweighted", "final_pose_cm"):
         v = np.array([r[key] for r in done])
         out[f"rho_{key}_all"] = pooled_spearman(v, err, scene_of)
         out[f"rho_{key}_stacked"] = pooled_spearman(v[stacked], err[stacked], scene_of[stacked])
@@ -181,7 +187,8 @@ def main() -> int:
           f"{100 * out['stacked']:.0f} % of all plans, {100 * out['stacked_plan0']:.0f} % of the "
           f"{'encoder' if a.run else 'expert'}'s")
     for key, name in (("goal_term", f"goal term, colour weight {a.colour_weight:g}"),
-                      ("goal_term_unweighted", "goal term, unweighted")):
+                      ("goal_term_unweighted", "goal term, unweighted"),
+                      ("final_pose_cm", "the blocks' final xy against the goal's (the truth, no image)")):
         print(f"{name}: rho with the grasp error {out[f'rho_{key}_all']:.2f} over all plans, "
               f"{out[f'rho_{key}_stacked']:.2f} over the stacked ones; the {'encoder' if a.run else 'expert'}'s "
               f"plan lowest in "
@@ -213,6 +220,7 @@ def model_rows(a: argparse.Namespace, execute) -> list[dict]:
     with h5py.File(a.data, "r") as f:
         split = str(f.attrs["split"])
         cells = [f["episodes"][str(i)].attrs["cells"][()] for i in ps.index]
+        final_blocks = [f["episodes"][str(i)]["blocks"][-1] for i in ps.index]
     from executor.sim.expert import stored_trajectory
 
     rows = []
@@ -227,7 +235,8 @@ def model_rows(a: argparse.Namespace, execute) -> list[dict]:
             planned = stored_trajectory(pl.joints, observed=joints)
             rows.append({"scene": int(i), "goal": goal, "plan": j, "model_lp": float(pl.loss),
                          "order": bool(m["order"]), "grasp_error_cm": float(np.nanmean(m["grasp_xy_cm"])),
-                         **execute(planned, Scene(cells=cells[n], split=split), goal, frames[0], goal_image)})
+                         **execute(planned, Scene(cells=cells[n], split=split), goal, frames[0], goal_image,
+                                   final_blocks[n])})
     return rows
 
 

@@ -44,7 +44,8 @@ def test_one_scene_end_to_end(tmp_path, monkeypatch):
     assert [r["plan"] for r in d["rows"]] == [0, 1, 2]
     assert d["rows"][0]["grasp_error_cm"] == 0.0 and all(r["grasp_error_cm"] > 0 for r in d["rows"][1:])
     for r in d["rows"]:  # an executed plan is scored on its own final frame, an infeasible one not at all
-        assert (r["goal_term"] is None) == (not r["executed"])
+        assert (r["goal_term"] is None) == (not r["executed"]) == (r["final_pose_cm"] is None)
+    assert all(r["final_pose_cm"] >= 0 for r in d["rows"] if r["executed"]) and "rho_final_pose_cm_all" in d
 
 
 def test_the_models_plans_are_simulated_and_executed(tmp_path, monkeypatch):
