@@ -101,15 +101,12 @@ def main() -> int:
 
     from tqdm import tqdm
 
-    from executor.execution.pipeline import ExecuteOptions, execute_planned, observe
-    from executor.sim.collect import episode_scene_goal
+    from executor.execution.pipeline import ExecuteOptions, execute_planned
     from executor.sim.env import Env
-    from executor.sim.expert import Expert, stored_ticks, stored_trajectory
-    from kinematics.perturb import shift_contacts
     from planning_loss import pooled_spearman
 
     env = Env()
-    rows, t0 = [], time.perf_counter()
+    t0 = time.perf_counter()
     bar = tqdm(total=a.scenes * (a.shifts + 1), desc="executions", unit="plan")
 
     def execute(p, scene, goal, first_frame, goal_image, goal_blocks) -> dict:
@@ -124,25 +121,7 @@ def main() -> int:
                 "goal_term": None if final is None else goal_terms(final, goal_image, a.colour_weight),
                 "goal_term_unweighted": None if final is None else goal_terms(final, goal_image, 0.0)}
 
-    if a.run is not None:
-        rows = model_rows(a, execute)
-    expert = Expert(env) if a.run is None else None
-    for i in range(a.scenes if a.run is None else 0):
-        scene, goal = episode_scene_goal("test", a.seed, i, 0)
-        demo = expert.run(scene, goal)
-        stored = demo.downsample(T)
-        goal_image, goal_blocks = stored["images"][-1], stored["blocks"][-1]
-        frames, joints = observe(env, scene, T, TG)
-        plan = stored_trajectory(demo.joints[stored_ticks(T)], observed=joints)
-        kinds = [k.kind for k in plan.keyframes()]
-        rng = np.random.default_rng([a.shift_seed, i])
-        for j in range(a.shifts + 1):
-            shifts = np.zeros((len(kinds), 3)) if j == 0 else grasp_shifts(rng, len(kinds), kinds, a.max_cm / 100)
-            p = plan if j == 0 else shift_contacts(plan, shifts, prefix=TG)
-            grasp_cm = 100 * np.linalg.norm(shifts[[k == "grasp" for k in kinds], :2], axis=1)
-            rows.append({"scene": i, "goal": goal, "plan": j, "grasp_shift_cm": grasp_cm.round(3).tolist(),
-                         "grasp_error_cm": float(grasp_cm.mean()),
-                         **execute(p, scene, goal, frames[0], goal_image, goal_blocks)})
+    rows = (model_rows if a.run is not None else expert_rows)(a, execute)
     bar.close()
     done = [r for r in rows if r["executed"]]  # the ranks are over the executed plans
     scene_of = np.array([r["scene"] for r in done])
@@ -199,6 +178,35 @@ def main() -> int:
               f"{out['rho_model_lp_stacked']:.2f} over the stacked ones; the lowest one's grasp "
               f"{out['argmin_grasp_cm_model_lp']:.2f} cm")
     return 0
+
+
+def expert_rows(a: argparse.Namespace, execute) -> list[dict]:
+    """The rows without ``--run``: per scene the expert's plan and ``a.shifts`` with both grasps
+    shifted, each executed raw (``execute``) against the expert's own final frame."""
+    from executor.execution.pipeline import observe
+    from executor.sim.collect import episode_scene_goal
+    from executor.sim.env import Env
+    from executor.sim.expert import Expert, stored_ticks, stored_trajectory
+    from kinematics.perturb import shift_contacts
+
+    expert, rows = Expert(Env()), []
+    for i in range(a.scenes):
+        scene, goal = episode_scene_goal("test", a.seed, i, 0)
+        demo = expert.run(scene, goal)
+        stored = demo.downsample(T)
+        goal_image, goal_blocks = stored["images"][-1], stored["blocks"][-1]
+        frames, joints = observe(expert.env, scene, T, TG)
+        plan = stored_trajectory(demo.joints[stored_ticks(T)], observed=joints)
+        kinds = [k.kind for k in plan.keyframes()]
+        rng = np.random.default_rng([a.shift_seed, i])
+        for j in range(a.shifts + 1):
+            shifts = np.zeros((len(kinds), 3)) if j == 0 else grasp_shifts(rng, len(kinds), kinds, a.max_cm / 100)
+            p = plan if j == 0 else shift_contacts(plan, shifts, prefix=TG)
+            grasp_cm = 100 * np.linalg.norm(shifts[[k == "grasp" for k in kinds], :2], axis=1)
+            rows.append({"scene": i, "goal": goal, "plan": j, "grasp_shift_cm": grasp_cm.round(3).tolist(),
+                         "grasp_error_cm": float(grasp_cm.mean()),
+                         **execute(p, scene, goal, frames[0], goal_image, goal_blocks)})
+    return rows
 
 
 def model_rows(a: argparse.Namespace, execute) -> list[dict]:

@@ -108,8 +108,8 @@ def evaluate_run(
 
     ``protocol`` (default: the model's, :class:`~vpc.planning.Protocol`) goes to
     :func:`vpc.plan_batch`, and episode i is seeded with ``seed + i`` (:func:`vpc.episode_seeds`),
-    so its plan does not depend on ``batch_episodes``. ``task_metrics(episode, plan)`` adds the task's scores to each row
-    (:data:`TASK_METRICS`; ``None``: the paper's scores only).
+    so its plan does not depend on ``batch_episodes``. ``task_metrics(episode, plan)`` adds the
+    task's scores to each row (:data:`TASK_METRICS`; ``None``: the paper's scores only).
     With ``batch_episodes > 1`` episodes are planned together; each row's ``seconds`` is then
     the batch's time divided by its size.
     """

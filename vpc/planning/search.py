@@ -36,9 +36,9 @@ One epoch is one of two passes:
 
 Several episodes can be planned in one batch (:func:`plan_batch`), which is what ``vpc-stack
 eval`` does. **A plan does not depend on its batch:** each episode draws its noise from a
-generator of its own seed, so episode n of a batch planned with ``seed=s`` (or with the n-th of
-a sequence of seeds) is the plan of that episode alone with seed ``s + n`` (that seed), up to
-floating-point rounding. The evaluations key the seed by the dataset's episode index
+generator of its own seed (``s + n`` for episode n of a batch planned with ``seed=s``, or the
+n-th of a sequence of seeds), so it is the plan of that episode planned alone with that seed, up
+to floating-point rounding. The evaluations key the seed by the dataset's episode index
 (:func:`episode_seeds`), so a batched and an executed evaluation plan each episode alike.
 """
 
