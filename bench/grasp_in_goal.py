@@ -69,6 +69,11 @@ def goal_terms(frame: np.ndarray, goal: np.ndarray, colour_weight: float) -> flo
     return float(err.sum() + colour_weight * (ramp * err).sum())
 
 
+def lowest_per_scene(rows: list[dict], key: str) -> list[dict]:
+    """Each scene's row of the lowest ``key``, in scene order."""
+    return [min((r for r in rows if r["scene"] == i), key=lambda r: r[key]) for i in sorted({r["scene"] for r in rows})]
+
+
 def grasp_shifts(rng: np.random.Generator, n_keyframes: int, kinds: list[str], max_m: float) -> np.ndarray:
     """``(n_keyframes, 3)`` m: each grasp keyframe shifted in xy by a length uniform in
     [0, ``max_m``] in a uniform direction, the releases by zero."""
@@ -134,25 +139,16 @@ def main() -> int:
            "executed": len(done) / len(rows), "feasible": float(np.mean([r["feasible"] for r in rows])),
            "stacked": float(np.mean([r["stacked"] for r in rows])),
            "stacked_plan0": float(np.mean([r["stacked"] for r in plan0_rows]))}
-    for key in ("goal_term", "goal_term_unweighted", "final_pose_cm"):
-        v = np.array([r[key] for r in done])
+    for key in ("goal_term", "goal_term_unweighted", "final_pose_cm") + (("model_lp",) if a.run else ()):
+        v = np.array([r[key] for r in done])  # model_lp: the model's own L_p of the same plans
         out[f"rho_{key}_all"] = pooled_spearman(v, err, scene_of)
         out[f"rho_{key}_stacked"] = pooled_spearman(v[stacked], err[stacked], scene_of[stacked])
-        best = [min((r for r in done if r["scene"] == i), key=lambda r: r[key])["plan"] == 0
-                for i in sorted(set(scene_of.tolist()))]
-        out[f"plan0_lowest_{key}"] = float(np.mean(best))
-        out[f"argmin_grasp_cm_{key}"] = float(np.mean(
-            [min((r for r in done if r["scene"] == i), key=lambda r: r[key])["grasp_error_cm"]
-             for i in sorted(set(scene_of.tolist()))]))
+        lowest = lowest_per_scene(done, key)
+        if key != "model_lp":
+            out[f"plan0_lowest_{key}"] = float(np.mean([r["plan"] == 0 for r in lowest]))
+        out[f"argmin_grasp_cm_{key}"] = float(np.mean([r["grasp_error_cm"] for r in lowest]))
     out["plan0_grasp_cm"] = float(np.mean([r["grasp_error_cm"] for r in plan0_rows]))
     out["grasp_cm"] = float(np.mean([r["grasp_error_cm"] for r in rows]))
-    if a.run is not None:  # the model's own L_p of the same plans, ranked the same way
-        lp = np.array([r["model_lp"] for r in done])
-        out["rho_model_lp_all"] = pooled_spearman(lp, err, scene_of)
-        out["rho_model_lp_stacked"] = pooled_spearman(lp[stacked], err[stacked], scene_of[stacked])
-        out["argmin_grasp_cm_model_lp"] = float(np.mean(
-            [min((r for r in done if r["scene"] == i), key=lambda r: r["model_lp"])["grasp_error_cm"]
-             for i in sorted(set(scene_of.tolist()))]))
     if a.json:
         from vpc.files import atomic_write_json
 
